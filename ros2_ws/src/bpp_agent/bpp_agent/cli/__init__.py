@@ -1,0 +1,1 @@
+"""The bpp command line: one dispatcher, one module per subcommand."""

@@ -1,0 +1,24 @@
+cmake_minimum_required(VERSION 3.8)
+project(bpp_msgs)
+
+find_package(ament_cmake REQUIRED)
+find_package(rosidl_default_generators REQUIRED)
+find_package(std_msgs REQUIRED)
+find_package(geometry_msgs REQUIRED)
+
+rosidl_generate_interfaces(${PROJECT_NAME}
+  "msg/Box.msg"
+  "msg/BoxQueue.msg"
+  "msg/Placement.msg"
+  "msg/PlacementOutcome.msg"
+  "msg/PackingState.msg"
+  "msg/ParcelState.msg"
+  "msg/ParcelStates.msg"
+  "srv/SpawnBox.srv"
+  "srv/ResetCell.srv"
+  "action/ExecutePlacement.action"
+  DEPENDENCIES std_msgs geometry_msgs
+)
+
+ament_export_dependencies(rosidl_default_runtime)
+ament_package()
