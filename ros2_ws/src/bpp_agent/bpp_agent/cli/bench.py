@@ -30,7 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bpp_agent.cli.main import CommandError
+    from bpp_agent.cli import CommandError
 
     names = args.sections or list(SECTIONS)
     unknown = [n for n in names if n not in SECTIONS]

@@ -15,6 +15,8 @@ import argparse
 import importlib
 import sys
 
+from bpp_agent.cli import CommandError
+
 # name -> module under bpp_agent.cli. Order is the order of `bpp --help`.
 COMMANDS: dict[str, str] = {
     'pack': 'pack',
@@ -29,10 +31,6 @@ COMMANDS: dict[str, str] = {
     'record': 'record',
     'echo': 'echo',
 }
-
-
-class CommandError(Exception):
-    """A user-facing error: printed as `bpp <cmd>: error: ...`, exit code 2, no traceback."""
 
 
 def _available() -> dict[str, object]:
