@@ -22,8 +22,9 @@ def test_urdf_is_written_once_with_resolved_meshes(variant):
     mtime = Path(path).stat().st_mtime_ns
     assert urdf.ur10_urdf_path(variant) == path
     assert Path(path).stat().st_mtime_ns == mtime
-    mesh = text.split('filename="', 1)[1].split('"', 1)[0]
-    assert Path(mesh).is_file()
+    meshes = [part.split('"', 1)[0] for part in text.split('<mesh filename="')[1:]]
+    assert len(meshes) >= 12
+    assert all(Path(m).is_file() for m in meshes)
 
 
 def test_variants_differ():
