@@ -172,12 +172,15 @@ def inverse_all(pose: np.ndarray, robot: str | URParams = 'ur10',
             continue
         base5 = math.acos(max(-1.0, min(1.0, c5)))
         for q5 in (base5, -base5):
-            s5 = math.sin(q5)
-            if abs(s5) < 1e-9:
+            # These are s5 * (sin, cos) of wrist 3 up to sign. Their size, not sin(q5) (which
+            # acos inflates to ~1e-8 from rounding), tells whether the wrist is singular.
+            y6 = -r[0, 1] * s1 + r[1, 1] * c1
+            x6 = r[0, 0] * s1 - r[1, 0] * c1
+            if math.hypot(x6, y6) < 1e-10:
                 q6 = wrist_3_default
             else:
-                q6 = math.atan2((-r[0, 1] * s1 + r[1, 1] * c1) / s5,
-                                (r[0, 0] * s1 - r[1, 0] * c1) / s5)
+                sign5 = 1.0 if q5 >= 0.0 else -1.0
+                q6 = math.atan2(y6 * sign5, x6 * sign5)
             # Frame 4 in frame 1: strip the shoulder pan and the wrist 2 / wrist 3 links.
             t01 = _dh(np.array(q1), d[0], a[0], _ALPHA[0])
             t45 = _dh(np.array(q5), d[4], a[4], _ALPHA[4])

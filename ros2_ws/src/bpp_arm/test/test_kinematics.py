@@ -2,7 +2,7 @@
 
 import math
 
-from hypothesis import given, settings, strategies as st
+from hypothesis import example, given, settings, strategies as st
 import numpy as np
 import pytest
 
@@ -72,6 +72,8 @@ def test_fk_is_vectorised():
 
 @settings(max_examples=150, deadline=None)
 @given(joint_vectors, st.sampled_from(['ur10', 'ur10e']))
+@example([0.0, 0.0, 0.0, -1.0, 0.0, 0.0], 'ur10e')  # stretched elbow and singular wrist
+@example([0.0] * 6, 'ur10')
 def test_ik_round_trip_contains_the_configuration(q, variant):
     q = np.array(q)
     pose = forward(q, variant)
