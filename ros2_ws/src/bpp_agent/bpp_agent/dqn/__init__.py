@@ -1,0 +1,1 @@
+"""The DQN placement agent: Q-network, replay, config, training loop, policy, bench."""

@@ -1,0 +1,107 @@
+"""The Q-network of the paper (Fig. 7) and the candidate features it reads.
+
+The agent sees a step as a *candidate set*: the observed heightmap (L, W) of the container, one
+row per candidate placement `rect = (x, y, l, w, z, h)` in cells (footprint corner, extents
+after rotation, the height it rests at), and a mask of the valid rows. Q(s, a) is computed from
+two channels, the observed heightmap and the believed heightmap after placing the box at a,
+both divided by the container height H; max-pool, flatten, 800 -> 400 -> 200 -> 1. Every
+candidate of a step (and of a minibatch) goes through in one batched forward pass.
+
+`inputs: multi` (the paper's future work) concatenates a feature vector to the flattened maps:
+the box extents at the candidate, its position, and the next k visible boxes.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from bpp_agent.dqn.config import NetworkSettings
+
+RECT_FIELDS = 6  # x, y, l, w, z, h
+
+
+def afterstates(heightmap: torch.Tensor, rects: torch.Tensor) -> torch.Tensor:
+    """Believed heightmaps after each candidate: the footprint raised to z + h.
+
+    heightmap (..., L, W), rects (..., N, 6) -> (..., N, L, W). The same rule as the core's
+    `heightmaps_after`; it is rebuilt here from the compact rects so the replay memory stores
+    6 numbers per candidate instead of a whole heightmap.
+    """
+    length, width = heightmap.shape[-2:]
+    x, y, lx, wy, z, h = rects.unbind(-1)
+    rows = torch.arange(length, device=rects.device, dtype=rects.dtype)
+    cols = torch.arange(width, device=rects.device, dtype=rects.dtype)
+    in_x = (rows >= x[..., None]) & (rows < (x + lx)[..., None])        # (..., N, L)
+    in_y = (cols >= y[..., None]) & (cols < (y + wy)[..., None])        # (..., N, W)
+    footprint = in_x[..., :, None] & in_y[..., None, :]                  # (..., N, L, W)
+    top = (z + h)[..., None, None].to(heightmap.dtype)
+    return torch.where(footprint, top, heightmap.unsqueeze(-3))
+
+
+class QNetwork(nn.Module):
+    """Q(s, a) for every candidate a of a batch of steps.
+
+    forward(heightmap (B, L, W), rects (B, N, 6), mask (B, N) bool, next_boxes (B, k, 3))
+    -> q (B, N) with -inf at masked candidates (only valid rows are computed).
+    """
+
+    def __init__(self, grid: tuple[int, int], height: int, settings: NetworkSettings) -> None:
+        super().__init__()
+        self.grid = (int(grid[0]), int(grid[1]))
+        self.height = float(height)
+        self.settings = settings
+        self.pool = nn.MaxPool2d(settings.pool, ceil_mode=True)
+        pooled = (2 * math.ceil(self.grid[0] / settings.pool)
+                  * math.ceil(self.grid[1] / settings.pool))
+        sizes = [pooled + self.n_extra_features(), *settings.hidden]
+        layers: list[nn.Module] = []
+        for n_in, n_out in zip(sizes[:-1], sizes[1:]):
+            layers += [nn.Linear(n_in, n_out), nn.ReLU()]
+        layers.append(nn.Linear(sizes[-1], 1))
+        self.mlp = nn.Sequential(*layers)
+
+    def n_extra_features(self) -> int:
+        s = self.settings
+        if s.inputs == 'paper':
+            return 0
+        return 3 * int(s.box_dims) + 3 * int(s.position) + 3 * s.next_boxes
+
+    def features(self, heightmap: torch.Tensor, rects: torch.Tensor,
+                 next_boxes: torch.Tensor | None) -> torch.Tensor:
+        """The network input of M candidates: heightmap (M, L, W), rects (M, 6),
+        next_boxes (M, k, 3) or None -> (M, 2 * pooled [+ extras])."""
+        after = afterstates(heightmap, rects.unsqueeze(1)).squeeze(1)        # (M, L, W)
+        maps = torch.stack((heightmap, after), dim=1) / self.height
+        flat = self.pool(maps).flatten(1)
+        if self.settings.inputs == 'paper':
+            return flat
+        scale = rects.new_tensor([self.grid[0], self.grid[1], self.height])
+        extras = []
+        if self.settings.box_dims:
+            extras.append(rects[:, [2, 3, 5]] / scale)
+        if self.settings.position:
+            extras.append(rects[:, [0, 1, 4]] / scale)
+        if self.settings.next_boxes:
+            if next_boxes is None:
+                raise ValueError('network.next_boxes > 0 needs next_boxes')
+            ahead = next_boxes[:, :self.settings.next_boxes] / scale
+            extras.append(ahead.flatten(1))
+        return torch.cat([flat, *extras], dim=-1)
+
+    def forward(self, heightmap: torch.Tensor, rects: torch.Tensor, mask: torch.Tensor,
+                next_boxes: torch.Tensor | None = None) -> torch.Tensor:
+        if tuple(heightmap.shape[-2:]) != self.grid:
+            raise ValueError(f'heightmap is {tuple(heightmap.shape[-2:])}, '
+                             f'the network was built for {self.grid}')
+        q = torch.full(mask.shape, -math.inf, dtype=heightmap.dtype, device=heightmap.device)
+        if not bool(mask.any()):
+            return q
+        step, cand = mask.nonzero(as_tuple=True)
+        # Only the valid candidates are built and scored: most rows are padding.
+        ahead = None if next_boxes is None else next_boxes[step]
+        feats = self.features(heightmap[step], rects[step, cand].to(heightmap.dtype), ahead)
+        q[step, cand] = self.mlp(feats).squeeze(-1)
+        return q

@@ -1,0 +1,41 @@
+"""`DQNPolicy`: the trained Q-network as a `bpp_agent.policy.Policy` (greedy over candidates)."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from bpp_agent.dqn.checkpoint import default_checkpoint, load_policy
+from bpp_agent.dqn.network import QNetwork
+from bpp_agent.dqn.observation import step_view
+
+
+def score_candidates(q_net: QNetwork, obs: dict, info: dict) -> np.ndarray:
+    """Q of every candidate of one step in one batched pass; -inf where the mask is False."""
+    view = step_view(obs, info)
+    n = len(view['mask'])
+    with torch.no_grad():
+        q = q_net(torch.from_numpy(view['heightmaps']),
+                  torch.from_numpy(view['rects']).unsqueeze(1),
+                  torch.from_numpy(view['mask']).unsqueeze(1),
+                  torch.from_numpy(view['next_boxes']).unsqueeze(0).expand(n, -1, -1))
+    return q.squeeze(1).numpy()
+
+
+class DQNPolicy:
+    name = 'dqn'
+
+    def __init__(self, checkpoint: str | None = None, device: str = 'cpu') -> None:
+        path = checkpoint if checkpoint is not None else default_checkpoint()
+        self.checkpoint = str(path)
+        self.q_net, self.config, self.meta = load_policy(path, device)
+
+    def reset(self, seed: int | None = None) -> None:
+        """Greedy and stateless: nothing to reset (the seed is accepted for the protocol)."""
+
+    def select(self, obs: dict, info: dict) -> tuple[int, float]:
+        q = score_candidates(self.q_net, obs, info)
+        if not np.isfinite(q).any():
+            raise ValueError('DQNPolicy.select: no valid candidate in info["action_mask"]')
+        action = int(np.argmax(q))
+        return action, float(q[action])

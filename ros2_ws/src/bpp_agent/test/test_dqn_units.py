@@ -1,0 +1,147 @@
+"""Unit tests of the DQN pieces that need no environment: network, targets, replay, config."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings, strategies as st
+
+from bpp_agent.dqn.config import ConfigError, DQNConfig, NetworkSettings, config_from_dict
+from bpp_agent.dqn.learning import (gradient_step, linear_epsilon, n_step_returns,
+                                    td_targets, update_target)
+from bpp_agent.dqn.network import QNetwork, afterstates
+from bpp_agent.dqn.replay import ReplayMemory
+
+
+def _rects(rows):
+    return torch.tensor(rows, dtype=torch.float32)
+
+
+def test_afterstates_raise_only_the_footprint():
+    hm = torch.zeros(4, 5)
+    hm[0, 0] = 2
+    after = afterstates(hm, _rects([[0, 0, 2, 3, 2, 1], [3, 4, 1, 1, 0, 4]]))
+    assert after.shape == (2, 4, 5)
+    expected = hm.clone()
+    expected[0:2, 0:3] = 3
+    assert torch.equal(after[0], expected)
+    assert after[1, 3, 4] == 4 and after[1].sum() == 2 + 4
+
+
+@pytest.mark.parametrize('grid,pool', [((10, 10), 2), ((120, 80), 2), ((7, 5), 3)])
+def test_paper_network_shapes(grid, pool):
+    net = QNetwork(grid, 10, NetworkSettings(pool=pool))
+    linears = [m for m in net.mlp if isinstance(m, torch.nn.Linear)]
+    assert [m.out_features for m in linears] == [800, 400, 200, 1]
+    assert linears[0].in_features == 2 * math.ceil(grid[0] / pool) * math.ceil(grid[1] / pool)
+    hm = torch.zeros(3, *grid)
+    rects = torch.zeros(3, 5, 6)
+    rects[..., 2:4] = 1
+    rects[..., 5] = 1
+    mask = torch.zeros(3, 5, dtype=torch.bool)
+    mask[0, :2] = True
+    mask[2, 4] = True
+    q = net(hm, rects, mask)
+    assert q.shape == (3, 5)
+    assert torch.isfinite(q[mask]).all() and torch.isinf(q[~mask]).all()
+
+
+def test_batched_scores_equal_one_by_one():
+    torch.manual_seed(0)
+    net = QNetwork((6, 6), 6, NetworkSettings(inputs='multi', next_boxes=2))
+    hm = torch.randint(0, 4, (1, 6, 6)).float()
+    rects = _rects([[[0, 0, 2, 2, 3, 1], [2, 2, 3, 1, 1, 2], [4, 4, 2, 2, 0, 3]]])
+    ahead = torch.rand(1, 2, 3) * 5
+    mask = torch.ones(1, 3, dtype=torch.bool)
+    q_all = net(hm, rects, mask, ahead)
+    for j in range(3):
+        q_one = net(hm, rects[:, j:j + 1], mask[:, :1], ahead)
+        assert torch.allclose(q_all[0, j], q_one[0, 0], atol=1e-6)
+
+
+def test_multi_input_sees_box_dims_the_paper_net_does_not():
+    net = QNetwork((4, 4), 4, NetworkSettings(inputs='multi', position=False))
+    assert net.n_extra_features() == 3
+    assert QNetwork((4, 4), 4, NetworkSettings()).n_extra_features() == 0
+
+
+def test_td_target_and_double_dqn():
+    reward = torch.tensor([1.0, 0.5, 0.2])
+    discount = torch.tensor([0.9, 0.0, 0.9])
+    inf = -math.inf
+    q_target = torch.tensor([[1.0, 3.0, inf], [5.0, 5.0, 5.0], [inf, inf, inf]])
+    q_online = torch.tensor([[2.0, 0.0, inf], [0.0, 0.0, 0.0], [inf, inf, inf]])
+    y = td_targets(reward, discount, q_online, q_target, double_dqn=False)
+    assert torch.allclose(y, torch.tensor([1.0 + 0.9 * 3.0, 0.5, 0.2]))
+    y2 = td_targets(reward, discount, q_online, q_target, double_dqn=True)
+    assert torch.allclose(y2, torch.tensor([1.0 + 0.9 * 1.0, 0.5, 0.2]))
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.floats(-1, 1), min_size=1, max_size=20), st.integers(1, 5),
+       st.floats(0, 1))
+def test_n_step_returns_match_the_definition(rewards, n, gamma):
+    returns, discounts, last = n_step_returns(np.array(rewards), gamma, n)
+    steps = len(rewards)
+    for t in range(steps):
+        expected = sum(gamma ** i * rewards[t + i] for i in range(min(n, steps - t)))
+        assert returns[t] == pytest.approx(expected, abs=1e-5)
+        assert discounts[t] == pytest.approx(gamma ** n if t + n < steps else 0.0)
+        assert last[t] == min(t + n - 1, steps - 1)
+
+
+def test_epsilon_schedule():
+    assert linear_epsilon(0, 1.0, 0.1, 100) == 1.0
+    assert linear_epsilon(50, 1.0, 0.1, 100) == pytest.approx(0.55)
+    assert linear_epsilon(10_000, 1.0, 0.1, 100) == pytest.approx(0.1)
+
+
+def _fill(replay, n, rng):
+    for _ in range(n):
+        replay.add(rng.random((3, 3)), np.array([0, 0, 1, 1, 0, 1]), np.zeros((1, 3)),
+                   1.0, 0.0, rng.random((3, 3)), np.ones((4, 6)),
+                   np.array([1, 0, 0, 0], bool), np.zeros((1, 3)))
+
+
+def test_replay_ring_buffer_and_resume():
+    rng = np.random.default_rng(0)
+    replay = ReplayMemory(5, (3, 3), 4, 0, seed=1)
+    _fill(replay, 7, rng)
+    assert len(replay) == 5 and replay.cursor == 2
+    batch = replay.sample(8)
+    assert batch['heightmap'].shape == (8, 3, 3) and batch['next_rects'].shape == (8, 4, 6)
+    copy = ReplayMemory(5, (3, 3), 4, 0, seed=99)
+    copy.load_state_dict(replay.state_dict())
+    assert torch.equal(copy.sample(4)['heightmap'], replay.sample(4)['heightmap'])
+    with pytest.raises(ValueError, match='empty'):
+        ReplayMemory(2, (3, 3), 4, 0).sample(1)
+
+
+def test_gradient_steps_fit_fixed_targets():
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    replay = ReplayMemory(64, (3, 3), 4, 0, seed=1)
+    _fill(replay, 64, rng)
+    net = QNetwork((3, 3), 3, NetworkSettings(pool=1, hidden=(32, 16)))
+    target = QNetwork((3, 3), 3, NetworkSettings(pool=1, hidden=(32, 16)))
+    update_target(net, target, 1.0)
+    opt = torch.optim.Adam(net.parameters(), lr=1e-2)
+    losses = [gradient_step(net, target, opt, replay.sample(32), True, 1.0, 10.0)[0]
+              for _ in range(200)]
+    assert np.mean(losses[-20:]) < 0.1 * np.mean(losses[:5])
+
+
+def test_config_errors_name_the_key():
+    assert config_from_dict({}) == DQNConfig()
+    with pytest.raises(ConfigError, match='train.bogus'):
+        config_from_dict({'train': {'bogus': 1}})
+    with pytest.raises(ConfigError, match='network.inputs'):
+        config_from_dict({'network': {'inputs': 'cnn'}})
+    with pytest.raises(ConfigError, match='train.batch_size'):
+        config_from_dict({'train': {'batch_size': 'many'}})
+    with pytest.raises(ConfigError, match='unknown section'):
+        config_from_dict({'model': {}})
+    cfg = config_from_dict({'env': {'grid': [4, 6]}, 'train': {'double_dqn': True}})
+    assert cfg.env.grid == (4, 6) and cfg.train.double_dqn
+    assert config_from_dict(cfg.to_dict()) == cfg
