@@ -1,4 +1,4 @@
-"""`bpp echo TOPIC`: print messages of any topic of ours or common_interfaces' (no ros2cli here)."""
+"""`bpp echo TOPIC`: print the messages of any of our or common_interfaces' topics."""
 
 from __future__ import annotations
 

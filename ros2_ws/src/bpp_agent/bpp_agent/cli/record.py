@@ -1,4 +1,4 @@
-"""`bpp record`: record topics to a rosbag2 MCAP bag (ros2 bag record for the wheel environment)."""
+"""`bpp record`: record topics to a rosbag2 MCAP bag (ros2 bag record where it is missing)."""
 
 from __future__ import annotations
 
