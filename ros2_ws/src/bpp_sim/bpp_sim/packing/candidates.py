@@ -1,0 +1,234 @@
+"""Where can the next box go? Candidate placements with a feasibility mask.
+
+Generators (per container and orientation):
+- `corners`: the paper's point list, kept by the environment: it starts with (0, 0) and each
+  placed box appends its corners (x+dx, y), (x, y+dy), (x+dx, y+dy).
+- `grid`: every position where the footprint fits (exhaustive; for masks and small bins).
+- `extreme`: the event points of the heightmap: positions where the box, at its drop height,
+  is blocked toward -x and toward -y (by a wall or a higher neighbour), i.e. the bottom-left
+  corners a box can slide into. Computed from the heightmap alone, for all positions at once.
+
+Feasibility: inside the container, z + dz <= H (z = max height under the footprint, from a
+separable sliding-window max), and the stability rule. Everything is vectorised per
+(container, orientation); only `com`'s hull test and `stack`'s recursion run per candidate,
+and only for raised candidates that passed the cheap tests.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Sequence as Seq
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+
+from bpp_sim.packing.stability import HEIGHTMAP_RULES, check_rule, heightmap_stable
+
+ORIENTATIONS: dict[str, tuple[tuple[int, int, int], ...]] = {
+    'none': ((0, 1, 2),),
+    'yaw': ((0, 1, 2), (1, 0, 2)),
+    'all': ((0, 1, 2), (1, 0, 2), (0, 2, 1), (2, 0, 1), (1, 2, 0), (2, 1, 0)),
+}
+GENERATORS = ('corners', 'grid', 'extreme')
+
+# (container, x, y, z, dx, dy, dz) -> stable?  (the `stack` rule's structure lives in the env)
+StackCheck = Callable[[int, int, int, int, int, int, int], bool]
+
+
+def check_orientations(mode: str) -> str:
+    if mode not in ORIENTATIONS:
+        raise ValueError(f'unknown orientations {mode!r}; choose from {", ".join(ORIENTATIONS)}')
+    return mode
+
+
+def check_generator(name: str) -> str:
+    if name not in GENERATORS:
+        raise ValueError(f'unknown candidate generator {name!r}; '
+                         f'choose from {", ".join(GENERATORS)}')
+    return name
+
+
+def oriented_sizes(box: Seq[int], mode: str) -> list[tuple[int, tuple[int, int, int]]]:
+    """(orientation index, (dx, dy, dz)) for each distinct rotation allowed by mode."""
+    seen = set()
+    out = []
+    for i, perm in enumerate(ORIENTATIONS[check_orientations(mode)]):
+        size = (int(box[perm[0]]), int(box[perm[1]]), int(box[perm[2]]))
+        if size not in seen:
+            seen.add(size)
+            out.append((i, size))
+    return out
+
+
+@dataclass
+class Candidates:
+    """Candidate placements, arrays of length max_candidates (the first `count` are real)."""
+
+    container: np.ndarray   # int (N,)
+    x: np.ndarray           # int (N,) min corner, cells
+    y: np.ndarray
+    z: np.ndarray           # drop height (bottom of the box)
+    orientation: np.ndarray  # index into ORIENTATIONS[mode]
+    size: np.ndarray        # int (N, 3) extents along x, y, z after rotation
+    count: int = 0
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+    @classmethod
+    def empty(cls, n: int) -> 'Candidates':
+        z = np.zeros(n, dtype=np.int32)
+        return cls(z.copy(), z.copy(), z.copy(), z.copy(), z.copy(),
+                   np.zeros((n, 3), dtype=np.int32), 0)
+
+    def at(self, i: int) -> dict:
+        """One candidate as plain ints."""
+        return {'container': int(self.container[i]), 'x': int(self.x[i]),
+                'y': int(self.y[i]), 'z': int(self.z[i]),
+                'orientation': int(self.orientation[i]),
+                'size': tuple(int(s) for s in self.size[i])}
+
+
+def drop_heights(heightmap: np.ndarray, dx: int, dy: int) -> np.ndarray:
+    """z at which a (dx, dy) footprint comes to rest, for every position: (L-dx+1, W-dy+1)."""
+    rows = sliding_window_view(heightmap, dx, axis=0).max(axis=-1)
+    return sliding_window_view(rows, dy, axis=1).max(axis=-1)
+
+
+def extreme_positions(zmap: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Positions blocked toward -x and -y at their drop height (see module docstring)."""
+    blocked_x = np.ones(zmap.shape, dtype=bool)
+    blocked_x[1:] = zmap[:-1] > zmap[1:]
+    blocked_y = np.ones(zmap.shape, dtype=bool)
+    blocked_y[:, 1:] = zmap[:, :-1] > zmap[:, 1:]
+    return np.nonzero(blocked_x & blocked_y)
+
+
+def _positions(generator: str, zmap: np.ndarray,
+               points: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    if generator == 'grid':
+        xs, ys = np.indices(zmap.shape)
+        return xs.ravel(), ys.ravel()
+    if generator == 'extreme':
+        return extreme_positions(zmap)
+    if points is None or len(points) == 0:
+        return np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)
+    pts = np.asarray(points)
+    inside = (pts[:, 0] < zmap.shape[0]) & (pts[:, 1] < zmap.shape[1])
+    return pts[inside, 0], pts[inside, 1]
+
+
+def candidates_for_box(heightmaps: np.ndarray, box: Seq[int], container_height: int, *,
+                       orientations: str = 'yaw', rule: str = 'flat',
+                       generator: str = 'extreme', support_ratio: float = 0.8,
+                       max_candidates: int | None = None,
+                       containers: Seq[int] | None = None,
+                       corner_points: Seq[np.ndarray] | None = None,
+                       stack_check: StackCheck | None = None,
+                       ) -> tuple[Candidates, np.ndarray]:
+    """Candidates for one box (l, w, h cells) over the given containers, and their mask.
+
+    heightmaps: (n, L, W) or (L, W) integer cells. corner_points: per container an (M, 2)
+    array (generator `corners`). rule `stack` needs stack_check. With more candidates than
+    max_candidates the feasible ones are kept first, in generation order."""
+    hms = np.asarray(heightmaps)
+    if hms.ndim == 2:
+        hms = hms[None]
+    check_rule(rule)
+    check_generator(generator)
+    if rule == 'stack' and stack_check is None:
+        raise ValueError("rule 'stack' needs the box structure: use StructuredPacking")
+    if generator == 'corners' and corner_points is None:
+        raise ValueError("generator 'corners' needs the environment's point list")
+    if containers is None:
+        containers = range(hms.shape[0])
+    length, width = hms.shape[1:]
+    parts = []
+    for c in containers:
+        hm = hms[c]
+        for orient, (dx, dy, dz) in oriented_sizes(box, orientations):
+            if dx > length or dy > width or dz > container_height:
+                continue
+            zmap = drop_heights(hm, dx, dy)
+            xs, ys = _positions(generator, zmap,
+                                None if corner_points is None else corner_points[c])
+            if len(xs) == 0:
+                continue
+            zs = zmap[xs, ys]
+            ok = zs + dz <= container_height
+            idx = np.flatnonzero(ok)
+            base_rule = 'com' if rule == 'stack' else rule
+            ok[idx] = heightmap_stable(base_rule, hm, xs[idx], ys[idx], zs[idx], dx, dy,
+                                       support_ratio)
+            if rule == 'stack':
+                for i in np.flatnonzero(ok & (zs > 0)):
+                    ok[i] = stack_check(c, int(xs[i]), int(ys[i]), int(zs[i]), dx, dy, dz)
+            parts.append((c, orient, (dx, dy, dz), xs, ys, zs, ok))
+    return _assemble(parts, max_candidates)
+
+
+def _assemble(parts: list, max_candidates: int | None) -> tuple[Candidates, np.ndarray]:
+    total = sum(len(p[3]) for p in parts)
+    n = total if max_candidates is None else max_candidates
+    cands = Candidates.empty(n)
+    mask = np.zeros(n, dtype=bool)
+    if total == 0:
+        return cands, mask
+    container = np.concatenate([np.full(len(p[3]), p[0]) for p in parts])
+    orient = np.concatenate([np.full(len(p[3]), p[1]) for p in parts])
+    size = np.concatenate([np.tile(p[2], (len(p[3]), 1)) for p in parts])
+    xs = np.concatenate([p[3] for p in parts])
+    ys = np.concatenate([p[4] for p in parts])
+    zs = np.concatenate([p[5] for p in parts])
+    ok = np.concatenate([p[6] for p in parts])
+    order = np.arange(total)
+    if total > n:
+        order = np.argsort(~ok, kind='stable')[:n]
+        order.sort()
+    k = len(order)
+    cands.container[:k] = container[order]
+    cands.x[:k] = xs[order]
+    cands.y[:k] = ys[order]
+    cands.z[:k] = zs[order]
+    cands.orientation[:k] = orient[order]
+    cands.size[:k] = size[order]
+    cands.count = k
+    mask[:k] = ok[order]
+    return cands, mask
+
+
+def heightmap_candidates(heightmaps: np.ndarray, box: Seq[int], container_height: int, *,
+                         orientations: str = 'yaw', rule: str = 'com',
+                         generator: str = 'extreme', support_ratio: float = 0.8,
+                         max_candidates: int | None = None,
+                         ) -> tuple[Candidates, np.ndarray]:
+    """Stateless candidates + mask from an observed heightmap and a box alone (for the ROS
+    agent node): heightmap-only rules (flat, com, support-ratio, none), generators grid or
+    extreme."""
+    if rule not in HEIGHTMAP_RULES:
+        raise ValueError(f'rule {rule!r} cannot be judged from a heightmap alone; '
+                         f'use one of {", ".join(HEIGHTMAP_RULES)}')
+    if generator == 'corners':
+        raise ValueError("generator 'corners' needs the placement history; use grid or extreme")
+    return candidates_for_box(np.asarray(heightmaps).astype(np.int32, copy=False), box,
+                              container_height, orientations=orientations, rule=rule,
+                              generator=generator, support_ratio=support_ratio,
+                              max_candidates=max_candidates)
+
+
+def heightmaps_after(heightmap: np.ndarray, candidates: Candidates) -> np.ndarray:
+    """The believed heightmap after each candidate placement: (N, L, W), one per candidate
+    (the candidate's container; padding rows get the unchanged container-0 map)."""
+    hms = np.asarray(heightmap)
+    if hms.ndim == 2:
+        hms = hms[None]
+    length, width = hms.shape[1:]
+    cands = candidates
+    valid = np.arange(len(cands)) < cands.count
+    top = np.where(valid, cands.z + cands.size[:, 2], 0)
+    x0, y0 = cands.x[:, None], cands.y[:, None]
+    in_x = (np.arange(length)[None] >= x0) & (np.arange(length)[None] < x0 + cands.size[:, :1])
+    in_y = (np.arange(width)[None] >= y0) & (np.arange(width)[None] < y0 + cands.size[:, 1:2])
+    window = in_x[:, :, None] & in_y[:, None, :] & valid[:, None, None]
+    base = hms[np.where(valid, cands.container, 0)]
+    return np.where(window, top[:, None, None].astype(hms.dtype), base)

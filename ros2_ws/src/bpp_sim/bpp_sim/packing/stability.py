@@ -1,0 +1,230 @@
+"""Stability rules: when may a box rest where it dropped?
+
+- `none`: always.
+- `flat`: every cell under the footprint at the drop height (the paper's rule).
+- `support-ratio`: at least `support_ratio` of the base rests on something at the drop height.
+- `com`: the footprint's centre strictly inside the convex hull of the contact area, the hull
+  shrunk by 10% toward the mean of its vertices (a point on an edge counts as outside).
+- `stack`: PCT's "setting 1" (see ../shared/anchors.md): the `com` test on the centre of mass of
+  the box with everything stacked on it, and its load passed down to its supports (all to one
+  if the centre lies over that support's contact rectangle, lever rule between two, least
+  squares among more), each support passing the same test, recursively, down to the floor.
+  It needs the box structure, kept by `StackStructure`.
+
+A box on the floor (z = 0) is stable under every rule. The heightmap-only rules are evaluated
+for a batch of positions at once (`heightmap_stable`); `stack` one candidate at a time.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+
+RULES = ('flat', 'com', 'stack', 'support-ratio', 'none')
+HEIGHTMAP_RULES = ('flat', 'com', 'support-ratio', 'none')
+HULL_SHRINK = 0.1
+_EPS = 1e-9
+
+
+def check_rule(rule: str) -> str:
+    if rule not in RULES:
+        raise ValueError(f'unknown stability rule {rule!r}; choose from {", ".join(RULES)}')
+    return rule
+
+
+def _cross(o, a, b) -> float:
+    return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+
+def convex_hull(points: np.ndarray) -> np.ndarray:
+    """Counter-clockwise hull vertices (collinear and repeated points dropped), Andrew's chain."""
+    pts = sorted(set(map(tuple, np.asarray(points, dtype=float).tolist())))
+    if len(pts) <= 2:
+        return np.array(pts, dtype=float)
+
+    def half(seq):
+        out: list = []
+        for p in seq:
+            while len(out) >= 2 and _cross(out[-2], out[-1], p) <= 0:
+                out.pop()
+            out.append(p)
+        return out
+
+    lower, upper = half(pts), half(reversed(pts))
+    return np.array(lower[:-1] + upper[:-1], dtype=float)
+
+
+def support_polygon(points: np.ndarray) -> np.ndarray:
+    """The hull of the contact corners shrunk by HULL_SHRINK toward its vertices' mean."""
+    hull = convex_hull(points)
+    centre = hull.mean(axis=0)
+    return hull - (hull - centre) * HULL_SHRINK
+
+
+def strictly_inside(point: np.ndarray, polygon: np.ndarray) -> bool:
+    """True when point is inside the CCW convex polygon and on none of its edges."""
+    if len(polygon) < 3:
+        return False
+    edges = np.roll(polygon, -1, axis=0) - polygon
+    rel = np.asarray(point, dtype=float)[:2] - polygon
+    cross = edges[:, 0] * rel[:, 1] - edges[:, 1] * rel[:, 0]
+    return bool((cross > _EPS).all())
+
+
+def contact_corners(contact: np.ndarray, x0: int, y0: int) -> np.ndarray:
+    """Corner points of the contact cells (bool (dx, dy) window at x0, y0) that can be on
+    the hull: per row, the outer corners of its first and last contact cell."""
+    rows = np.flatnonzero(contact.any(axis=1))
+    first = contact[rows].argmax(axis=1)
+    last = contact.shape[1] - 1 - contact[rows, ::-1].argmax(axis=1)
+    xs = np.concatenate([rows, rows + 1, rows, rows + 1]) + x0
+    ys = np.concatenate([first, first, last + 1, last + 1]) + y0
+    return np.stack([xs, ys], axis=1)
+
+
+def heightmap_stable(rule: str, heightmap: np.ndarray, xs: np.ndarray, ys: np.ndarray,
+                     zs: np.ndarray, dx: int, dy: int,
+                     support_ratio: float = 0.8) -> np.ndarray:
+    """Stability of a (dx, dy) footprint dropped at each (xs[i], ys[i]) to zs[i], judged from
+    the heightmap alone (rules flat, com, support-ratio, none). Returns bool (N,)."""
+    n = len(xs)
+    if rule == 'none' or n == 0:
+        return np.ones(n, dtype=bool)
+    if rule not in HEIGHTMAP_RULES:
+        raise ValueError(f'rule {rule!r} needs the box structure, not only a heightmap')
+    windows = sliding_window_view(heightmap, (dx, dy))[xs, ys]
+    contact = windows == np.asarray(zs)[:, None, None]
+    on_floor = np.asarray(zs) == 0
+    if rule == 'flat':
+        return contact.all(axis=(1, 2))
+    if rule == 'support-ratio':
+        return on_floor | (contact.sum(axis=(1, 2)) >= support_ratio * dx * dy - _EPS)
+    # com: one hull per raised candidate.
+    out = on_floor.copy()
+    full = contact.all(axis=(1, 2))
+    out |= full  # a full contact rectangle always holds its centre strictly inside
+    for i in np.flatnonzero(~out):
+        polygon = support_polygon(contact_corners(contact[i], int(xs[i]), int(ys[i])))
+        out[i] = strictly_inside((xs[i] + dx / 2, ys[i] + dy / 2), polygon)
+    return out
+
+
+class StackStructure:
+    """The boxes of one container as PCT's setting 1 sees them: who rests on whom, and the
+    load each passes down. `check` tests a candidate without changing anything, `add`
+    commits a placed box (its loads stay on its supports)."""
+
+    def __init__(self, shape: tuple[int, int]) -> None:
+        self.owner = np.full(shape, -1, dtype=np.int32)  # box whose top is the surface, -1 floor
+        self.top = np.zeros(shape, dtype=np.int32)
+        self.centre: list[np.ndarray] = []
+        self.half: list[tuple[float, float]] = []  # half extents of each footprint
+        self.mass: list[float] = []
+        self.supports: list[list[tuple[int, tuple[int, int, int, int]]]] = []
+        self.polygon: list[np.ndarray | None] = []
+        self.loads: list[dict[int, tuple[np.ndarray, float]]] = []
+
+    def _contacts(self, x: int, y: int, z: int, dx: int, dy: int):
+        """Supports of a footprint at height z and their contact rectangles (x1, y1, x2, y2)."""
+        if z == 0:
+            return []
+        win_top = self.top[x:x + dx, y:y + dy]
+        ids = np.unique(self.owner[x:x + dx, y:y + dy][win_top == z])
+        out = []
+        for s in ids.tolist():
+            sx, sy = self.centre[s][0], self.centre[s][1]
+            hx, hy = self.half[s]
+            rect = (max(x, sx - hx), max(y, sy - hy), min(x + dx, sx + hx), min(y + dy, sy + hy))
+            out.append((s, rect))
+        return out
+
+    def _polygon_of(self, supports) -> np.ndarray:
+        corners = [(r[0], r[1]) for _, r in supports] + [(r[0], r[3]) for _, r in supports] + \
+                  [(r[2], r[1]) for _, r in supports] + [(r[2], r[3]) for _, r in supports]
+        return support_polygon(np.array(corners, dtype=float))
+
+    def _stack_of(self, s: int, pending: dict) -> tuple[np.ndarray, float]:
+        loads = self.loads[s]
+        extra = pending.get(s)
+        if extra:
+            loads = {**loads, **extra}
+        moment = self.centre[s] * self.mass[s]
+        mass = self.mass[s]
+        for c, m in loads.values():
+            moment = moment + c * m
+            mass += m
+        return moment / mass, mass
+
+    @staticmethod
+    def _distribute(centre: np.ndarray, mass: float, supports) -> list:
+        """Share of (centre, mass) each support carries, as PCT passes it down."""
+        if len(supports) == 1:
+            return [(centre, mass)]
+        cx, cy = centre[0], centre[1]
+        for i, (_, r) in enumerate(supports):
+            if r[0] < cx < r[2] and r[1] < cy < r[3]:
+                return [(centre, mass if j == i else 0.0) for j in range(len(supports))]
+        mids = np.array([((r[0] + r[2]) / 2, (r[1] + r[3]) / 2) for _, r in supports])
+        com = centre[:2]
+        if len(supports) == 2:
+            base = mids[0] - mids[1]
+            base = base / float(base @ base)
+            ratios = [abs(float((com - mids[1]) @ base)), abs(float((com - mids[0]) @ base))]
+        else:
+            n = len(supports)
+            rows = []
+            for i in range(n - 1):
+                for j in range(i + 1, n):
+                    row = np.zeros(n)
+                    line = mids[i] - mids[j]
+                    num = float((com - mids[i]) @ line)
+                    if num != 0:
+                        row[i] = 1.0
+                        row[j] = -abs(float((com - mids[j]) @ line)) / num
+                    rows.append(row)
+            rows.append(np.ones(n))
+            value = np.zeros(len(rows))
+            value[-1] = 1.0
+            ratios = np.linalg.lstsq(np.array(rows), value, rcond=None)[0].tolist()
+        return [(np.array([mids[i][0], mids[i][1], centre[2]]), mass * ratios[i])
+                for i in range(len(supports))]
+
+    def _passes(self, upper: int, supports, polygon, centre, mass, pending: dict) -> bool:
+        if not supports:
+            return True
+        if not strictly_inside(centre, polygon):
+            return False
+        for (s, _), share in zip(supports, self._distribute(centre, mass, supports)):
+            pending.setdefault(s, {})[upper] = share
+        for s, _ in supports:
+            c, m = self._stack_of(s, pending)
+            if not self._passes(s, self.supports[s], self.polygon[s], c, m, pending):
+                return False
+        return True
+
+    def check(self, x: int, y: int, z: int, dx: int, dy: int, dz: int, mass: float,
+              pending: dict | None = None) -> bool:
+        """Would a box placed here (its bottom at z) and every box under it stay stable?"""
+        supports = self._contacts(x, y, z, dx, dy)
+        if not supports:
+            return True
+        centre = np.array([x + dx / 2, y + dy / 2, z + dz / 2])
+        return self._passes(len(self.mass), supports, self._polygon_of(supports), centre,
+                            mass, {} if pending is None else pending)
+
+    def add(self, x: int, y: int, z: int, dx: int, dy: int, dz: int, mass: float) -> bool:
+        """Commit a placed box; returns whether it passed the rule (it is recorded anyway)."""
+        supports = self._contacts(x, y, z, dx, dy)
+        pending: dict = {}
+        stable = self.check(x, y, z, dx, dy, dz, mass, pending)
+        for s, shares in pending.items():
+            self.loads[s].update(shares)
+        self.centre.append(np.array([x + dx / 2, y + dy / 2, z + dz / 2]))
+        self.half.append((dx / 2, dy / 2))
+        self.mass.append(float(mass))
+        self.supports.append(supports)
+        self.polygon.append(self._polygon_of(supports) if supports else None)
+        self.loads.append({})
+        self.owner[x:x + dx, y:y + dy] = len(self.mass) - 1
+        self.top[x:x + dx, y:y + dy] = z + dz
+        return stable
