@@ -54,5 +54,5 @@ def default_checkpoint() -> Path:
     for folder in candidates:
         if (folder / DEFAULT_CHECKPOINT).is_file():
             return folder / DEFAULT_CHECKPOINT
-    raise FileNotFoundError(f'no shipped DQN checkpoint {DEFAULT_CHECKPOINT} in '
-                            + ', '.join(str(c) for c in candidates))
+    searched = ', '.join(str(c) for c in candidates)
+    raise FileNotFoundError(f'no shipped DQN checkpoint {DEFAULT_CHECKPOINT} in {searched}')

@@ -28,6 +28,9 @@ class EnvSettings:
     stability: str = 'stack'          # a bpp_sim.packing.stability rule
     orientations: str = 'yaw'         # 'none' | 'yaw' | 'all'
     lookahead: int = 0                # k next boxes visible in obs['next_boxes']
+    candidates: str = 'corners'       # the paper's corner point list | extreme | grid
+    max_candidates: int | None = None  # action-space size (None: the core's default)
+    sequence_length: int = 150        # boxes per generated sequence
     train_files: int = 2000           # Algorithm 1's F: sequences generated from train seeds
     train_seed: int = 0               # train sequences use seeds train_seed .. train_seed + F - 1
 
@@ -97,6 +100,9 @@ class DQNConfig:
             (e.orientations in ('none', 'yaw', 'all'), 'env.orientations must be none|yaw|all'),
             (e.lookahead >= 0, 'env.lookahead must be >= 0'),
             (e.train_files > 0, 'env.train_files must be > 0'),
+            (e.max_candidates is None or e.max_candidates >= 1,
+             'env.max_candidates must be >= 1 or null'),
+            (e.sequence_length > 0, 'env.sequence_length must be > 0'),
             (n.inputs in ('paper', 'multi'), 'network.inputs must be paper|multi'),
             (n.pool >= 1, 'network.pool must be >= 1'),
             (len(n.hidden) > 0 and all(h > 0 for h in n.hidden),
@@ -134,7 +140,9 @@ def _coerce(section: str, cls: type, values: dict[str, Any]) -> Any:
             raise ConfigError(f'unknown key {section}.{key} (known: {", ".join(fields)})')
         default = getattr(cls(), key)
         try:
-            if isinstance(default, tuple):
+            if default is None:  # optional integers (max_candidates)
+                value = None if value is None else int(value)
+            elif isinstance(default, tuple):
                 value = tuple(int(v) for v in value)
             elif isinstance(default, bool):
                 if not isinstance(value, bool):

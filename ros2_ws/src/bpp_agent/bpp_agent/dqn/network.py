@@ -54,8 +54,8 @@ class QNetwork(nn.Module):
         self.height = float(height)
         self.settings = settings
         self.pool = nn.MaxPool2d(settings.pool, ceil_mode=True)
-        pooled = (2 * math.ceil(self.grid[0] / settings.pool)
-                  * math.ceil(self.grid[1] / settings.pool))
+        cells = [math.ceil(g / settings.pool) for g in self.grid]
+        pooled = 2 * cells[0] * cells[1]
         sizes = [pooled + self.n_extra_features(), *settings.hidden]
         layers: list[nn.Module] = []
         for n_in, n_out in zip(sizes[:-1], sizes[1:]):

@@ -42,8 +42,10 @@ def make_packing_env(config: DQNConfig) -> gym.Env:
 
     e = config.env
     return StructuredPacking(PackingConfig(
-        grid=tuple(e.grid), height=e.height, stability=e.stability,
-        orientations=e.orientations, lookahead=e.lookahead))
+        container_size=(e.grid[0], e.grid[1], e.height), stability=e.stability,
+        orientations=e.orientations, lookahead=e.lookahead, candidates=e.candidates,
+        max_candidates=e.max_candidates, dataset=e.dataset,
+        sequence_length=e.sequence_length))
 
 
 def make_sequence_factory(config: DQNConfig) -> Callable[[int], Any]:
@@ -53,8 +55,7 @@ def make_sequence_factory(config: DQNConfig) -> Callable[[int], Any]:
     e = config.env
 
     def make(index: int) -> Any:
-        return datasets.generate(e.dataset, seed=e.train_seed + index,
-                                 container=(e.grid[0], e.grid[1], e.height))
+        return datasets.generate(e.dataset, seed=e.train_seed + index, n=e.sequence_length)
     return make
 
 
@@ -172,11 +173,19 @@ def train(config: DQNConfig, out_dir: str | Path, resume: bool = False,
     if new_log:
         log.writerow(LOG_FIELDS)
 
+    best = {'rolling_utilization': -1.0}
+
     def save_all() -> None:
         wall = wall_before + time.perf_counter() - start
+        rolling = float(np.mean(recent)) if recent else -1.0
         meta = {'global_step': global_step, 'episodes': episodes, 'wall_s': wall,
-                'rolling_utilization': float(np.mean(recent)) if recent else None}
+                'rolling_utilization': rolling}
         save_policy(out / 'latest.pt', config, q_net, meta)
+        # best.pt: the policy at the best rolling utilization seen at a checkpoint (after
+        # exploration has decayed, so a late collapse cannot lose a good policy).
+        if global_step >= decay_steps and rolling > best['rolling_utilization']:
+            best['rolling_utilization'] = rolling
+            save_policy(out / 'best.pt', config, q_net, meta)
         torch.save({'q_net': q_net.state_dict(), 'target_net': target_net.state_dict(),
                     'optimizer': optimizer.state_dict(), 'replay': replay.state_dict(),
                     'global_step': global_step, 'episodes': episodes, 'wall_s': wall,
@@ -235,8 +244,8 @@ def train(config: DQNConfig, out_dir: str | Path, resume: bool = False,
                     loss, q_mean = gradient_step(q_net, target_net, optimizer,
                                                  replay.sample(t.batch_size), t.double_dqn,
                                                  t.huber_delta, t.max_grad_norm)
-            if (global_step // t.target_network_frequency
-                    > before // t.target_network_frequency):
+            period = t.target_network_frequency
+            if global_step // period != before // period:
                 update_target(q_net, target_net, t.tau)
 
             if bar is not None:

@@ -1,0 +1,49 @@
+"""`bpp train`: train the DQN placement agent from a YAML config (Algorithm 1)."""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = 'train the DQN placement agent from a config file (checkpoints, resume, CSV log)'
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--config', required=True, metavar='FILE',
+                        help='YAML config (see ros2_ws/src/bpp_agent/config/dqn_*.yaml)')
+    parser.add_argument('--out', required=True, metavar='DIR',
+                        help='run directory: config.yaml, train.csv, latest.pt, state.pt')
+    parser.add_argument('--resume', action='store_true',
+                        help='continue the run in --out from its state.pt')
+    parser.add_argument('--steps', type=int, metavar='N',
+                        help='override train.total_steps (environment steps)')
+    parser.add_argument('--max-minutes', type=float, metavar='M',
+                        help='stop (with a checkpoint) after M minutes of wall time')
+    parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+
+
+def run(args: argparse.Namespace) -> int:
+    from bpp_agent.cli import CommandError
+    from bpp_agent.dqn.config import ConfigError, load_config
+
+    try:
+        config = load_config(args.config)
+    except ConfigError as exc:
+        raise CommandError(str(exc))
+    if args.steps is not None:
+        if args.steps <= 0:
+            raise CommandError(f'--steps must be > 0, got {args.steps}')
+        config.train.total_steps = args.steps
+    if args.max_minutes is not None and args.max_minutes <= 0:
+        raise CommandError(f'--max-minutes must be > 0, got {args.max_minutes}')
+
+    from bpp_agent.dqn.train import train
+
+    try:
+        result = train(config, args.out, resume=args.resume, progress=not args.no_progress,
+                       max_wall_s=None if args.max_minutes is None else 60 * args.max_minutes)
+    except FileNotFoundError as exc:
+        raise CommandError(str(exc))
+    print(f"trained {result['global_step']} steps, {result['episodes']} episodes, "
+          f"{result['wall_s'] / 60:.1f} min; rolling utilization "
+          f"{result['rolling_utilization']:.3f}; policy in {args.out}/latest.pt")
+    return 0
