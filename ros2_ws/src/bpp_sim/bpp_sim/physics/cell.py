@@ -1,0 +1,263 @@
+"""The packing cell: containers with their depth cameras, parcels, settling, and (optionally)
+the UR10 with its suction tool and the conveyor.
+
+`Cell` is the world's API for both users: the Gymnasium `PhysicsPacking` (direct mode) and the
+ROS cell node (arm mode). It knows nothing about grids, policies or ROS.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import pybullet as pb
+
+from bpp_sim.physics.camera import CameraParams, DepthCamera, fit_fov_deg
+from bpp_sim.physics.containers import ContainerGeometry, spawn_container
+from bpp_sim.physics.heightmap import ObservedHeightmap, heightmap_from_depth
+from bpp_sim.physics.parcels import ParcelSpec, spawn_parcel
+from bpp_sim.physics.placement import PlacementErrorModel
+from bpp_sim.physics.settling import (FALLEN, OutcomeParams, SettleParams, SettleReport,
+                                      classify, settle)
+from bpp_sim.physics.transforms import quat_from_yaw, rotation_matrices, world_extents
+from bpp_sim.physics.world import PhysicsParams, World
+
+
+@dataclass(frozen=True)
+class CellConfig:
+    """Everything that shapes the cell. Containers stand in a row along world +y."""
+
+    n_containers: int = 1
+    container: ContainerGeometry = field(default_factory=ContainerGeometry)
+    # World position of container 0's inner floor corner; the next ones follow along +y.
+    first_container_origin: tuple[float, float, float] = (-0.6, 0.45, 0.02)
+    container_gap: float = 0.3
+    camera: CameraParams = field(default_factory=CameraParams)
+    physics: PhysicsParams = field(default_factory=PhysicsParams)
+    settle: SettleParams = field(default_factory=SettleParams)
+    outcome: OutcomeParams = field(default_factory=OutcomeParams)
+    placement_error: PlacementErrorModel = field(default_factory=PlacementErrorModel)
+    # Arm mode: the UR10 on its pedestal and the conveyor (not needed for direct mode).
+    with_arm: bool = False
+
+    def __post_init__(self) -> None:
+        if self.n_containers < 1:
+            raise ValueError(f'n_containers must be >= 1, got {self.n_containers}')
+
+    def container_geometry(self, index: int) -> ContainerGeometry:
+        o = np.asarray(self.first_container_origin, dtype=float)
+        step = self.container.width + 2 * self.container.wall_thickness + self.container_gap
+        return replace(self.container, origin=tuple(o + [0.0, index * step, 0.0]))
+
+
+@dataclass
+class ParcelRecord:
+    """One parcel in the cell: its spec, body and what was planned for it (container frame)."""
+
+    spec: ParcelSpec
+    body: int
+    container: int
+    planned_centre: np.ndarray
+    planned_yaw: float
+    released_centre: np.ndarray
+    released_yaw: float
+
+
+class Cell:
+    def __init__(self, config: CellConfig | None = None, gui: bool = False) -> None:
+        self.config = config or CellConfig()
+        self.world = World(self.config.physics, gui=gui)
+        self.containers = [self.config.container_geometry(i)
+                           for i in range(self.config.n_containers)]
+        g0 = self.containers[0]
+        fov = self.config.camera.fov_deg or fit_fov_deg(self.config.camera, g0.length,
+                                                        g0.width, g0.height)
+        self.cameras = [DepthCamera(self.config.camera, g.centre_world, fov)
+                        for g in self.containers]
+        self.parcels: dict[str, ParcelRecord] = {}
+        self.arm = None
+        self.conveyor = None
+        self._build()
+
+    # -- world -------------------------------------------------------------------------------
+
+    def _build(self) -> None:
+        self.container_bodies = [spawn_container(self.world, g) for g in self.containers]
+        if self.config.with_arm:
+            from bpp_sim.physics.robot import UR10Arm
+            from bpp_sim.physics.conveyor import Conveyor
+            self.arm = UR10Arm(self.world)
+            self.conveyor = Conveyor(self.world)
+
+    def reset(self) -> None:
+        """Empty the cell: every parcel removed, the arm at home."""
+        self.world.reset()
+        self.parcels.clear()
+        self._build()
+
+    def close(self) -> None:
+        self.world.close()
+
+    def step(self, dt: float) -> None:
+        """Advance the simulation by dt seconds (whole physics steps)."""
+        n = max(1, int(round(dt / self.world.params.time_step)))
+        self.world.step(n)
+
+    # -- parcels -----------------------------------------------------------------------------
+
+    def _check_new(self, spec: ParcelSpec, container: int) -> None:
+        if spec.id in self.parcels:
+            raise ValueError(f'parcel id {spec.id!r} is already in the cell')
+        if not 0 <= container < len(self.containers):
+            raise ValueError(f'container {container} does not exist '
+                             f'(the cell has {len(self.containers)})')
+
+    def place_direct(self, spec: ParcelSpec, container: int, centre: np.ndarray, yaw: float,
+                     rng: np.random.Generator,
+                     error: PlacementErrorModel | None = None) -> ParcelRecord:
+        """Release a parcel near its planned resting pose (container frame, box centre) with the
+        placement error model; it is not settled yet (call `settle()`)."""
+        self._check_new(spec, container)
+        error = error or self.config.placement_error
+        centre = np.asarray(centre, dtype=float)
+        offset, dyaw = error.sample(rng)
+        quat = quat_from_yaw(yaw + dyaw)
+        release = self._clear_release(spec, container, centre + offset, quat)
+        body = spawn_parcel(self.world, spec, self.containers[container].to_world(release), quat)
+        rec = ParcelRecord(spec, body, container, centre.copy(), float(yaw), release, yaw + dyaw)
+        self.parcels[spec.id] = rec
+        return rec
+
+    def _clear_release(self, spec: ParcelSpec, container: int, centre: np.ndarray,
+                       quat: np.ndarray, clearance: float = 1e-3,
+                       lateral_slack: float = 0.01) -> np.ndarray:
+        """Where a robot would actually let go near `centre`: the footprint kept inside the
+        walls (a cell guards its moves against them), and lifted onto any box that overlaps
+        it by more than `lateral_slack` sideways, as a lowered box stops on what is in the way.
+        Smaller side overlaps are left to the solver to push apart."""
+        geom = self.containers[container]
+        half = world_extents(np.asarray(spec.size), quat)[0] / 2
+        centre = centre.copy()
+        for axis, inner in ((0, geom.length), (1, geom.width)):
+            lo, hi = half[axis] + clearance, inner - half[axis] - clearance
+            if lo <= hi:
+                centre[axis] = min(max(centre[axis], lo), hi)
+        others = [r for r in self.parcels.values() if r.container == container]
+        if not others:
+            return centre
+        pos, quats = self.world.poses([r.body for r in others])
+        other_half = world_extents(np.array([r.spec.size for r in others]), quats) / 2
+        other_lo = geom.to_container(pos) - other_half
+        other_hi = geom.to_container(pos) + other_half
+        for _ in range(len(others)):
+            overlap = np.minimum(centre + half, other_hi) - np.maximum(centre - half, other_lo)
+            blocking = (overlap > 0).all(axis=1) & (overlap[:, :2].min(axis=1) > lateral_slack)
+            if not blocking.any():
+                break
+            centre[2] = other_hi[blocking, 2].max() + half[2] + clearance
+        return centre
+
+    def remove_parcel(self, box_id: str) -> None:
+        rec = self.parcels.pop(box_id)
+        self.world.remove(rec.body)
+
+    def settle(self, release_height: float | None = None) -> SettleReport:
+        """Step until every parcel rests (or the settle timeout)."""
+        params = self.config.settle
+        h = self.config.placement_error.release_height if release_height is None \
+            else release_height
+        # A released box must get time to reach what it rests on before "at rest" counts.
+        fall = float(np.sqrt(2 * max(h, 0.0) / self.world.params.gravity)) + 0.02
+        if fall > params.min_time:
+            params = replace(params, min_time=fall)
+        return settle(self.world, [r.body for r in self.parcels.values()], params)
+
+    def box_poses(self, ids: list[str] | None = None) -> tuple[list[str], np.ndarray, np.ndarray]:
+        """(ids, world centres (N, 3), quaternions xyzw (N, 4)) of the parcels."""
+        ids = list(self.parcels) if ids is None else ids
+        pos, quat = self.world.poses([self.parcels[i].body for i in ids])
+        return ids, pos, quat
+
+    def outcomes(self) -> dict[str, dict]:
+        """What every parcel is now: status, displaced flag, tilt, displacement and poses.
+
+        A parcel planned for container k counts as inside only when it rests inside container
+        k; in any other container or on the floor it has fallen.
+        """
+        ids, pos, quat = self.box_poses()
+        out: dict[str, dict] = {}
+        for k, geom in enumerate(self.containers):
+            sel = [n for n, i in enumerate(ids) if self.parcels[i].container == k]
+            if not sel:
+                continue
+            centres = geom.to_container(pos[sel])
+            planned = np.array([self.parcels[ids[n]].planned_centre for n in sel])
+            status, displaced, tilt, disp = classify(geom, centres, quat[sel], planned,
+                                                     self.config.outcome)
+            for m, n in enumerate(sel):
+                out[ids[n]] = {'status': str(status[m]), 'displaced': bool(displaced[m]),
+                               'tilt': float(tilt[m]), 'displacement': float(disp[m]),
+                               'container': k, 'centre': centres[m], 'quat': quat[n]}
+        return out
+
+    def settled_extents(self, box_id: str, quat: np.ndarray) -> np.ndarray:
+        """Axis-aligned extents (m) of a parcel at an orientation."""
+        r = np.abs(rotation_matrices(quat)[0])
+        return r @ np.asarray(self.parcels[box_id].spec.size)
+
+    def inside_volume(self, container: int) -> float:
+        """Volume (m^3) of the parcels planned for `container` that have not fallen."""
+        outs = self.outcomes()
+        return float(sum(np.prod(self.parcels[i].spec.size) for i, o in outs.items()
+                         if o['container'] == container and o['status'] != FALLEN))
+
+    # -- sensing -----------------------------------------------------------------------------
+
+    def container_from_optical(self, container: int) -> np.ndarray:
+        """4x4 pose of container `container`'s camera optical frame in the container frame."""
+        t = self.cameras[container].pose_world()
+        t[:3, 3] = self.containers[container].to_container(t[:3, 3])
+        return t
+
+    def camera_info(self, container: int) -> dict:
+        return self.cameras[container].camera_info(frame_id=f'container_{container}_camera_'
+                                                   'optical_frame')
+
+    def render_depth(self, container: int, rng: np.random.Generator | None = None,
+                     rgb: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+        """The container camera's metric depth (H, W) float32 (NaN invalid), RGB if asked."""
+        return self.cameras[container].render(self.world, rng=rng, rgb=rgb)
+
+    def observe(self, container: int, grid_shape: tuple[int, int], cell_size: float,
+                rng: np.random.Generator | None = None,
+                occlusion: str = 'neighbour-max') -> ObservedHeightmap:
+        """Render the container's depth and turn it into a heightmap (metres) on the grid."""
+        depth, _ = self.render_depth(container, rng=rng)
+        cam, geom = self.cameras[container], self.containers[container]
+        # The rasteriser bleeds the wall rim up to a pixel inwards: drop that band (at most half
+        # a cell, so every border cell keeps pixels of its own).
+        rim_pixel = (cam.params.mount_height - geom.height) / cam.fx
+        inset = min(0.5 * cell_size, max(1e-3, 1.5 * rim_pixel))
+        return heightmap_from_depth(depth, cam.camera_info()['k'],
+                                    self.container_from_optical(container), grid_shape,
+                                    cell_size, geom.height, occlusion=occlusion,
+                                    wall_inset=inset)
+
+    def render_view(self, width: int = 640, height: int = 480,
+                    distance: float | None = None) -> np.ndarray:
+        """An RGB picture of the whole cell from an oblique viewpoint (H, W, 3) uint8."""
+        lo = self.containers[0].origin_array
+        hi = self.containers[-1].origin_array + [self.containers[-1].length,
+                                                 self.containers[-1].width, 0.0]
+        target = (lo + hi) / 2 + [0.0, 0.0, self.containers[0].height / 2]
+        if self.arm is not None:
+            target = (target + self.arm.base_position) / 2
+        distance = distance or 1.5 + 1.3 * float(np.linalg.norm(hi[:2] - lo[:2]))
+        view = pb.computeViewMatrixFromYawPitchRoll(list(target), distance, yaw=-60.0,
+                                                    pitch=-45.0, roll=0.0, upAxisIndex=2)
+        proj = pb.computeProjectionMatrixFOV(45.0, width / height, 0.05, 20.0)
+        _, _, rgba, _, _ = pb.getCameraImage(width, height, view, proj,
+                                             renderer=pb.ER_TINY_RENDERER,
+                                             flags=pb.ER_NO_SEGMENTATION_MASK,
+                                             physicsClientId=self.world.client)
+        return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3].copy()

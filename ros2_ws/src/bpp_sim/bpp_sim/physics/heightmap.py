@@ -1,0 +1,127 @@
+"""The observed heightmap: depth image -> points in the container frame -> maximum per cell.
+
+Cells that no valid pixel lands in are blind (hidden behind a box or a wall, or dropped out by
+the sensor). They are filled conservatively (never lower than what may be there) and counted,
+so a policy never plans into a place the camera could not see.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+# How blind cells are filled: from their seen neighbours' maximum, or at the container height
+# (nothing may be placed there at all).
+OCCLUSION_MODES = ('neighbour-max', 'full')
+
+
+@dataclass(frozen=True)
+class ObservedHeightmap:
+    heights: np.ndarray      # (L, W) float32 metres above the container floor
+    seen: np.ndarray         # (L, W) bool: at least one valid pixel landed in the cell
+    occluded_cells: int      # cells not seen (filled conservatively)
+    valid_pixels: int        # pixels that landed inside the container footprint
+
+
+@lru_cache(maxsize=8)
+def _pixel_rays(width: int, height: int, fx: float, fy: float, cx: float, cy: float
+                ) -> np.ndarray:
+    """Per-pixel ray directions (H*W, 3) in the optical frame, scaled to unit depth."""
+    u, v = np.meshgrid(np.arange(width, dtype=np.float32), np.arange(height, dtype=np.float32))
+    rays = np.stack([(u - cx) / fx, (v - cy) / fy, np.ones_like(u)], axis=-1)
+    return rays.reshape(-1, 3)
+
+
+def deproject(depth: np.ndarray, k: list[float] | np.ndarray) -> np.ndarray:
+    """Depth image (H, W) metres along z + CameraInfo k (9) -> points (H*W, 3) in the optical
+    frame; invalid pixels (NaN, inf, <= 0) give NaN rows."""
+    k = np.asarray(k, dtype=float).reshape(3, 3)
+    h, w = depth.shape
+    rays = _pixel_rays(w, h, float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]))
+    d = depth.reshape(-1).astype(np.float32)
+    d = np.where(np.isfinite(d) & (d > 0), d, np.nan)
+    return rays * d[:, None]
+
+
+def heightmap_from_depth(depth: np.ndarray, k: list[float] | np.ndarray,
+                         container_from_optical: np.ndarray, grid_shape: tuple[int, int],
+                         cell_size: float, max_height: float,
+                         occlusion: str = 'neighbour-max', wall_inset: float = 1e-3,
+                         max_slope_deg: float | None = 70.0) -> ObservedHeightmap:
+    """The maximum height per container cell seen in one depth image.
+
+    container_from_optical: 4x4 transform of the camera's optical frame in the container frame.
+    Cell (i, j) spans x in [i, i+1) * cell_size and y in [j, j+1) * cell_size. Points within
+    `wall_inset` of the grid's outer edges are dropped: they are the inner faces of the walls,
+    seen edge-on, and would read as wall-high boxes in the border cells. Pixels on surfaces
+    steeper than `max_slope_deg` (box sides, mixed pixels across an edge) are dropped too: a side
+    lying on a cell boundary would otherwise spill its lower heights into the next cell.
+    """
+    if occlusion not in OCCLUSION_MODES:
+        raise ValueError(f'occlusion must be one of {OCCLUSION_MODES}, got {occlusion!r}')
+    if depth.ndim != 2:
+        raise ValueError(f'depth must be a 2-D image, got shape {depth.shape}')
+    n_x, n_y = grid_shape
+    t = np.asarray(container_from_optical, dtype=np.float32)
+    pts = deproject(depth, k) @ t[:3, :3].T + t[:3, 3]
+    if max_slope_deg is not None:
+        steep = _steep_pixels(pts.reshape(depth.shape + (3,)), max_slope_deg)
+        pts[steep.reshape(-1)] = np.nan
+    x, y = pts[:, 0], pts[:, 1]
+    # NaN compares False: invalid pixels are dropped here too.
+    in_x = (x >= wall_inset) & (x <= n_x * cell_size - wall_inset)
+    ok = in_x & (y >= wall_inset) & (y <= n_y * cell_size - wall_inset)
+    i = np.minimum(np.floor(x[ok] / cell_size), n_x - 1)
+    j = np.minimum(np.floor(y[ok] / cell_size), n_y - 1)
+    flat = (i * n_y + j).astype(np.intp)
+    z = pts[ok, 2]
+    heights = np.full(n_x * n_y, -np.inf, dtype=np.float32)
+    np.maximum.at(heights, flat, z)
+    heights = heights.reshape(n_x, n_y)
+    seen = np.isfinite(heights)
+    heights = np.clip(np.where(seen, heights, np.nan), 0.0, max_height)
+    filled = _fill_blind(heights, seen, max_height, occlusion)
+    return ObservedHeightmap(filled.astype(np.float32), seen, int((~seen).sum()), int(ok.sum()))
+
+
+def _steep_pixels(points: np.ndarray, max_slope_deg: float) -> np.ndarray:
+    """(H, W) bool: pixels whose surface, from both their forward and their backward image
+    neighbours, is steeper than max_slope_deg (a top face's own rim pixel keeps one flat side)."""
+    p = np.pad(points, ((1, 1), (1, 1), (0, 0)), constant_values=np.nan)
+    centre = p[1:-1, 1:-1]
+    cos_max = np.cos(np.deg2rad(max_slope_deg))
+
+    def steep(du: np.ndarray, dv: np.ndarray) -> np.ndarray:
+        n = np.cross(du, dv)
+        norm = np.linalg.norm(n, axis=-1)
+        with np.errstate(invalid='ignore'):
+            # NaN (no neighbour) compares False: such a side counts as not flat.
+            flat = np.abs(n[..., 2]) >= cos_max * norm
+        return ~flat
+
+    forward = steep(p[1:-1, 2:] - centre, p[2:, 1:-1] - centre)
+    backward = steep(p[1:-1, :-2] - centre, p[:-2, 1:-1] - centre)
+    return forward & backward
+
+
+def _fill_blind(heights: np.ndarray, seen: np.ndarray, max_height: float,
+                mode: str) -> np.ndarray:
+    if seen.all():
+        return heights
+    if mode == 'full' or not seen.any():
+        return np.where(seen, heights, max_height)
+    # Grow the seen region one ring per pass; a blind cell takes the maximum of its seen
+    # 8-neighbours: a shadow lies next to the box that casts it, which is at least as high.
+    h = np.where(seen, heights, -np.inf)
+    known = seen.copy()
+    while not known.all():
+        padded = np.pad(h, 1, constant_values=-np.inf)
+        n_x, n_y = h.shape
+        neigh = np.max([padded[a:a + n_x, b:b + n_y] for a in range(3) for b in range(3)],
+                       axis=0)
+        grow = ~known & np.isfinite(neigh)
+        h = np.where(grow, neigh, h)
+        known |= grow
+    return h

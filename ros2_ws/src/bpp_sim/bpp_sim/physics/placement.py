@@ -1,0 +1,36 @@
+"""The placement error model of `direct` mode: where a real robot actually lets go of a box.
+
+The defaults are a realistic pick chain, not the arm alone (a UR10 repeats to 0.1 mm): the
+suction grasp's offset on the box and the box pose estimate dominate, a few millimetres and
+about a degree, and the box is released a little above its resting height.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class PlacementErrorModel:
+    position_sigma: float = 0.005   # m, per horizontal axis
+    yaw_sigma: float = np.deg2rad(1.0)  # rad
+    release_height: float = 0.01    # m above the planned resting height
+
+    def __post_init__(self) -> None:
+        if self.position_sigma < 0 or self.yaw_sigma < 0:
+            raise ValueError('placement error sigmas must be >= 0')
+        if self.release_height < 0:
+            raise ValueError(f'release_height must be >= 0 m, got {self.release_height}')
+
+    @classmethod
+    def exact(cls) -> 'PlacementErrorModel':
+        """No error: the box is released where it was planned, 1 mm above its resting height."""
+        return cls(position_sigma=0.0, yaw_sigma=0.0, release_height=0.001)
+
+    def sample(self, rng: np.random.Generator) -> tuple[np.ndarray, float]:
+        """(dx, dy, dz) offset of the release point from the planned centre, and a yaw error."""
+        dxy = rng.normal(0.0, self.position_sigma, 2) if self.position_sigma > 0 else np.zeros(2)
+        dyaw = float(rng.normal(0.0, self.yaw_sigma)) if self.yaw_sigma > 0 else 0.0
+        return np.array([dxy[0], dxy[1], self.release_height]), dyaw

@@ -1,0 +1,85 @@
+"""Settling: step until every body rests, then say what became of each box.
+
+A box ends `placed` (upright, inside), `toppled` (tilted past a threshold, inside) or `fallen`
+(its centre left the container's footprint or it lies below the container floor). `displaced`
+is a flag on top of `placed`: it rests, upright, further than a threshold from its plan.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from bpp_sim.physics.containers import ContainerGeometry
+from bpp_sim.physics.transforms import tilt_angles
+from bpp_sim.physics.world import World
+
+PLACED, TOPPLED, FALLEN = 'placed', 'toppled', 'fallen'
+
+
+@dataclass(frozen=True)
+class SettleParams:
+    linear_tolerance: float = 0.01   # m/s
+    angular_tolerance: float = 0.05  # rad/s
+    max_time: float = 3.0            # s of simulated time before giving up
+    min_time: float = 0.05           # s: a released box must at least start to fall
+    check_every: int = 6             # steps between velocity checks (queries cost too)
+
+    def __post_init__(self) -> None:
+        if self.max_time <= 0 or self.check_every < 1:
+            raise ValueError('settle max_time must be > 0 and check_every >= 1')
+
+
+@dataclass(frozen=True)
+class SettleReport:
+    settled: bool
+    steps: int
+    sim_time: float
+    max_linear_speed: float
+    max_angular_speed: float
+
+
+def settle(world: World, bodies: list[int], params: SettleParams | None = None) -> SettleReport:
+    """Step the world until all `bodies` are below the velocity thresholds or time runs out."""
+    params = params or SettleParams()
+    dt = world.params.time_step
+    max_steps = max(1, int(round(params.max_time / dt)))
+    min_steps = int(round(params.min_time / dt))
+    steps, lin_max, ang_max = 0, 0.0, 0.0
+    while steps < max_steps:
+        n = min(params.check_every, max_steps - steps)
+        world.step(n)
+        steps += n
+        if not bodies:
+            return SettleReport(True, steps, steps * dt, 0.0, 0.0)
+        lin, ang = world.velocities(bodies)
+        lin_max = float(np.linalg.norm(lin, axis=1).max())
+        ang_max = float(np.linalg.norm(ang, axis=1).max())
+        still = lin_max < params.linear_tolerance and ang_max < params.angular_tolerance
+        if still and steps >= min_steps:
+            return SettleReport(True, steps, steps * dt, lin_max, ang_max)
+    return SettleReport(False, steps, steps * dt, lin_max, ang_max)
+
+
+@dataclass(frozen=True)
+class OutcomeParams:
+    tilt_threshold: float = np.deg2rad(15.0)  # rad: more than this off upright is toppled
+    displacement_threshold: float = 0.02      # m between planned and settled centre
+
+
+def classify(geom: ContainerGeometry, centres_container: np.ndarray, quats: np.ndarray,
+             planned_centres: np.ndarray, params: OutcomeParams | None = None
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Status per box (`placed`/`toppled`/`fallen`), displaced flag, tilt (rad), displacement (m).
+
+    Centres are box centres in the container frame, shape (N, 3).
+    """
+    params = params or OutcomeParams()
+    centres = np.atleast_2d(centres_container)
+    tilt = tilt_angles(quats) if len(centres) else np.zeros(0)
+    displacement = np.linalg.norm(centres - np.atleast_2d(planned_centres), axis=1)
+    inside = geom.inside(centres, margin=0.0) if len(centres) else np.zeros(0, bool)
+    status = np.where(~inside, FALLEN, np.where(tilt > params.tilt_threshold, TOPPLED, PLACED))
+    displaced = (status == PLACED) & (displacement > params.displacement_threshold)
+    return status.astype(object), displaced, tilt, displacement

@@ -1,0 +1,116 @@
+"""Depth camera and heightmap from depth: metric depth, CameraInfo, known layouts, blind cells."""
+
+import numpy as np
+import pytest
+
+from bpp_sim.physics.camera import CameraParams, depth_from_zbuffer
+from bpp_sim.physics.cell import Cell, CellConfig
+from bpp_sim.physics.heightmap import heightmap_from_depth
+from bpp_sim.physics.parcels import ParcelSpec
+from bpp_sim.physics.placement import PlacementErrorModel
+
+CELL = 0.01
+GRID = (120, 80)
+# (size, min corner) in metres, in the container frame; a layout with a stack.
+LAYOUT = [((0.30, 0.20, 0.25), (0.00, 0.00, 0.00)),
+          ((0.40, 0.30, 0.10), (0.50, 0.40, 0.00)),
+          ((0.20, 0.20, 0.15), (0.55, 0.45, 0.10)),
+          ((0.25, 0.35, 0.40), (0.90, 0.00, 0.00))]
+
+
+def _cell_with_layout(camera: CameraParams | None = None) -> Cell:
+    cell = Cell(CellConfig(camera=camera or CameraParams(),
+                           placement_error=PlacementErrorModel.exact()))
+    for n, (size, corner) in enumerate(LAYOUT):
+        centre = np.add(corner, np.divide(size, 2))
+        cell.place_direct(ParcelSpec.from_size(f'b{n}', size), 0, centre, 0.0,
+                          np.random.default_rng(n))
+        cell.settle()
+    return cell
+
+
+def _expected_heights() -> np.ndarray:
+    h = np.zeros(GRID)
+    for size, corner in LAYOUT:
+        i0, j0 = round(corner[0] / CELL), round(corner[1] / CELL)
+        i1, j1 = i0 + round(size[0] / CELL), j0 + round(size[1] / CELL)
+        h[i0:i1, j0:j1] = np.maximum(h[i0:i1, j0:j1], corner[2] + size[2])
+    return h
+
+
+def test_depth_buffer_converts_to_metric_depth():
+    near, far = 0.1, 6.0
+    depth = np.array([0.5, 2.0, 5.0])
+    zbuf = (far - far * near / depth) / (far - near)
+    np.testing.assert_allclose(depth_from_zbuffer(zbuf, near, far), depth, rtol=1e-5)
+    assert np.isnan(depth_from_zbuffer(np.array([1.0]), near, far)[0])
+
+
+def test_camera_info_projects_a_box_top_to_its_pixel_and_depth():
+    cell = _cell_with_layout()
+    info = cell.camera_info(0)
+    depth, _ = cell.render_depth(0)
+    assert depth.dtype == np.float32 and depth.shape == (info['height'], info['width'])
+    k = np.array(info['k']).reshape(3, 3)
+    np.testing.assert_allclose(np.array(info['p']).reshape(3, 4)[:, :3], k)
+    # Centre of the tallest box's top, into the optical frame, through k.
+    top = np.array([0.9 + 0.125, 0.175, 0.40, 1.0])
+    p_opt = np.linalg.inv(cell.container_from_optical(0)) @ top
+    u, v, _ = k @ (p_opt[:3] / p_opt[2])
+    assert depth[int(round(v)), int(round(u))] == pytest.approx(p_opt[2], abs=3e-3)
+    cell.close()
+
+
+def test_depth_to_heightmap_recovers_a_known_layout_within_one_cell():
+    cell = _cell_with_layout(CameraParams(width=640, height=480, mount_height=4.0))
+    obs = cell.observe(0, GRID, CELL)
+    cell.close()
+    expected = _expected_heights()
+    # Every seen cell reads the true height of a cell at most one cell away; blind cells (the
+    # shadow behind the tall box) read no lower than the truth.
+    pad = np.pad(expected, 1, mode='edge')
+    shifts = np.stack([pad[a:a + GRID[0], b:b + GRID[1]] for a in range(3) for b in range(3)])
+    near = np.abs(shifts - obs.heights).min(axis=0) < 0.005
+    assert near[obs.seen].all()
+    assert (obs.heights[~obs.seen] >= expected[~obs.seen] - 0.005).all()
+    assert obs.occluded_cells < 0.03 * expected.size
+    assert np.abs(obs.heights - expected)[expected == 0.40].max() < 0.005
+    assert np.mean(np.abs(obs.heights - expected) < 0.005) > 0.95
+
+
+def test_blind_cells_are_counted_and_shrink_with_camera_height():
+    occluded = []
+    for mount in (1.6, 4.0):
+        cell = _cell_with_layout(CameraParams(mount_height=mount))
+        obs = cell.observe(0, GRID, CELL)
+        occluded.append(obs.occluded_cells)
+        # Filled conservatively: no blind cell reads lower than the true surface under it.
+        assert (obs.heights[~obs.seen] >= _expected_heights()[~obs.seen] - 0.005).all()
+        cell.close()
+    assert occluded[0] > occluded[1]
+    assert occluded[0] > 0
+
+
+def test_heightmap_from_a_synthetic_plane_and_full_dropout():
+    # Camera 1 m above the floor looking down; a flat floor at depth 1 m everywhere.
+    k = [100.0, 0, 49.5, 0, 100.0, 39.5, 0, 0, 1]
+    t = np.eye(4)
+    t[:3, :3] = [[1, 0, 0], [0, -1, 0], [0, 0, -1]]
+    t[:3, 3] = [0.5, 0.4, 1.0]
+    depth = np.full((80, 100), 1.0, dtype=np.float32)
+    obs = heightmap_from_depth(depth, k, t, (10, 8), 0.1, 0.8)
+    assert obs.occluded_cells == 0 and np.abs(obs.heights).max() < 1e-6
+    blind = heightmap_from_depth(np.full_like(depth, np.nan), k, t, (10, 8), 0.1, 0.8)
+    assert blind.occluded_cells == 80 and (blind.heights == 0.8).all()
+    with pytest.raises(ValueError, match='occlusion'):
+        heightmap_from_depth(depth, k, t, (10, 8), 0.1, 0.8, occlusion='guess')
+
+
+def test_noise_and_dropout_need_an_rng_and_apply():
+    params = CameraParams(width=64, height=48, noise_sigma=0.002, dropout=0.1)
+    cell = Cell(CellConfig(camera=params))
+    with pytest.raises(ValueError, match='rng'):
+        cell.render_depth(0)
+    depth, _ = cell.render_depth(0, rng=np.random.default_rng(0))
+    assert 0.03 < np.isnan(depth).mean() < 0.2
+    cell.close()
