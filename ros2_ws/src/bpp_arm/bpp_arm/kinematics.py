@@ -111,6 +111,16 @@ def _dh(theta: np.ndarray, d: float, a: float, alpha: float) -> np.ndarray:
     return t
 
 
+def _rigid_inv(t: np.ndarray) -> np.ndarray:
+    """Inverse of rigid transforms (..., 4, 4): (R^T, -R^T p), far cheaper than linalg.inv."""
+    out = np.zeros_like(t)
+    rt = np.swapaxes(t[..., :3, :3], -1, -2)
+    out[..., :3, :3] = rt
+    out[..., :3, 3] = -np.einsum('...ij,...j->...i', rt, t[..., :3, 3])
+    out[..., 3, 3] = 1.0
+    return out
+
+
 def _dh_table(p: URParams) -> tuple[tuple[float, ...], tuple[float, ...]]:
     return (p.d1, 0.0, 0.0, p.d4, p.d5, p.d6), (0.0, p.a2, p.a3, 0.0, 0.0, 0.0)
 
@@ -146,64 +156,75 @@ def _wrap(angle: np.ndarray | float) -> np.ndarray:
     return np.pi - np.mod(np.pi - np.asarray(angle, dtype=float), TWO_PI)
 
 
-def inverse_all(pose: np.ndarray, robot: str | URParams = 'ur10',
-                wrist_3_default: float = 0.0, tolerance: float = 1e-9) -> np.ndarray:
-    """Every closed-form solution for a tool0 pose in `base` -> (k, 6), k in 0..8, angles in
-    (-pi, pi]. At the wrist singularity (wrist 2 = 0 or pi) wrist 3 is set to wrist_3_default.
+def inverse_batch(poses: np.ndarray, robot: str | URParams = 'ur10',
+                  wrist_3_default: float | np.ndarray = 0.0, tolerance: float = 1e-9
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """All 8 closed-form solutions for tool0 poses in `base` (N, 4, 4) -> (solutions (N, 8, 6)
+    in (-pi, pi], valid (N, 8)). Branch k = 4 * shoulder + 2 * wrist + elbow is the same
+    continuous branch for every pose. At the wrist singularity (wrist 2 at 0 or pi) wrist 3 is
+    set to wrist_3_default (scalar or (N,)).
     """
     p = robot_params(robot)
+    t = np.asarray(poses, dtype=float)
+    if t.ndim != 3 or t.shape[1:] != (4, 4):
+        raise ValueError(f'poses must be (N, 4, 4) transforms, got shape {t.shape}')
+    n = len(t)
+    d, a = _dh_table(p)
+    r, pos = t[:, :3, :3], t[:, :3, 3]
+    # Shoulder pan: the wrist centre (frame 5 origin) lies d4 off the plane of the arm.
+    p05 = pos - p.d6 * r[:, :, 2]
+    radius = np.hypot(p05[:, 0], p05[:, 1])
+    ok_radius = radius >= abs(p.d4) - tolerance
+    phi = np.arccos(np.clip(abs(p.d4) / np.maximum(radius, 1e-300), -1.0, 1.0))
+    psi = np.arctan2(p05[:, 1], p05[:, 0])
+    q1 = psi[:, None] + np.array([1.0, -1.0]) * phi[:, None] + np.pi / 2          # (N, 2)
+    s1, c1 = np.sin(q1), np.cos(q1)
+    c5 = (pos[:, 0, None] * s1 - pos[:, 1, None] * c1 - p.d4) / p.d6
+    ok5 = ok_radius[:, None] & (np.abs(c5) <= 1.0 + tolerance)
+    q5 = np.arccos(np.clip(c5, -1.0, 1.0))[:, :, None] * np.array([1.0, -1.0])   # (N, 2, 2)
+    # These are s5 * (sin, cos) of wrist 3 up to sign. Their size, not sin(q5) (which acos
+    # inflates to ~1e-8 from rounding), tells whether the wrist is singular.
+    y6 = (-r[:, 0, 1, None] * s1 + r[:, 1, 1, None] * c1)[:, :, None]
+    x6 = (r[:, 0, 0, None] * s1 - r[:, 1, 0, None] * c1)[:, :, None]
+    sign5 = np.where(q5 >= 0.0, 1.0, -1.0)
+    default6 = np.broadcast_to(np.asarray(wrist_3_default, float), (n,))[:, None, None]
+    q6 = np.where(np.hypot(x6, y6) < 1e-10, default6,
+                  np.arctan2(y6 * sign5, x6 * sign5))
+    q1b = np.broadcast_to(q1[:, :, None], q5.shape)
+    # Frame 4 in frame 1: strip the shoulder pan and the wrist 2 / wrist 3 links.
+    t01 = _dh(q1b, d[0], a[0], _ALPHA[0])
+    t46 = _dh(q5, d[4], a[4], _ALPHA[4]) @ _dh(q6, d[5], a[5], _ALPHA[5])
+    t14 = _rigid_inv(t01) @ t[:, None, None] @ _rigid_inv(t46)
+    # Frame 1 is turned by alpha1 = pi/2, so the arm plane is its x-y plane.
+    px, py = t14[..., 0, 3], t14[..., 1, 3]
+    dist2 = px * px + py * py
+    c3 = (dist2 - p.a2 ** 2 - p.a3 ** 2) / (2.0 * p.a2 * p.a3)
+    ok3 = ok5[:, :, None] & (np.abs(c3) <= 1.0 + tolerance)
+    q3 = np.arccos(np.clip(c3, -1.0, 1.0))[..., None] * np.array([1.0, -1.0])  # (N, 2, 2, 2)
+    sin_ratio = -p.a3 * np.sin(q3) / np.sqrt(np.maximum(dist2, 1e-300))[..., None]
+    q2 = np.arctan2(-py, -px)[..., None] - np.arcsin(np.clip(sin_ratio, -1.0, 1.0))
+    t13 = _dh(q2, d[1], a[1], _ALPHA[1]) @ _dh(q3, d[2], a[2], _ALPHA[2])
+    t34 = _rigid_inv(t13) @ t14[:, :, :, None]
+    q4 = np.arctan2(t34[..., 1, 0], t34[..., 0, 0])
+    shape = q3.shape
+    sols = np.stack([np.broadcast_to(q1[:, :, None, None], shape),
+                     q2, q3, q4,
+                     np.broadcast_to(q5[..., None], shape),
+                     np.broadcast_to(q6[..., None], shape)], axis=-1)
+    valid = np.broadcast_to(ok3[..., None], shape)
+    return _wrap(sols.reshape(n, 8, 6)), valid.reshape(n, 8).copy()
+
+
+def inverse_all(pose: np.ndarray, robot: str | URParams = 'ur10',
+                wrist_3_default: float = 0.0, tolerance: float = 1e-9) -> np.ndarray:
+    """Every closed-form solution for one tool0 pose in `base` -> (k, 6), k in 0..8, angles in
+    (-pi, pi]. At the wrist singularity wrist 3 is set to wrist_3_default.
+    """
     t = np.asarray(pose, dtype=float)
     if t.shape != (4, 4):
         raise ValueError(f'pose must be a 4x4 transform, got shape {t.shape}')
-    r, pos = t[:3, :3], t[:3, 3]
-    d, a = _dh_table(p)
-    solutions = []
-    # Shoulder pan: the wrist-centre (frame 5 origin) lies d4 off the plane of the arm.
-    p05 = pos - p.d6 * r[:, 2]
-    radius = math.hypot(p05[0], p05[1])
-    if radius < abs(p.d4) - tolerance:
-        return np.zeros((0, 6))
-    psi = math.atan2(p05[1], p05[0])
-    phi = math.acos(min(1.0, abs(p.d4) / radius))
-    for q1 in (psi + phi + math.pi / 2, psi - phi + math.pi / 2):
-        s1, c1 = math.sin(q1), math.cos(q1)
-        c5 = (pos[0] * s1 - pos[1] * c1 - p.d4) / p.d6
-        if abs(c5) > 1.0 + tolerance:
-            continue
-        base5 = math.acos(max(-1.0, min(1.0, c5)))
-        for q5 in (base5, -base5):
-            # These are s5 * (sin, cos) of wrist 3 up to sign. Their size, not sin(q5) (which
-            # acos inflates to ~1e-8 from rounding), tells whether the wrist is singular.
-            y6 = -r[0, 1] * s1 + r[1, 1] * c1
-            x6 = r[0, 0] * s1 - r[1, 0] * c1
-            if math.hypot(x6, y6) < 1e-10:
-                q6 = wrist_3_default
-            else:
-                sign5 = 1.0 if q5 >= 0.0 else -1.0
-                q6 = math.atan2(y6 * sign5, x6 * sign5)
-            # Frame 4 in frame 1: strip the shoulder pan and the wrist 2 / wrist 3 links.
-            t01 = _dh(np.array(q1), d[0], a[0], _ALPHA[0])
-            t45 = _dh(np.array(q5), d[4], a[4], _ALPHA[4])
-            t56 = _dh(np.array(q6), d[5], a[5], _ALPHA[5])
-            t14 = np.linalg.solve(t01, t) @ np.linalg.inv(t45 @ t56)
-            px, pz = t14[0, 3], t14[1, 3]
-            # In frame 1 the arm plane is x-y (frame 1 is rotated by alpha1 = pi/2).
-            dist2 = px * px + pz * pz
-            c3 = (dist2 - p.a2 ** 2 - p.a3 ** 2) / (2.0 * p.a2 * p.a3)
-            if abs(c3) > 1.0 + tolerance:
-                continue
-            base3 = math.acos(max(-1.0, min(1.0, c3)))
-            for q3 in (base3, -base3):
-                q2 = math.atan2(-pz, -px) - math.asin(
-                    max(-1.0, min(1.0, -p.a3 * math.sin(q3) / math.sqrt(dist2))))
-                t12 = _dh(np.array(q2), d[1], a[1], _ALPHA[1])
-                t23 = _dh(np.array(q3), d[2], a[2], _ALPHA[2])
-                t34 = np.linalg.solve(t12 @ t23, t14)
-                q4 = math.atan2(t34[1, 0], t34[0, 0])
-                solutions.append((q1, q2, q3, q4, q5, q6))
-    if not solutions:
-        return np.zeros((0, 6))
-    return _wrap(np.array(solutions))
+    sols, valid = inverse_batch(t[None], robot, wrist_3_default, tolerance)
+    return sols[0][valid[0]]
 
 
 def nearest_within_limits(solutions: np.ndarray, q_ref: np.ndarray,

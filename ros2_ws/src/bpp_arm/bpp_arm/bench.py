@@ -1,0 +1,138 @@
+"""`bpp bench arm`: cycle time per pick-and-place, planning time, IK coverage of the container.
+
+Everything runs in the default CellLayout (bpp_arm.layout) with the default limits (anchors.md:
+UR10 velocities, 5 rad/s^2, jerk 1000 rad/s^3). Each cycle starts and ends at the ready pose
+above the pick station.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from bpp_arm.kinematics import inverse_batch, tool_down_pose
+from bpp_arm.layout import CellLayout
+from bpp_arm.planning import PHASES, PickPlaceConfig, plan_pick_and_place, PlanningError
+
+
+def random_placements(layout: CellLayout, n: int, seed: int = 0
+                      ) -> list[tuple[np.ndarray, float, float, float]]:
+    """n placements spread over the container: (box centre in the container frame, height,
+    yaw in the container frame, stack top under the box), boxes 0.1-0.4 m a side."""
+    rng = np.random.default_rng(seed)
+    length, width, height = layout.container_size
+    out = []
+    for _ in range(n):
+        size = rng.uniform(0.1, 0.4, size=3)
+        yaw = float(rng.choice([0.0, math.pi / 2]))
+        ext = size[[1, 0, 2]] if yaw else size
+        floor = float(rng.uniform(0.0, height - ext[2]))
+        centre = np.array([rng.uniform(ext[0] / 2, length - ext[0] / 2),
+                           rng.uniform(ext[1] / 2, width - ext[1] / 2), floor + ext[2] / 2])
+        out.append((centre, float(ext[2]), yaw, floor))
+    return out
+
+
+def _stats(values: list[float]) -> dict[str, float]:
+    a = np.asarray(values, float)
+    if a.size == 0:
+        return {}
+    return {'n': int(a.size), 'min': float(a.min()), 'p10': float(np.percentile(a, 10)),
+            'median': float(np.median(a)), 'mean': float(a.mean()),
+            'p90': float(np.percentile(a, 90)), 'max': float(a.max())}
+
+
+def cycle_times(layout: CellLayout, config: PickPlaceConfig, n: int, seed: int = 0) -> dict:
+    """Plan n pick-and-places from and back to the ready pose; durations and planning times."""
+    ready = layout.ready_q(config.robot)
+    durations, planning, failures = [], [], []
+    phase_time: dict[str, list[float]] = {p: [] for p in PHASES}
+    for centre, h, yaw, _floor in random_placements(layout, n, seed):
+        try:
+            plan = plan_pick_and_place(
+                layout.pick_tcp(h), layout.place_tcp(centre, h), layout.place_yaw(yaw),
+                pick_yaw=layout.pick_yaw, box_height=h, obstacle_top_z=layout.obstacle_top_z(),
+                q_start=ready, config=config)
+        except PlanningError as exc:
+            failures.append(str(exc))
+            continue
+        durations.append(plan.duration)
+        planning.append(plan.planning_time)
+        for name, start, end in plan.phases:
+            phase_time[name].append(end - start)
+    return {'cycle_time_s': _stats(durations),
+            'planning_time_ms': _stats([1e3 * p for p in planning]),
+            'phase_median_s': {k: float(np.median(v)) for k, v in phase_time.items() if v},
+            'planned': len(durations), 'failed': len(failures), 'failures': failures[:5]}
+
+
+def ik_coverage(layout: CellLayout, config: PickPlaceConfig, cell: float = 0.1) -> dict:
+    """Share of container cells x stack heights x {0, pi/2} yaw whose place pose has an IK
+    solution within the joint limits (vectorised closed form)."""
+    points = layout.container_to_base(layout.workspace_points(cell))
+    lower, upper = config.limits().position_lower, config.limits().position_upper
+    reached = []
+    for yaw in (0.0, math.pi / 2):
+        poses = np.repeat(tool_down_pose(np.zeros(3), layout.place_yaw(yaw))[None],
+                          len(points), axis=0)
+        poses[:, :3, 3] = points - config.tcp_offset * poses[:, :3, 2]
+        sols, valid = inverse_batch(poses, config.robot)
+        # Angles are in (-pi, pi], inside every joint's range but possibly the elbow's edge.
+        fits = valid & np.all((sols >= lower) & (sols <= upper), axis=2)
+        reached.append(fits.any(axis=1))
+    reached = np.concatenate(reached)
+    return {'poses': int(reached.size), 'reachable': int(reached.sum()),
+            'coverage': float(reached.mean())}
+
+
+def plan_coverage(layout: CellLayout, config: PickPlaceConfig, cell: float = 0.1) -> dict:
+    """Share of the same grid (yaw 0, a one-cell-high box) for which a full plan succeeds."""
+    ready = layout.ready_q(config.robot)
+    ok, total = 0, 0
+    for top in layout.workspace_points(cell):
+        total += 1
+        try:
+            plan_pick_and_place(layout.pick_tcp(cell), layout.container_to_base(top),
+                                layout.place_yaw(0.0), pick_yaw=layout.pick_yaw,
+                                box_height=cell, obstacle_top_z=layout.obstacle_top_z(),
+                                q_start=ready, config=config)
+            ok += 1
+        except PlanningError:
+            pass
+    return {'poses': total, 'planned': ok, 'coverage': ok / total if total else 0.0}
+
+
+def bench(quick: bool = False) -> dict:
+    layout = CellLayout()
+    config = PickPlaceConfig(tcp_offset=layout.tcp_offset)
+    n = 20 if quick else 200
+    start = time.perf_counter()
+    results = {'layout': {'container_size_m': layout.container_size,
+                          'container_pose_in_base': layout.container_pose,
+                          'pick_station_in_base': layout.pick_station,
+                          'tcp_offset_m': layout.tcp_offset},
+               'cycles': cycle_times(layout, config, n),
+               'ik_coverage': ik_coverage(layout, config)}
+    if not quick:
+        results['plan_coverage'] = plan_coverage(layout, config)
+    c, p = results['cycles']['cycle_time_s'], results['cycles']['planning_time_ms']
+    print(f'arm: {results["cycles"]["planned"]} pick-and-places planned, '
+          f'{results["cycles"]["failed"]} failed (default container, ready pose to ready pose)')
+    if c:
+        print('  cycle time s     min {min:.2f}  p10 {p10:.2f}  median {median:.2f}  '
+              'mean {mean:.2f}  p90 {p90:.2f}  max {max:.2f}'.format(**c))
+        print('  planning ms      min {min:.1f}  median {median:.1f}  p90 {p90:.1f}  '
+              'max {max:.1f}  (target <= 20)'.format(**p))
+        print('  phase median s   ' + '  '.join(
+            f'{k} {v:.2f}' for k, v in results['cycles']['phase_median_s'].items()))
+    ik = results['ik_coverage']
+    print(f'  IK coverage      {ik["reachable"]}/{ik["poses"]} = {100 * ik["coverage"]:.1f}% '
+          f'(0.1 m cells x stack heights x 2 yaws)')
+    if 'plan_coverage' in results:
+        pc = results['plan_coverage']
+        print(f'  plan coverage    {pc["planned"]}/{pc["poses"]} = {100 * pc["coverage"]:.1f}% '
+              f'(same grid, yaw 0, 0.1 m box, full plan)')
+    results['bench_time_s'] = time.perf_counter() - start
+    return results

@@ -1,0 +1,321 @@
+"""Pick-and-place plans for the UR10: waypoints, straight Cartesian lines, ruckig timing.
+
+Everything is in the UR `base` frame (the DH base, see bpp_arm.kinematics). The TCP is the
+suction cup's face, `tcp_offset` metres along tool0's z; the tool points straight down. The
+parcel is held by its top-face centre, so the TCP goes to the top-face centre at the pick
+(the parcel on the conveyor) and at the place (the parcel's top at its planned pose).
+
+Phases, each timed by ruckig from rest to rest:
+
+    approach  joint move to above the pick, then a straight line down to the parcel's top
+    pick      suction on, dwell
+    lift      straight up to the transfer height
+    transfer  joint move to above the place at the transfer height
+    descend   straight down to the place
+    release   suction off, dwell
+    retreat   straight up to the transfer height, then a joint move to q_end (default q_start)
+
+The transfer height keeps the parcel's bottom `clearance` above `obstacle_top_z` (the highest
+container wall or stacked parcel the transfer passes over: the caller takes it from the
+container pose and its heightmap, see `obstacle_top_from_heightmap`). A joint-space transfer
+sags between its ends, so the sampled motion is checked and the height raised until it clears.
+
+Nothing here moves anything: a plan that cannot be made raises PlanningError first.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import math
+import time
+
+import numpy as np
+
+from bpp_arm.kinematics import (
+    forward, HOME, inverse_batch, inverse_nearest, robot_params, tool_down_pose,
+)
+from bpp_arm.timing import (
+    check_limits, concatenate, hold, MotionLimits, SampledTrajectory, time_joint_motion,
+    reversed_motion, time_path, TimingError,
+)
+
+PHASES: tuple[str, ...] = ('approach', 'pick', 'lift', 'transfer', 'descend', 'release',
+                           'retreat')
+
+
+class PlanningError(RuntimeError):
+    """No valid plan (unreachable pose, joint limits, singular path, bad input)."""
+
+
+@dataclass(frozen=True)
+class PickPlaceConfig:
+    """Tunable geometry and limits of a pick-and-place (SI units)."""
+
+    robot: str = 'ur10'
+    # Suction cup face along tool0's z (m).
+    tcp_offset: float = 0.0
+    # Straight approach above the pick (m); also the least lift above pick and place.
+    approach_height: float = 0.10
+    # Parcel bottom above walls / stack during the transfer (m).
+    clearance: float = 0.05
+    # Suction build-up before the lift and release time before the retreat (s).
+    pick_dwell: float = 0.2
+    release_dwell: float = 0.2
+    # Straight-line (Cartesian) motion limits (m/s, m/s^2, m/s^3).
+    linear_velocity: float = 1.0
+    linear_acceleration: float = 4.0
+    linear_jerk: float = 40.0
+    # Joint limits: None = the robot's (anchors.md: acceleration 5 rad/s^2, jerk 1000 rad/s^3).
+    acceleration: float | None = None
+    jerk: float | None = None
+    velocity_scale: float = 1.0
+    # Trajectory sample period (s); the UR controller interpolates quintically between points.
+    sample_dt: float = 0.02
+
+    def limits(self) -> MotionLimits:
+        return MotionLimits.for_robot(self.robot, self.acceleration, self.jerk,
+                                      self.velocity_scale)
+
+
+@dataclass
+class PickPlacePlan:
+    """A timed pick-and-place: what the physics cell and the arm node execute."""
+
+    trajectory: SampledTrajectory
+    # (name, t_start, t_end) in PHASES order, times from the trajectory start (s).
+    phases: list[tuple[str, float, float]]
+    suction_on_time: float
+    suction_off_time: float
+    robot: str
+    tcp_offset: float
+    transfer_tcp_z: float
+    # Joint configurations at the key poses (rad).
+    waypoints: dict[str, np.ndarray] = field(default_factory=dict)
+    planning_time: float = 0.0
+
+    @property
+    def duration(self) -> float:
+        return self.trajectory.duration
+
+    def phase_at(self, t: float) -> str:
+        """The phase running at time t ('done' after the end)."""
+        for name, start, end in self.phases:
+            if t < end:
+                return name
+        return 'done'
+
+
+def obstacle_top_from_heightmap(heightmap_m: np.ndarray, container_floor_z: float,
+                                wall_height: float) -> float:
+    """Highest z (base frame) a transfer passes over: the container walls or the stack.
+
+    heightmap_m: stack heights above the container floor (m); container_floor_z: the floor's z
+    in the base frame; wall_height: the walls' height above the floor.
+    """
+    stack = float(np.max(heightmap_m)) if np.size(heightmap_m) else 0.0
+    return float(container_floor_z) + max(float(wall_height), stack)
+
+
+def _as_point(name: str, value) -> np.ndarray:
+    p = np.asarray(value, dtype=float)
+    if p.shape != (3,) or not np.all(np.isfinite(p)):
+        raise PlanningError(f'{name} must be 3 finite numbers (x, y, z in m), got {value!r}')
+    return p
+
+
+def _tool0_pose(tcp: np.ndarray, yaw: float, tcp_offset: float) -> np.ndarray:
+    """tool0 pose that puts the TCP (tcp_offset along tool z, pointing down) at tcp."""
+    pose = tool_down_pose(tcp, yaw)
+    pose[:3, 3] = tcp - tcp_offset * pose[:3, 2]
+    return pose
+
+
+def _ik(name: str, tcp: np.ndarray, yaw: float, q_ref: np.ndarray, cfg: PickPlaceConfig
+        ) -> np.ndarray:
+    q = inverse_nearest(_tool0_pose(tcp, yaw, cfg.tcp_offset), q_ref, cfg.robot)
+    if q is None:
+        reach = robot_params(cfg.robot).reach
+        raise PlanningError(
+            f'no IK solution within the joint limits for the {name} pose: TCP at '
+            f'({tcp[0]:.3f}, {tcp[1]:.3f}, {tcp[2]:.3f}) m in base, yaw {yaw:.3f} rad '
+            f'(tcp_offset {cfg.tcp_offset} m; {cfg.robot} reach about {reach:.2f} m)')
+    return q
+
+
+def _line(name: str, start_tcp: np.ndarray, end_tcp: np.ndarray, yaw: float,
+          q_start: np.ndarray, cfg: PickPlaceConfig, limits: MotionLimits
+          ) -> SampledTrajectory:
+    """Straight TCP line at fixed orientation, from rest to rest, on the IK branch of q_start.
+
+    The 1-DoF ruckig profile s(t) is mapped through IK; joint velocities and accelerations
+    follow from dq/ds and d2q/ds2 (central differences) by the chain rule. When the joint
+    limits are exceeded the line is slowed down (velocity x f, acceleration x f^2, ...).
+    """
+    length = float(np.linalg.norm(end_tcp - start_tcp))
+    direction = (end_tcp - start_tcp) / length if length > 0 else np.zeros(3)
+    eps = 1e-4
+    scale = 1.0
+    for _ in range(4):
+        t, s, sd, sdd = time_path(length, cfg.linear_velocity * scale,
+                                  cfg.linear_acceleration * scale ** 2,
+                                  cfg.linear_jerk * scale ** 3, cfg.sample_dt)
+        n = len(t)
+        s_all = np.concatenate([s, s - eps, s + eps])
+        poses = np.repeat(_tool0_pose(start_tcp, yaw, cfg.tcp_offset)[None], 3 * n, axis=0)
+        poses[:, :3, 3] += s_all[:, None] * direction
+        sols, valid = inverse_batch(poses, cfg.robot, wrist_3_default=float(q_start[5]))
+        # The branch that holds q_start (same angles up to whole turns) at s = 0.
+        gap = np.abs(np.angle(np.exp(1j * (sols[0] - q_start)))).max(axis=1)
+        gap[~valid[0]] = np.inf
+        branch = int(np.argmin(gap))
+        if gap[branch] > 1e-5:
+            raise PlanningError(f'{name}: the start configuration is not an IK solution of the '
+                                f'line start (internal error)')
+        if not valid[:, branch].all():
+            raise PlanningError(f'{name}: the straight line leaves the workspace')
+        q = sols[:, branch].reshape(3, n, 6)
+        # Whole turns: keep each sample nearest q_start's unwrapped angles.
+        q = q_start + np.angle(np.exp(1j * (q - q_start)))
+        q_mid, q_lo, q_hi = q
+        if np.abs(np.diff(q_mid, axis=0)).max(initial=0.0) > 0.5:
+            raise PlanningError(f'{name}: the straight line passes a singularity')
+        dq = (q_hi - q_lo) / (2 * eps)
+        ddq = (q_hi - 2 * q_mid + q_lo) / eps ** 2
+        vel = dq * sd[:, None]
+        acc = ddq * (sd ** 2)[:, None] + dq * sdd[:, None]
+        q_mid[0] = q_start
+        vel[0] = vel[-1] = acc[0] = acc[-1] = 0.0
+        segment = SampledTrajectory(robot_params(cfg.robot).joint_names(), t, q_mid, vel, acc)
+        report = check_limits(segment, limits)
+        if report.ok:
+            return segment
+        use = max(report.velocity_use, math.sqrt(report.acceleration_use))
+        if not math.isfinite(use):
+            break
+        scale /= use * 1.05
+    raise PlanningError(f'{name}: the straight line cannot be timed within the joint limits '
+                        f'({"; ".join(report.violations)})')
+
+
+def _transfer_clearance(segment: SampledTrajectory, cfg: PickPlaceConfig) -> float:
+    """Lowest TCP z over a sampled joint move (m)."""
+    poses = forward(segment.positions, cfg.robot)
+    tcp_z = poses[:, 2, 3] + cfg.tcp_offset * poses[:, 2, 2]
+    return float(tcp_z.min())
+
+
+def plan_pick_and_place(pick_tcp, place_tcp, yaw: float, *, pick_yaw: float = 0.0,
+                        box_height: float = 0.0, obstacle_top_z: float = -math.inf,
+                        q_start=HOME, q_end=None,
+                        config: PickPlaceConfig | None = None) -> PickPlacePlan:
+    """Plan and time a pick-and-place in the UR `base` frame.
+
+    pick_tcp / place_tcp: TCP positions (m) at the pick (the parcel's top-face centre on the
+    conveyor) and at the place (the top-face centre at its planned pose); yaw: the parcel's yaw
+    at the place, pick_yaw its yaw at the pick (rad, about base z; the tool turns by the
+    difference, either way round since a box is symmetric under a half turn); box_height:
+    the parcel's height (m), hanging below the TCP; obstacle_top_z: highest wall or stack top
+    the transfer passes over (m, base frame); q_start / q_end: joint positions at the start and
+    the end (default: q_end = q_start). Raises PlanningError before anything moves.
+    """
+    started = time.perf_counter()
+    cfg = config or PickPlaceConfig()
+    robot_params(cfg.robot)
+    pick, place = _as_point('pick_tcp', pick_tcp), _as_point('place_tcp', place_tcp)
+    q0 = np.asarray(q_start, dtype=float)
+    q_final = q0 if q_end is None else np.asarray(q_end, dtype=float)
+    for label, q in (('q_start', q0), ('q_end', q_final)):
+        if q.shape != (6,) or not np.all(np.isfinite(q)):
+            raise PlanningError(f'{label} must be 6 finite joint positions, got {q!r}')
+    for label, value in (('yaw', yaw), ('pick_yaw', pick_yaw)):
+        if not math.isfinite(value):
+            raise PlanningError(f'{label} must be finite, got {value}')
+    if not (box_height >= 0 and math.isfinite(box_height)):
+        raise PlanningError(f'box_height must be >= 0 m, got {box_height}')
+    if math.isnan(obstacle_top_z):
+        raise PlanningError('obstacle_top_z is NaN')
+    limits = cfg.limits()
+    lower, upper = limits.position_lower, limits.position_upper
+    for label, q in (('q_start', q0), ('q_end', q_final)):
+        if np.any(q < lower) or np.any(q > upper):
+            raise PlanningError(f'{label} is outside the joint limits: {q.round(4).tolist()}')
+    names = robot_params(cfg.robot).joint_names()
+
+    # Transfer height: above both ends by the approach height, the parcel's bottom above the
+    # walls and the stack by the clearance.
+    transfer_z = max(pick[2] + cfg.approach_height, place[2] + cfg.approach_height,
+                     obstacle_top_z + cfg.clearance + box_height)
+    above_pick = np.array([pick[0], pick[1], pick[2] + cfg.approach_height])
+    q_above_pick = _ik('above-pick', above_pick, pick_yaw, q0, cfg)
+    q_pick = _ik('pick', pick, pick_yaw, q_above_pick, cfg)
+    approach_line = _line('approach', above_pick, pick, pick_yaw, q_above_pick, cfg, limits)
+
+    # The place yaw, either way round: the one with the smaller wrist turn.
+    q_lift_guess = _ik('lift', np.array([pick[0], pick[1], transfer_z]), pick_yaw, q_pick, cfg)
+    options = []
+    for place_yaw in (yaw, yaw + math.pi):
+        q = inverse_nearest(_tool0_pose(np.array([place[0], place[1], transfer_z]),
+                                        place_yaw, cfg.tcp_offset), q_lift_guess, cfg.robot)
+        if q is not None:
+            options.append((float(np.abs(q - q_lift_guess).max()), place_yaw))
+    if not options:
+        _ik('above-place', np.array([place[0], place[1], transfer_z]), yaw, q_lift_guess, cfg)
+    place_yaw = min(options)[1]
+
+    target_clear = obstacle_top_z + cfg.clearance + box_height
+    for _ in range(6):
+        top_pick = np.array([pick[0], pick[1], transfer_z])
+        top_place = np.array([place[0], place[1], transfer_z])
+        if abs(transfer_z - above_pick[2]) < 1e-9:
+            lift = reversed_motion(approach_line)
+        else:
+            lift = _line('lift', pick, top_pick, pick_yaw, approach_line.positions[-1], cfg,
+                         limits)
+        q_top_place = _ik('above-place', top_place, place_yaw, lift.positions[-1], cfg)
+        try:
+            transfer = time_joint_motion(lift.positions[-1], q_top_place, limits,
+                                         cfg.sample_dt, names)
+        except TimingError as exc:
+            raise PlanningError(f'transfer: {exc}') from None
+        deficit = target_clear - _transfer_clearance(transfer, cfg)
+        if deficit <= 1e-3:
+            break
+        transfer_z += deficit + 0.01
+    else:
+        raise PlanningError(f'transfer: cannot clear obstacles up to z={obstacle_top_z:.3f} m '
+                            f'(the joint move sags {deficit:.3f} m below the clearance)')
+
+    descend = _line('descend', top_place, place, place_yaw, q_top_place, cfg, limits)
+    q_place = descend.positions[-1]
+    retreat_line = reversed_motion(descend)
+    try:
+        to_above_pick = time_joint_motion(q0, q_above_pick, limits, cfg.sample_dt, names)
+        to_end = time_joint_motion(retreat_line.positions[-1], q_final, limits, cfg.sample_dt,
+                                   names)
+    except TimingError as exc:
+        raise PlanningError(str(exc)) from None
+
+    parts = [('approach', to_above_pick), ('approach', approach_line),
+             ('pick', hold(approach_line.positions[-1], cfg.pick_dwell, names)),
+             ('lift', lift), ('transfer', transfer), ('descend', descend),
+             ('release', hold(q_place, cfg.release_dwell, names)),
+             ('retreat', retreat_line), ('retreat', to_end)]
+    trajectory = concatenate(parts)
+    phases: list[tuple[str, float, float]] = []
+    for name, start, end in trajectory.segments:
+        if phases and phases[-1][0] == name:
+            phases[-1] = (name, phases[-1][1], end)
+        else:
+            phases.append((name, start, end))
+    trajectory.segments = list(phases)
+    report = check_limits(trajectory, limits)
+    if not report.ok:
+        raise PlanningError('the timed plan breaks the limits: ' + '; '.join(report.violations))
+    timing = {name: (start, end) for name, start, end in phases}
+    return PickPlacePlan(
+        trajectory=trajectory, phases=phases, suction_on_time=timing['pick'][0],
+        suction_off_time=timing['release'][0], robot=cfg.robot, tcp_offset=cfg.tcp_offset,
+        transfer_tcp_z=float(transfer_z),
+        waypoints={'start': q0, 'above_pick': q_above_pick, 'pick': q_pick,
+                   'above_place': q_top_place, 'place': q_place, 'end': q_final},
+        planning_time=time.perf_counter() - started)
