@@ -1,0 +1,70 @@
+"""Run one sequence through a packing environment with a policy -> the placements record.
+
+`make_env(name, config)` builds `structured` (bpp_sim.packing.env.StructuredPacking) or
+`physics` (bpp_sim.physics.env.PhysicsPacking, imported lazily). `pack_sequence` is what
+`bpp pack` and evaluation use; the record is the env's `episode_record()` plus the policy's
+name and its decision times.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, fields
+import importlib
+import time
+
+import numpy as np
+
+from bpp_sim.packing.env import PackingConfig, StructuredPacking
+from bpp_sim.packing.sequence import Sequence
+
+ENVS = ('structured', 'physics')
+
+
+def make_env(name: str, config: PackingConfig):
+    """A packing env by name; physics takes its config class if it has one."""
+    if name == 'structured':
+        return StructuredPacking(config)
+    if name == 'physics':
+        try:
+            module = importlib.import_module('bpp_sim.physics.env')
+        except ModuleNotFoundError as exc:
+            if 'bpp_sim.physics.env'.startswith(str(exc.name)):
+                raise ValueError("env 'physics' is not available yet "
+                                 "(bpp_sim.physics.env is not built)") from None
+            raise
+        config_cls = getattr(module, 'PhysicsConfig', None)
+        if config_cls is not None and not isinstance(config, config_cls):
+            known = {f.name for f in fields(config_cls)}
+            config = config_cls(**{k: v for k, v in asdict(config).items() if k in known})
+        return module.PhysicsPacking(config)
+    raise ValueError(f'unknown env {name!r}; choose from {", ".join(ENVS)}')
+
+
+def pack_sequence(sequence: Sequence, policy, env_name: str = 'structured',
+                  config: PackingConfig | None = None, seed: int | None = None,
+                  env=None) -> dict:
+    """Pack one sequence; returns the placements record (every box placed or listed).
+
+    config's container is replaced by the sequence's. Pass `env` to reuse one (its config
+    must already match the sequence's container)."""
+    if env is None:
+        env = make_env(env_name, (config or PackingConfig()).for_sequence(sequence))
+    obs, info = env.reset(seed=seed, options={'sequence': sequence})
+    policy.reset(seed)
+    times = []
+    done = False
+    while not done:
+        if info['action_mask'].any():
+            start = time.perf_counter()
+            action, _ = policy.select(obs, info)
+            times.append((time.perf_counter() - start) * 1e3)
+        else:
+            action = 0  # nothing fits the first box: the env ends the episode
+        obs, _, done, _, info = env.step(action)
+    record = env.episode_record()
+    record['policy'] = policy.name
+    record['decision_ms'] = {
+        'median': float(np.median(times)) if times else 0.0,
+        'p95': float(np.percentile(times, 95)) if times else 0.0,
+    }
+    return record
