@@ -233,7 +233,8 @@ class StructuredPacking(gym.Env):
             self._compute_candidates()
             if self._mask.any():
                 return
-            if cfg.multi_container == 'sequential' and self.n_open < cfg.n_containers:
+            if cfg.multi_container in ('sequential', 'on-demand') and \
+                    self.n_open < cfg.n_containers:
                 self.n_open += 1
                 continue
             if cfg.on_unplaceable == 'skip':
@@ -290,6 +291,7 @@ class StructuredPacking(gym.Env):
         returns its bottom z. The only place the believed state changes."""
         dx, dy, dz = (int(s) for s in size)
         hm = self.heightmaps[container]
+        self.n_open = max(self.n_open, container + 1)
         z = int(hm[x:x + dx, y:y + dy].max())
         hm[x:x + dx, y:y + dy] = z + dz
         self.structures[container].add(x, y, z, dx, dy, dz, float(self.masses[index]))

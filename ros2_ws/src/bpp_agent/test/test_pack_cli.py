@@ -1,0 +1,49 @@
+"""`bpp pack` and `bpp datasets` end to end through the dispatcher."""
+
+import json
+
+from bpp_agent.cli.main import main
+
+
+def test_datasets_then_pack_several(tmp_path, capsys):
+    assert main(['datasets', 'rs125', '--count', '2', '--length', '40',
+                 '--out', str(tmp_path / 'seq')]) == 0
+    files = sorted(str(p) for p in (tmp_path / 'seq').glob('*.json'))
+    assert len(files) == 2
+    out = tmp_path / 'out'
+    assert main(['pack', '--sequence', *files, '--policy', 'hm', '--stability', 'stack',
+                 '--candidates', 'grid', '--out', str(out)]) == 0
+    for f in files:
+        rec = json.loads((out / f.split('/')[-1]).read_text())
+        assert len(rec['placements']) + len(rec['unplaced']) == 40
+        assert rec['policy'] == 'hm'
+
+
+def test_pack_csv_in_metres(tmp_path):
+    src = tmp_path / 'mine.csv'
+    src.write_text('# container: 1.2 0.8 0.8\n# unit: m\nid,l,w,h,mass\n'
+                   'a,0.4,0.3,0.2,3\nb,0.405,0.3,0.2,2\n')
+    assert main(['pack', '--sequence', str(src), '--policy', 'first-fit',
+                 '--out', str(tmp_path / 'p.json')]) == 0
+    rec = json.loads((tmp_path / 'p.json').read_text())
+    assert [p['id'] for p in rec['placements']] == ['a', 'b']
+    assert rec['placements'][1]['position'] == [0.4, 0.0, 0.0]
+
+
+def test_bad_csv_is_exit_2_naming_the_line(tmp_path, capsys):
+    src = tmp_path / 'bad.csv'
+    src.write_text('# container: 10 10 10\nid,l,w,h\na,1,1,1\nb,1,-1,1\n')
+    assert main(['pack', '--sequence', str(src), '--policy', 'dbl',
+                 '--out', str(tmp_path / 'o.json')]) == 2
+    err = capsys.readouterr().err
+    assert 'line 4' in err and 'must be positive' in err
+    assert not (tmp_path / 'o.json').exists()
+
+
+def test_unknown_policy_is_exit_2(tmp_path, capsys):
+    src = tmp_path / 's.json'
+    src.write_text('{"container": {"size": [10, 10, 10]}, "boxes": [{"id": "a", '
+                   '"size": [1, 1, 1]}]}')
+    assert main(['pack', '--sequence', str(src), '--policy', 'magic',
+                 '--out', str(tmp_path / 'o.json')]) == 2
+    assert 'unknown policy' in capsys.readouterr().err
