@@ -1,0 +1,318 @@
+"""The agent node: from the depth camera and the conveyor queue to a placement the arm executes.
+
+Closed loop: every decision starts from the latest observed heightmap (a depth image received
+after the previous box was settled and the arm had left), never from the agent's own belief.
+The believed heightmap (the observed one with the chosen box added) is published beside the
+observed one so the gap can be measured.
+
+Topics (all remappable; a REP 118 camera and the real driver need only remapping):
+  subscribes  /cell/container_<k>/depth/image (32FC1 or 16UC1), .../depth/camera_info (sensor
+              QoS), /conveyor/queue (latched), /cell/placement_outcome
+  publishes   /agent/placement (bpp_msgs/Placement), /agent/heightmap/observed and
+              /agent/heightmap/believed (32FC1 metres, container grid), /agent/decision_ms
+              (std_msgs/Float64), /agent/rejected (PlacementOutcome: boxes the agent could not
+              place: no fit, or the arm failed; the cell turns them into the box's outcome)
+  action      /execute_placement (bpp_msgs/action/ExecutePlacement) client
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+from bpp_msgs.action import ExecutePlacement
+from bpp_msgs.msg import BoxQueue, Placement, PlacementOutcome
+import numpy as np
+import rclpy
+from rclpy.action import ActionClient
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.qos import (DurabilityPolicy, qos_profile_sensor_data, QoSProfile,
+                       ReliabilityPolicy)
+from sensor_msgs.msg import CameraInfo, Image
+from std_msgs.msg import Float64
+
+QUEUE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+EVENTS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+# The simulated camera's pose: 2.5 m over the container centre, looking down, image x along +x.
+DEFAULT_CAMERA_POSE = [0.6, 0.4, 2.5, 1.0, 0.0, 0.0, 0.0]
+
+IDLE, EXECUTING, WAIT_OUTCOME = 'idle', 'executing', 'wait_outcome'
+
+
+def pose_matrix(pose7: list[float]) -> np.ndarray:
+    """4x4 transform from [x, y, z, qx, qy, qz, qw]."""
+    x, y, z, qx, qy, qz, qw = (float(v) for v in pose7)
+    n = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+    if not n > 0:
+        raise ValueError(f'camera pose quaternion is zero: {pose7}')
+    qx, qy, qz, qw = qx / n, qy / n, qz / n, qw / n
+    t = np.eye(4)
+    t[:3, :3] = [[1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * qw), 2 * (qx * qz + qy * qw)],
+                 [2 * (qx * qy + qz * qw), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qx * qw)],
+                 [2 * (qx * qz - qy * qw), 2 * (qy * qz + qx * qw), 1 - 2 * (qx * qx + qy * qy)]]
+    t[:3, 3] = (x, y, z)
+    return t
+
+
+class AgentNode(Node):
+    def __init__(self) -> None:
+        super().__init__('agent_node')
+        d = self.declare_parameter
+        d('policy', 'dbl', ParameterDescriptor(
+            description='policy name for bpp_agent.policy.make_policy (dqn or a heuristic)'))
+        d('checkpoint', '', ParameterDescriptor(
+            description='DQN checkpoint; empty: the shipped default'))
+        d('container_size', [1.2, 0.8, 0.8], ParameterDescriptor(
+            description='inner container length, width, height (m)'))
+        d('cell_size', 0.01, ParameterDescriptor(
+            description='heightmap cell (m); box sizes are rounded up to whole cells',
+            floating_point_range=[FloatingPointRange(from_value=0.001, to_value=0.5)]))
+        d('n_containers', 1, ParameterDescriptor(
+            description='containers, each with its own depth camera topics container_<k>',
+            integer_range=[IntegerRange(from_value=1, to_value=8, step=1)]))
+        d('camera_poses', DEFAULT_CAMERA_POSE, ParameterDescriptor(
+            description='per container, the optical frame in the container frame: '
+                        'x y z qx qy qz qw (7 numbers per container)'))
+        d('rule', 'com', ParameterDescriptor(
+            description='stability rule judged on the observed heightmap: flat, com, '
+                        'support-ratio, none'))
+        d('orientations', 'yaw', ParameterDescriptor(description='none or yaw'))
+        d('generator', 'extreme', ParameterDescriptor(description='grid or extreme'))
+        d('support_ratio', 0.8, ParameterDescriptor(
+            description='least supported share of the footprint (rule support-ratio)',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1.0)]))
+        d('max_candidates', 0, ParameterDescriptor(
+            description='candidate list length the policy sees; 0: no limit',
+            integer_range=[IntegerRange(from_value=0, to_value=100000, step=1)]))
+        d('occlusion', 'neighbour-max', ParameterDescriptor(
+            description='how blind heightmap cells are filled: neighbour-max or full'))
+        d('settle_margin', 0.3, ParameterDescriptor(
+            description='seconds after the outcome before a depth image counts as fresh',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=10.0)]))
+        p = lambda name: self.get_parameter(name).value  # noqa: E731
+        self._configure(p)
+
+        self.placement_pub = self.create_publisher(Placement, '/agent/placement', EVENTS_QOS)
+        self.rejected_pub = self.create_publisher(PlacementOutcome, '/agent/rejected',
+                                                  EVENTS_QOS)
+        self.observed_pub = self.create_publisher(Image, '/agent/heightmap/observed', 10)
+        self.believed_pub = self.create_publisher(Image, '/agent/heightmap/believed', 10)
+        self.decision_pub = self.create_publisher(Float64, '/agent/decision_ms', 10)
+        self.arm = ActionClient(self, ExecutePlacement, '/execute_placement')
+        self.depth: list[tuple[float, Image] | None] = [None] * self.n_containers
+        self.info: list[CameraInfo | None] = [None] * self.n_containers
+        for k in range(self.n_containers):
+            base = f'/cell/container_{k}/depth'
+            self.create_subscription(Image, f'{base}/image',
+                                     lambda m, k=k: self._on_depth(k, m),
+                                     qos_profile_sensor_data)
+            self.create_subscription(CameraInfo, f'{base}/camera_info',
+                                     lambda m, k=k: self._on_info(k, m),
+                                     qos_profile_sensor_data)
+        self.create_subscription(BoxQueue, '/conveyor/queue', self._on_queue, QUEUE_QOS)
+        self.create_subscription(PlacementOutcome, '/cell/placement_outcome', self._on_outcome,
+                                 EVENTS_QOS)
+        self.queue: BoxQueue | None = None
+        self.state = IDLE
+        self.current: str | None = None
+        self.outcome_seen = False  # the cell's outcome for current came before the arm's result
+        self.fresh_after = 0.0     # depth images received after this (monotonic s) are fresh
+        self.create_timer(0.05, self._tick)
+        self.get_logger().info(f'policy {self.policy.name}, grid {self.spec.shape} x '
+                               f'{self.spec.height}, rule {self.rule}')
+
+    def _configure(self, p) -> None:
+        from bpp_agent.policy import make_policy
+        from bpp_sim.packing.container import ContainerSpec
+
+        self.cell_size = float(p('cell_size'))
+        self.spec = ContainerSpec.from_metres(tuple(p('container_size')), self.cell_size)
+        self.n_containers = int(p('n_containers'))
+        poses = list(p('camera_poses'))
+        if len(poses) != 7 * self.n_containers:
+            raise ValueError(f'camera_poses needs 7 numbers per container '
+                             f'({7 * self.n_containers}), got {len(poses)}')
+        self.camera_poses = [pose_matrix(poses[7 * k:7 * k + 7])
+                             for k in range(self.n_containers)]
+        self.rule, self.orientations = p('rule'), p('orientations')
+        self.generator, self.support_ratio = p('generator'), float(p('support_ratio'))
+        self.max_candidates = int(p('max_candidates')) or None
+        self.occlusion, self.settle_margin = p('occlusion'), float(p('settle_margin'))
+        kwargs = {'checkpoint': p('checkpoint')} if p('checkpoint') else {}
+        self.policy = make_policy(p('policy'), **kwargs)
+        self.policy.reset()
+
+    # -- inputs ------------------------------------------------------------------------------
+
+    def _on_depth(self, k: int, msg: Image) -> None:
+        self.depth[k] = (time.monotonic(), msg)
+
+    def _on_info(self, k: int, msg: CameraInfo) -> None:
+        self.info[k] = msg
+
+    def _on_queue(self, msg: BoxQueue) -> None:
+        self.queue = msg
+
+    def _on_outcome(self, msg: PlacementOutcome) -> None:
+        if msg.box_id == self.current and self.state == WAIT_OUTCOME:
+            self._done()
+        elif msg.box_id == self.current:
+            self.outcome_seen = True
+
+    def _done(self) -> None:
+        self.current = None
+        self.state = IDLE
+        self.fresh_after = time.monotonic() + self.settle_margin
+
+    # -- the loop ----------------------------------------------------------------------------
+
+    def _tick(self) -> None:
+        if self.state != IDLE or self.queue is None:
+            return
+        q = self.queue
+        if not q.boxes or not q.at_pick_station:
+            return
+        if any(d is None or d[0] < self.fresh_after for d in self.depth):
+            return
+        if any(i is None for i in self.info):
+            return
+        self._decide(q)
+
+    def observed_heightmaps(self) -> np.ndarray:
+        """(n, L, W) metres from the latest depth image of every container."""
+        from bpp_sim.physics.heightmap import heightmap_from_depth
+        from bpp_sim.ros_conversions import image_msg_to_depth, intrinsics_from_camera_info
+
+        maps = []
+        for k in range(self.n_containers):
+            depth = image_msg_to_depth(self.depth[k][1])
+            k_mat = intrinsics_from_camera_info(self.info[k])
+            obs = heightmap_from_depth(depth, k_mat, self.camera_poses[k], self.spec.shape,
+                                       self.cell_size, self.spec.height * self.cell_size,
+                                       occlusion=self.occlusion)
+            maps.append(obs.heights)
+        return np.stack(maps)
+
+    def _decide(self, q: BoxQueue) -> None:
+        from bpp_sim.packing.candidates import heightmap_candidates, heightmaps_after
+        from bpp_sim.ros_conversions import heightmap_to_image_msg, pose_msg, yaw_quaternion
+
+        start = time.perf_counter()
+        box = q.boxes[0]
+        size_m = (box.size.x, box.size.y, box.size.z)
+        self.current = box.id
+        self.outcome_seen = False
+        heights_m = self.observed_heightmaps()
+        cells = np.clip(np.round(heights_m / self.cell_size), 0, self.spec.height)
+        cells = cells.astype(np.int32)
+        box_cells = self.spec.box_cells(size_m)
+        cands, mask = heightmap_candidates(
+            cells, box_cells, self.spec.height, orientations=self.orientations, rule=self.rule,
+            generator=self.generator, support_ratio=self.support_ratio,
+            max_candidates=self.max_candidates)
+        stamp = self.get_clock().now().to_msg()
+        for k in range(self.n_containers):
+            self.observed_pub.publish(heightmap_to_image_msg(heights_m[k], stamp,
+                                                             f'container_{k}'))
+        if not mask.any():
+            self._reject(box.id, PlacementOutcome.REJECTED_NO_FIT,
+                         f'no feasible placement for {box_cells} cells in any container '
+                         f'(rule {self.rule})')
+            self.decision_pub.publish(Float64(data=(time.perf_counter() - start) * 1e3))
+            return
+        next_boxes = np.array([self.spec.box_cells((b.size.x, b.size.y, b.size.z))
+                               for b in q.boxes[1:]], dtype=np.float32).reshape(-1, 3)
+        obs = {'heightmaps': cells.astype(np.float32),
+               'box': np.asarray(box_cells, dtype=np.float32), 'next_boxes': next_boxes}
+        action, score = self.policy.select(obs, {'action_mask': mask, 'candidates': cands})
+        c = cands.at(action)
+        believed = heightmaps_after(cells, cands)[action].astype(np.float32) * self.cell_size
+        decision_ms = (time.perf_counter() - start) * 1e3
+        self.decision_pub.publish(Float64(data=decision_ms))
+        self.believed_pub.publish(heightmap_to_image_msg(believed, stamp,
+                                                         f'container_{c["container"]}'))
+
+        cs = self.cell_size
+        dx, dy, dz = c['size']
+        yaw = 0.0 if c['orientation'] == 0 else math.pi / 2
+        # The real box (smaller than its rounded-up cells) is centred in its cell rectangle and
+        # rests on the surface: its top is at z + its real height.
+        real_h = size_m[2]
+        centre = ((c['x'] + dx / 2) * cs, (c['y'] + dy / 2) * cs, c['z'] * cs + real_h / 2)
+        frame = f'container_{c["container"]}'
+        placement = Placement(box_id=box.id, container_id=c['container'],
+                              candidate_index=int(action), score=float(score),
+                              policy=self.policy.name)
+        placement.header.stamp, placement.header.frame_id = stamp, frame
+        placement.pose = pose_msg(centre)
+        placement.pose.orientation = yaw_quaternion(yaw)
+        ext = (size_m[1], size_m[0]) if yaw else (size_m[0], size_m[1])
+        placement.extents.x, placement.extents.y, placement.extents.z = ext[0], ext[1], real_h
+        self.placement_pub.publish(placement)
+
+        goal = ExecutePlacement.Goal(box=box, pick_pose=q.pick_pose)
+        goal.place_pose.header.stamp, goal.place_pose.header.frame_id = stamp, frame
+        goal.place_pose.pose = pose_msg((centre[0], centre[1], c['z'] * cs + real_h))
+        goal.place_pose.pose.orientation = yaw_quaternion(yaw)
+        self.get_logger().info(f'{box.id} -> container {c["container"]} cell ({c["x"]}, '
+                               f'{c["y"]}, {c["z"]}) yaw {yaw:.2f} score {score:.3f} '
+                               f'({decision_ms:.1f} ms)')
+        self.state = EXECUTING
+        if not self.arm.server_is_ready():
+            self.get_logger().warning('arm action server not ready; waiting for it')
+        self.arm.send_goal_async(goal).add_done_callback(self._on_goal_response)
+
+    def _on_goal_response(self, future) -> None:
+        handle = future.result()
+        if handle is None or not handle.accepted:
+            self._arm_failed('the arm refused the goal')
+            return
+        handle.get_result_async().add_done_callback(self._on_result)
+
+    def _on_result(self, future) -> None:
+        wrapped = future.result()
+        result = wrapped.result if wrapped is not None else None
+        if result is None or not result.success:
+            self._arm_failed(result.reason if result is not None else 'no result')
+            return
+        self.get_logger().info(f'{self.current}: arm done in {result.cycle_time:.2f} s')
+        if self.outcome_seen:
+            self._done()
+        else:
+            self.state = WAIT_OUTCOME
+
+    def _arm_failed(self, reason: str) -> None:
+        self.get_logger().error(f'{self.current}: arm failed: {reason}')
+        self._reject(self.current, PlacementOutcome.ARM_FAILED, reason)
+
+    def _reject(self, box_id: str, status: int, reason: str) -> None:
+        """Tell the cell this box will not be placed; its outcome then comes from the cell."""
+        msg = PlacementOutcome(box_id=box_id, status=status, reason=reason)
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.get_logger().warning(f'{box_id}: not placed: {reason}')
+        self.rejected_pub.publish(msg)
+        self.current = box_id
+        self.state = WAIT_OUTCOME
+        if self.outcome_seen:
+            self._done()
+
+
+def main(args: list[str] | None = None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = AgentNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,506 @@
+"""Run the node graph of the packing cell as separate processes and watch one episode.
+
+This is what `bpp demo` calls where ros2 launch is missing (the wheel environment): each node
+is its own process (the console_scripts in install/<pkg>/lib/<pkg>/), all in one ROS domain
+with loopback discovery; an observer node in this process records the run's topics to a
+rosbag2 MCAP bag and collects the outcomes. The episode ends when the conveyor's queue is empty
+(its end marker) and every box that arrived has its outcome; a node that dies first stops the
+rest and raises GraphError with the reason.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import json
+import math
+import os
+from pathlib import Path
+import signal
+import subprocess
+import threading
+import time
+
+import numpy as np
+
+# (package, executable) of each node, in start order: the cell first (it serves the others).
+NODES: dict[str, tuple[str, str]] = {
+    'cell_node': ('bpp_sim', 'cell_node'),
+    'arm_node': ('bpp_arm', 'arm_node'),
+    'agent_node': ('bpp_agent', 'agent_node'),
+    'conveyor_node': ('bpp_sim', 'conveyor_node'),
+}
+
+# Topics recorded in the demo's bag: name -> type. Depth images are throttled (see Observer).
+BAG_TOPICS: dict[str, str] = {
+    '/joint_states': 'sensor_msgs/msg/JointState',
+    '/scaled_joint_trajectory_controller/joint_trajectory':
+        'trajectory_msgs/msg/JointTrajectory',
+    '/conveyor/queue': 'bpp_msgs/msg/BoxQueue',
+    '/cell/placement_outcome': 'bpp_msgs/msg/PlacementOutcome',
+    '/cell/packing_state': 'bpp_msgs/msg/PackingState',
+    '/cell/parcel_states': 'bpp_msgs/msg/ParcelStates',
+    '/agent/placement': 'bpp_msgs/msg/Placement',
+    '/agent/rejected': 'bpp_msgs/msg/PlacementOutcome',
+    '/agent/heightmap/observed': 'sensor_msgs/msg/Image',
+    '/agent/heightmap/believed': 'sensor_msgs/msg/Image',
+    '/agent/decision_ms': 'std_msgs/msg/Float64',
+    '/clock': 'rosgraph_msgs/msg/Clock',
+}
+STATUS_NAMES = ('placed', 'rejected_no_fit', 'rejected_invalid', 'fell', 'toppled',
+                'arm_failed')
+
+
+class GraphError(RuntimeError):
+    """The graph could not run the episode to its end (a node died, a timeout, ...)."""
+
+
+def executable(package: str, name: str) -> str:
+    """Path of a package's console_script (what `ros2 run package name` runs)."""
+    from ament_index_python.packages import get_package_prefix, PackageNotFoundError
+
+    try:
+        prefix = get_package_prefix(package)
+    except PackageNotFoundError:
+        raise GraphError(f'package {package} is not installed; build the workspace '
+                         f'(make setup) and source env.sh') from None
+    path = Path(prefix) / 'lib' / package / name
+    if not path.exists():
+        raise GraphError(f'{path} does not exist; rebuild the workspace (make setup)')
+    return str(path)
+
+
+def write_params(path: Path, params: dict[str, dict]) -> None:
+    """A ROS 2 parameters file ({node: {ros__parameters: {...}}}) as JSON, which is YAML."""
+    doc = {node: {'ros__parameters': values} for node, values in params.items() if values}
+    path.write_text(json.dumps(doc, indent=1) + '\n', encoding='utf-8')
+
+
+@dataclass
+class NodeProcess:
+    name: str
+    command: list[str]
+    log_path: Path
+    process: subprocess.Popen | None = None
+
+    def start(self, env: dict[str, str]) -> None:
+        log = open(self.log_path, 'w', encoding='utf-8')
+        # A session of its own: a Ctrl-C in the terminal reaches only the supervisor, which
+        # then stops the nodes in order.
+        self.process = subprocess.Popen(self.command, env=env, stdout=log,
+                                        stderr=subprocess.STDOUT, start_new_session=True)
+        log.close()
+
+    def returncode(self) -> int | None:
+        return None if self.process is None else self.process.poll()
+
+    def stop(self, timeout: float = 8.0) -> int | None:
+        """SIGINT (rclpy shuts down cleanly), then SIGTERM, then SIGKILL."""
+        p = self.process
+        if p is None or p.poll() is not None:
+            return None if p is None else p.returncode
+        for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0),
+                          (signal.SIGKILL, 3.0)):
+            try:
+                p.send_signal(sig)
+            except ProcessLookupError:
+                break
+            try:
+                return p.wait(wait)
+            except subprocess.TimeoutExpired:
+                continue
+        return p.poll()
+
+    def tail(self, lines: int = 12) -> str:
+        try:
+            text = self.log_path.read_text(encoding='utf-8', errors='replace')
+        except OSError:
+            return ''
+        return '\n'.join(text.splitlines()[-lines:])
+
+
+@dataclass
+class EpisodeLog:
+    """What the observer saw (filled from its subscriptions' callbacks)."""
+
+    outcomes: list[dict] = field(default_factory=list)
+    packing_state: dict[int, dict] = field(default_factory=dict)
+    decision_ms: list[float] = field(default_factory=list)
+    believed: list[np.ndarray] = field(default_factory=list)
+    observed: list[np.ndarray] = field(default_factory=list)
+    placements: dict[str, dict] = field(default_factory=dict)
+    clock: list[tuple[float, float]] = field(default_factory=list)    # (wall, sim) s
+    depth_times: list[float] = field(default_factory=list)
+    last_depth: object = None
+    last_info: object = None
+    feed_ended: bool = False
+    queue_seen: bool = False
+
+
+class Observer:
+    """An rclpy node in this process: records the bag and fills an EpisodeLog."""
+
+    def __init__(self, bag_path: Path | None, n_containers: int,
+                 bag_image_period: float = 1.0) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        from rclpy.qos import (DurabilityPolicy, qos_profile_sensor_data, QoSProfile,
+                               ReliabilityPolicy)
+
+        from bpp_agent.recording import BagRecorder
+        from bpp_agent.topic_tools import message_class
+
+        self.log = EpisodeLog()
+        self.lock = threading.Lock()
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = Node('bpp_demo_observer', context=self.context)
+        self.bag = BagRecorder(bag_path) if bag_path is not None else None
+        if self.bag is not None:
+            self.bag.__enter__()
+        self.image_period = bag_image_period
+        self._last_image: dict[str, float] = {}
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        events = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        topics = dict(BAG_TOPICS)
+        for k in range(n_containers):
+            topics[f'/cell/container_{k}/depth/image'] = 'sensor_msgs/msg/Image'
+            topics[f'/cell/container_{k}/depth/camera_info'] = 'sensor_msgs/msg/CameraInfo'
+        self.subs = []
+        for topic, type_name in topics.items():
+            if topic == '/conveyor/queue':
+                qos = latched
+            elif topic in ('/cell/placement_outcome', '/agent/rejected', '/agent/placement'):
+                qos = events
+            else:
+                qos = qos_profile_sensor_data  # best effort matches every publisher
+            cls = message_class(type_name)
+            self.subs.append(self.node.create_subscription(
+                cls, topic, lambda raw, t=topic, n=type_name: self._on_raw(t, n, raw), qos,
+                raw=True))
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        from rclpy.executors import ExternalShutdownException
+
+        try:
+            self.executor.spin()
+        except (ExternalShutdownException, KeyboardInterrupt):
+            pass
+
+    def _on_raw(self, topic: str, type_name: str, raw: bytes) -> None:
+        from bpp_agent.topic_tools import decode
+
+        now = time.time()
+        is_depth = topic.endswith('/depth/image') or topic.endswith('/depth/camera_info')
+        with self.lock:
+            if self.bag is not None:
+                if not is_depth or now - self._last_image.get(topic, -1e9) >= self.image_period:
+                    self._last_image[topic] = now
+                    self.bag.write(topic, type_name, raw, time.time_ns())
+            self._digest(topic, decode(raw, type_name), now)
+
+    def _digest(self, topic: str, msg, now: float) -> None:
+        from bpp_sim.ros_conversions import image_msg_to_heightmap, seconds_from_stamp
+
+        log = self.log
+        if topic == '/cell/placement_outcome':
+            log.outcomes.append({'id': msg.box_id, 'container': msg.container_id,
+                                 'status': STATUS_NAMES[msg.status]
+                                 if msg.status < len(STATUS_NAMES) else str(msg.status),
+                                 'reason': msg.reason, 'wall_time': now,
+                                 'settled_pose': _pose_list(msg.settled_pose),
+                                 'planned_pose': _pose_list(msg.planned_pose),
+                                 'displacement': msg.displacement, 'tilt': msg.tilt})
+        elif topic == '/cell/packing_state':
+            log.packing_state[msg.container_id] = {
+                'utilization': msg.utilization, 'arrived': msg.arrived,
+                **{name: getattr(msg, name) for name in STATUS_NAMES}}
+        elif topic == '/conveyor/queue':
+            log.queue_seen = True
+            log.feed_ended = len(msg.boxes) == 0
+        elif topic == '/agent/decision_ms':
+            log.decision_ms.append(float(msg.data))
+        elif topic == '/agent/heightmap/believed':
+            log.believed.append(image_msg_to_heightmap(msg))
+        elif topic == '/agent/heightmap/observed':
+            log.observed.append(image_msg_to_heightmap(msg))
+        elif topic == '/agent/placement':
+            log.placements[msg.box_id] = {
+                'extents': [msg.extents.x, msg.extents.y, msg.extents.z],
+                'container': msg.container_id}
+        elif topic == '/clock':
+            log.clock.append((now, seconds_from_stamp(msg.clock)))
+        elif topic.endswith('/depth/image'):
+            log.depth_times.append(now)
+            log.last_depth = msg
+        elif topic.endswith('/depth/camera_info'):
+            log.last_info = msg
+
+    def snapshot(self) -> EpisodeLog:
+        with self.lock:
+            return self.log
+
+    def close(self) -> dict[str, int]:
+        counts = {}
+        with self.lock:
+            if self.bag is not None:
+                counts = dict(self.bag.counts)
+                self.bag.close()
+                self.bag = None
+        self.executor.shutdown(timeout_sec=2.0)
+        self.node.destroy_node()
+        self.context.try_shutdown()
+        self.thread.join(timeout=3.0)
+        return counts
+
+
+def _pose_list(pose) -> list[float]:
+    p, q = pose.position, pose.orientation
+    return [p.x, p.y, p.z, q.x, q.y, q.z, q.w]
+
+
+@dataclass
+class DemoConfig:
+    out_dir: Path
+    sequence_file: Path
+    policy: str = 'dbl'
+    checkpoint: str = ''
+    domain_id: int | None = None
+    timeout_s: float = 1200.0
+    record_bag: bool = True
+    bag_image_period: float = 1.0
+    time_scale: float = 1.0
+    stop_on_no_fit: bool = True
+    container_size: tuple[float, float, float] = (1.2, 0.8, 0.8)
+    cell_size: float = 0.01
+    extra_params: dict[str, dict] = field(default_factory=dict)
+
+
+def node_params(cfg: DemoConfig) -> dict[str, dict]:
+    container = [float(v) for v in cfg.container_size]
+    params = {
+        'cell_node': {'container_size': container, 'time_scale': float(cfg.time_scale)},
+        'arm_node': {},
+        'agent_node': {'policy': cfg.policy, 'checkpoint': cfg.checkpoint,
+                       'container_size': container, 'cell_size': float(cfg.cell_size)},
+        'conveyor_node': {'sequence_file': str(cfg.sequence_file),
+                          'stop_on_no_fit': bool(cfg.stop_on_no_fit)},
+    }
+    for node, values in cfg.extra_params.items():
+        params.setdefault(node, {}).update(values)
+    return params
+
+
+def run_graph(cfg: DemoConfig, progress=print) -> dict:
+    """Start the four nodes, run the episode to its end, stop them; returns the summary dict
+    (also written to out_dir/summary.json with the placements, PNGs and the bag)."""
+    out = Path(cfg.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / 'logs').mkdir(exist_ok=True)
+    domain = cfg.domain_id if cfg.domain_id is not None else 120 + os.getpid() % 80
+    env = dict(os.environ)
+    env.update({'ROS_DOMAIN_ID': str(domain), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
+                'PYTHONUNBUFFERED': '1'})
+    # The observer joins the same domain (rclpy reads it at init).
+    os.environ['ROS_DOMAIN_ID'] = str(domain)
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    params_file = out / 'params.yaml'
+    write_params(params_file, node_params(cfg))
+    procs = [NodeProcess(name, [executable(pkg, exe), '--ros-args', '--params-file',
+                                str(params_file)], out / 'logs' / f'{name}.log')
+             for name, (pkg, exe) in NODES.items()]
+    bag_path = out / 'bag' if cfg.record_bag else None
+    if bag_path is not None and bag_path.exists():
+        import shutil
+        shutil.rmtree(bag_path)
+    observer = Observer(bag_path, n_containers=1, bag_image_period=cfg.bag_image_period)
+    start = time.monotonic()
+    failure = None
+    try:
+        for p in procs:
+            p.start(env)
+        progress(f'demo: started {", ".join(p.name for p in procs)} '
+                 f'(ROS_DOMAIN_ID={domain}, logs in {out / "logs"})')
+        failure = _wait_episode(procs, observer, cfg.timeout_s, start, progress)
+    except KeyboardInterrupt:
+        failure = 'interrupted'
+    finally:
+        codes = {p.name: p.stop() for p in reversed(procs)}
+        bag_counts = observer.close()
+    wall = time.monotonic() - start
+    summary = summarise(observer.log, cfg, wall, domain)
+    summary['bag_messages'] = bag_counts
+    summary['exit_codes'] = codes
+    summary['failure'] = failure
+    write_outputs(out, observer.log, summary, cfg)
+    if failure is not None:
+        raise GraphError(failure)
+    return summary
+
+
+def _wait_episode(procs: list[NodeProcess], observer: Observer, timeout_s: float,
+                  start: float, progress) -> str | None:
+    reported = 0
+    done_at = None
+    while True:
+        for p in procs:
+            rc = p.returncode()
+            if rc is not None:
+                return (f'{p.name} exited with code {rc} before the episode ended; the end '
+                        f'of its log ({p.log_path}):\n{p.tail()}')
+        log = observer.snapshot()
+        with observer.lock:
+            n = len(log.outcomes)
+            arrived = max((s['arrived'] for s in log.packing_state.values()), default=0)
+            ended = log.feed_ended
+            for o in log.outcomes[reported:]:
+                why = f' ({o["reason"]})' if o['reason'] else ''
+                progress(f'demo: {o["id"]}: {o["status"]}{why}')
+            reported = n
+        if ended and n >= arrived:
+            # Let the last packing state and images arrive.
+            done_at = done_at or time.monotonic()
+            if time.monotonic() - done_at > 1.5:
+                return None
+        if time.monotonic() - start > timeout_s:
+            return f'the episode did not end within {timeout_s:.0f} s ({n} outcomes so far)'
+        time.sleep(0.2)
+
+
+def height_errors_mm(believed: list[np.ndarray], observed: list[np.ndarray],
+                     final: np.ndarray | None) -> list[float]:
+    """Mean |believed - observed| (mm) per decision: the belief after box n against the
+    observation the next decision (or the end) started from."""
+    after = list(observed[1:]) + ([final] if final is not None else [])
+    return [float(np.mean(np.abs(b - o)) * 1e3) for b, o in zip(believed, after)
+            if b.shape == o.shape]
+
+
+def final_heightmap(log: EpisodeLog, cfg: DemoConfig) -> np.ndarray | None:
+    """The observed heightmap (m) of container 0 from the last depth image of the run."""
+    if log.last_depth is None or log.last_info is None:
+        return None
+    from bpp_agent.agent_node import DEFAULT_CAMERA_POSE, pose_matrix
+    from bpp_sim.packing.container import ContainerSpec
+    from bpp_sim.physics.heightmap import heightmap_from_depth
+    from bpp_sim.ros_conversions import image_msg_to_depth, intrinsics_from_camera_info
+
+    spec = ContainerSpec.from_metres(tuple(cfg.container_size), cfg.cell_size)
+    obs = heightmap_from_depth(image_msg_to_depth(log.last_depth),
+                               intrinsics_from_camera_info(log.last_info),
+                               pose_matrix(DEFAULT_CAMERA_POSE), spec.shape, cfg.cell_size,
+                               spec.height * cfg.cell_size)
+    return obs.heights
+
+
+def summarise(log: EpisodeLog, cfg: DemoConfig, wall_s: float, domain: int) -> dict:
+    from bpp_sim.packing import sequence as seqio
+
+    seq = seqio.load(cfg.sequence_file) if cfg.sequence_file.suffix != '.json' else None
+    n_seq = len(seq.boxes) if seq is not None else len(
+        json.loads(cfg.sequence_file.read_text())['boxes'])
+    counts = {name: sum(o['status'] == name for o in log.outcomes) for name in STATUS_NAMES}
+    ids = [o['id'] for o in log.outcomes]
+    state = log.packing_state.get(0, {})
+    arrived = int(state.get('arrived', len(ids)))
+    placed_times = sorted(o['wall_time'] for o in log.outcomes)
+    cycles = np.diff(placed_times) if len(placed_times) > 1 else np.zeros(0)
+    final = final_heightmap(log, cfg)
+    errors = height_errors_mm(log.believed, log.observed, final)
+    rtf = None
+    if len(log.clock) > 1:
+        (w0, s0), (w1, s1) = log.clock[0], log.clock[-1]
+        rtf = (s1 - s0) / (w1 - w0) if w1 > w0 else None
+    depth_hz = None
+    if len(log.depth_times) > 1:
+        depth_hz = (len(log.depth_times) - 1) / (log.depth_times[-1] - log.depth_times[0])
+    return {
+        'policy': cfg.policy,
+        'sequence': str(cfg.sequence_file),
+        'sequence_boxes': n_seq,
+        'arrived': arrived,
+        'placed': counts['placed'],
+        'rejected': counts['rejected_no_fit'] + counts['rejected_invalid'],
+        'rejected_no_fit': counts['rejected_no_fit'],
+        'rejected_invalid': counts['rejected_invalid'],
+        'fallen': counts['fell'],
+        'toppled': counts['toppled'],
+        'arm_failed': counts['arm_failed'],
+        'not_arrived': n_seq - arrived,
+        'outcomes': len(ids),
+        'all_accounted': len(ids) == arrived == len(set(ids)),
+        'utilization': float(state.get('utilization', math.nan)),
+        'cycle_time_s_mean': float(np.mean(cycles)) if len(cycles) else None,
+        'decision_ms_median': float(np.median(log.decision_ms)) if log.decision_ms else None,
+        'height_error_mm_mean': float(np.mean(errors)) if errors else None,
+        'realtime_factor': rtf,
+        'depth_rate_hz': depth_hz,
+        'wall_time_s': wall_s,
+        'ros_domain_id': domain,
+        'packing_state': state,
+    }
+
+
+def placements_record(log: EpisodeLog, cfg: DemoConfig, summary: dict) -> dict:
+    """The episode in the pack format (metres): placements with min corner and extents for
+    boxes that settled upright inside; fallen / toppled with their pose; unplaced ids."""
+    placements, lists = [], {'unplaced': [], 'fallen': [], 'toppled': [], 'arm_failed': []}
+    for o in log.outcomes:
+        pose = o['settled_pose']
+        if o['status'] == 'placed':
+            ext = log.placements.get(o['id'], {}).get('extents', [0.0, 0.0, 0.0])
+            placements.append({'id': o['id'], 'container': o['container'],
+                               'position': [round(pose[i] - ext[i] / 2, 6) for i in range(3)],
+                               'size': [round(e, 6) for e in ext]})
+        elif o['status'] in ('fell', 'toppled'):
+            lists['fallen' if o['status'] == 'fell' else 'toppled'].append(
+                {'id': o['id'], 'pose': pose})
+        elif o['status'] == 'arm_failed':
+            lists['arm_failed'].append({'id': o['id'], 'reason': o['reason']})
+        else:
+            lists['unplaced'].append(o['id'])
+    return {'container': {'size': list(cfg.container_size)}, 'unit': 'm',
+            'placements': placements, **lists, 'utilization': summary['utilization']}
+
+
+def write_outputs(out: Path, log: EpisodeLog, summary: dict, cfg: DemoConfig) -> None:
+    (out / 'summary.json').write_text(json.dumps(summary, indent=1, default=float) + '\n')
+    (out / 'placements.json').write_text(
+        json.dumps(placements_record(log, cfg, summary), indent=1) + '\n')
+    (out / 'outcomes.json').write_text(json.dumps(log.outcomes, indent=1) + '\n')
+    final = final_heightmap(log, cfg)
+    try:
+        save_pngs(out, log, final, cfg)
+    except Exception as exc:  # pictures are a by-product: never lose the summary over them
+        summary['png_error'] = str(exc)
+
+
+def save_pngs(out: Path, log: EpisodeLog, final: np.ndarray | None, cfg: DemoConfig) -> None:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    from bpp_sim.ros_conversions import image_msg_to_depth
+
+    panels = []
+    if final is not None:
+        panels.append(('observed at the end (m)', final))
+    if log.believed:
+        panels.append(('believed after the last placement (m)', log.believed[-1]))
+    if log.last_depth is not None:
+        panels.append(('last depth image (m)', image_msg_to_depth(log.last_depth)))
+    if not panels:
+        return
+    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 4))
+    for ax, (title, img) in zip(np.atleast_1d(axes), panels):
+        im = ax.imshow(img, cmap='viridis')
+        ax.set_title(title)
+        fig.colorbar(im, ax=ax, shrink=0.8)
+    fig.tight_layout()
+    fig.savefig(out / 'final.png', dpi=80)
+    plt.close(fig)

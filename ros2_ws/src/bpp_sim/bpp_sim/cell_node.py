@@ -1,0 +1,633 @@
+"""The cell node: the PyBullet packing cell in `arm` mode, speaking the real cell's interfaces.
+
+It steps the simulation against the wall clock (time_scale simulated seconds per second),
+tracks JointTrajectory messages on the UR driver's topic with the simulated joint position
+controllers, and is the one place that accounts for every box: each box that arrives through
+the spawn service gets exactly one PlacementOutcome (placed, rejected invalid / no fit, fell,
+toppled, arm failed), and PackingState carries the counts.
+
+Topics (all remappable):
+  publishes   /joint_states (sensor_msgs/JointState, reliable like the UR driver's broadcaster),
+              /cell/container_<k>/depth/image (32FC1) and .../camera_info (sensor QoS),
+              /cell/parcel_states (sensor QoS), /cell/placement_outcome (reliable),
+              /cell/packing_state (reliable, latched), /clock (simulated time)
+  subscribes  /scaled_joint_trajectory_controller/joint_trajectory, /agent/placement (the
+              planned pose of each box), /agent/rejected (boxes the agent will not place)
+  services    /cell/spawn_box (bpp_msgs/SpawnBox), /cell/reset (bpp_msgs/ResetCell),
+              /cell/suction (std_srvs/SetBool)
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+import math
+import os
+import time
+
+from bpp_msgs.msg import (PackingState, ParcelState, ParcelStates, Placement,
+                          PlacementOutcome)
+from bpp_msgs.srv import ResetCell, SpawnBox
+import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.qos import (DurabilityPolicy, qos_profile_sensor_data, QoSProfile,
+                       ReliabilityPolicy)
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import CameraInfo, Image, JointState
+from std_srvs.srv import SetBool
+from trajectory_msgs.msg import JointTrajectory
+
+EVENTS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+LATCHED_QOS = QoSProfile(depth=8, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+STATUS = {'placed': PlacementOutcome.PLACED, 'toppled': PlacementOutcome.TOPPLED,
+          'fallen': PlacementOutcome.FELL}
+COUNT_FIELDS = {PlacementOutcome.PLACED: 'placed',
+                PlacementOutcome.REJECTED_NO_FIT: 'rejected_no_fit',
+                PlacementOutcome.REJECTED_INVALID: 'rejected_invalid',
+                PlacementOutcome.FELL: 'fell', PlacementOutcome.TOPPLED: 'toppled',
+                PlacementOutcome.ARM_FAILED: 'arm_failed'}
+
+
+def check_box(box_id: str, size: tuple[float, float, float], mass: float,
+              container_size: tuple[float, float, float], known: set[str]) -> str:
+    """Why a box cannot enter the cell ('' when it can)."""
+    if not box_id:
+        return 'invalid box: empty id'
+    if box_id in known:
+        return f'invalid box {box_id}: the id is already in this episode'
+    if not all(math.isfinite(s) for s in size):
+        return f'invalid box {box_id}: size {list(size)} is not finite'
+    if min(size) <= 0:
+        return f'invalid box {box_id}: size {list(size)} must be positive'
+    if not math.isfinite(mass) or mass < 0:
+        return f'invalid box {box_id}: mass {mass} must be >= 0 (0 = unknown)'
+    # Only turns about z are executed (the suction cup holds the top face).
+    fits = any(a <= container_size[0] and b <= container_size[1]
+               for a, b in ((size[0], size[1]), (size[1], size[0])))
+    if not fits or size[2] > container_size[2]:
+        return (f'invalid box {box_id}: size {list(size)} is larger than every container '
+                f'{list(container_size)}')
+    return ''
+
+
+class TrajectoryTracker:
+    """Joint targets from the latest JointTrajectory, by joint name, against simulated time."""
+
+    def __init__(self, joint_names: list[str]) -> None:
+        self.names = list(joint_names)
+        self.t = None
+        self.q = None
+
+    def load(self, msg: JointTrajectory, now: float, current: np.ndarray) -> str:
+        """Take a new trajectory (replacing the current one); '' or why it was refused, with
+        the UR controller's rules."""
+        if sorted(msg.joint_names) != sorted(self.names):
+            return f'joint_names {list(msg.joint_names)} must be exactly {self.names}'
+        if not msg.points:
+            return 'no points'
+        order = [list(msg.joint_names).index(n) for n in self.names]
+        t = np.array([p.time_from_start.sec + p.time_from_start.nanosec * 1e-9
+                      for p in msg.points])
+        if np.any(np.diff(t) <= 0):
+            return 'time_from_start must increase strictly'
+        if any(len(p.positions) != len(self.names) for p in msg.points):
+            return 'every point needs a position for every joint'
+        q = np.array([p.positions for p in msg.points])[:, order]
+        start = now
+        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        if stamp > 0:
+            start = max(now, stamp)  # sim and ROS time share nothing: start now at the latest
+        # Interpolate from where the arm is to the first point when it starts later than 0.
+        if t[0] > 0:
+            t = np.concatenate([[0.0], t])
+            q = np.vstack([current, q])
+        self.t, self.q = t + start, q
+        return ''
+
+    def hold(self, q: np.ndarray, now: float) -> None:
+        self.t, self.q = np.array([now]), np.asarray(q, float)[None]
+
+    def target(self, now: float) -> np.ndarray | None:
+        if self.t is None:
+            return None
+        if now >= self.t[-1]:
+            return self.q[-1]
+        return np.array([np.interp(now, self.t, self.q[:, j]) for j in range(len(self.names))])
+
+
+class CellNode(Node):
+    def __init__(self) -> None:
+        super().__init__('cell_node')
+        d = self.declare_parameter
+        d('container_size', [1.2, 0.8, 0.8], ParameterDescriptor(
+            description='inner length, width, wall height of each container (m)'))
+        d('n_containers', 1, ParameterDescriptor(
+            description='containers in a row', integer_range=[
+                IntegerRange(from_value=1, to_value=8, step=1)]))
+        d('time_scale', 1.0, ParameterDescriptor(
+            description='simulated seconds per wall second the cell aims for',
+            floating_point_range=[FloatingPointRange(from_value=0.05, to_value=20.0)]))
+        d('control_rate', 50.0, ParameterDescriptor(
+            description='Hz of the stepping loop (physics runs at its own 240 Hz inside)',
+            floating_point_range=[FloatingPointRange(from_value=5.0, to_value=500.0)]))
+        d('joint_state_rate', 50.0, ParameterDescriptor(
+            description='Hz of /joint_states',
+            floating_point_range=[FloatingPointRange(from_value=1.0, to_value=500.0)]))
+        d('depth_rate', 5.0, ParameterDescriptor(
+            description='Hz of each container\'s depth image and camera_info',
+            floating_point_range=[FloatingPointRange(from_value=0.1, to_value=60.0)]))
+        d('parcel_state_rate', 10.0, ParameterDescriptor(
+            description='Hz of /cell/parcel_states',
+            floating_point_range=[FloatingPointRange(from_value=0.5, to_value=100.0)]))
+        d('camera_width', 320, ParameterDescriptor(
+            description='depth image width (px)',
+            integer_range=[IntegerRange(from_value=16, to_value=1920, step=1)]))
+        d('camera_height', 240, ParameterDescriptor(
+            description='depth image height (px)',
+            integer_range=[IntegerRange(from_value=16, to_value=1080, step=1)]))
+        d('settle_timeout', 3.0, ParameterDescriptor(
+            description='simulated seconds a released box may take to come to rest',
+            floating_point_range=[FloatingPointRange(from_value=0.2, to_value=30.0)]))
+        d('suction_reach', 0.03, ParameterDescriptor(
+            description='how far (m) the cup face may be from a box top to grip it',
+            floating_point_range=[FloatingPointRange(from_value=0.001, to_value=0.2)]))
+        d('seed', 0, ParameterDescriptor(description='seed of the camera noise stream'))
+        self._p = lambda name: self.get_parameter(name).value
+        self.time_scale = float(self._p('time_scale'))
+        self.settle_timeout = float(self._p('settle_timeout'))
+        self.container_size = tuple(float(v) for v in self._p('container_size'))
+        self._build_cell()
+
+        self.joint_pub = self.create_publisher(JointState, '/joint_states', 10)
+        self.clock_pub = self.create_publisher(Clock, '/clock', 10)
+        self.parcels_pub = self.create_publisher(ParcelStates, '/cell/parcel_states',
+                                                 qos_profile_sensor_data)
+        self.outcome_pub = self.create_publisher(PlacementOutcome, '/cell/placement_outcome',
+                                                 EVENTS_QOS)
+        self.state_pub = self.create_publisher(PackingState, '/cell/packing_state',
+                                               LATCHED_QOS)
+        self.depth_pubs, self.info_pubs = [], []
+        for k in range(len(self.cell.containers)):
+            base = f'/cell/container_{k}/depth'
+            self.depth_pubs.append(self.create_publisher(Image, f'{base}/image',
+                                                         qos_profile_sensor_data))
+            self.info_pubs.append(self.create_publisher(CameraInfo, f'{base}/camera_info',
+                                                        qos_profile_sensor_data))
+        self.create_subscription(JointTrajectory,
+                                 '/scaled_joint_trajectory_controller/joint_trajectory',
+                                 self._on_trajectory, 10)
+        self.create_subscription(Placement, '/agent/placement', self._on_placement, EVENTS_QOS)
+        self.create_subscription(PlacementOutcome, '/agent/rejected', self._on_rejected,
+                                 EVENTS_QOS)
+        self.create_service(SpawnBox, '/cell/spawn_box', self._on_spawn)
+        self.create_service(ResetCell, '/cell/reset', self._on_reset)
+        self.create_service(SetBool, '/cell/suction', self._on_suction)
+
+        self.wall0 = time.monotonic()
+        self.sim0 = self.cell.world.sim_time
+        self.step_cpu = 0.0       # CPU seconds spent stepping (for the headroom figure)
+        self.render_cpu = 0.0
+        self._due = {'joints': 0.0, 'depth': 0.0, 'parcels': 0.0, 'state': 0.0}
+        self.create_timer(1.0 / float(self._p('control_rate')), self._tick)
+        self.create_timer(10.0, self._report)
+        self.get_logger().info(f'cell ready: {len(self.cell.containers)} container(s) '
+                               f'{list(self.container_size)} m, time scale {self.time_scale}')
+
+    # -- world -------------------------------------------------------------------------------
+
+    def _build_cell(self) -> None:
+        from bpp_sim.physics.camera import CameraParams
+        from bpp_sim.physics.cell import Cell, CellConfig
+        from bpp_sim.physics.containers import ContainerGeometry
+
+        length, width, height = self.container_size
+        cfg = CellConfig(n_containers=int(self._p('n_containers')),
+                         container=ContainerGeometry(length=length, width=width,
+                                                     height=height),
+                         camera=CameraParams(width=int(self._p('camera_width')),
+                                             height=int(self._p('camera_height'))))
+        self.cell = Cell(cfg)
+        self.rng = np.random.default_rng(int(self._p('seed')) or None)
+        self.arm = SimArm(self.cell, float(self._p('suction_reach')))
+        self.tracker = TrajectoryTracker(self.arm.joint_names)
+        self.tracker.hold(self.arm.ready_q, self.cell.world.sim_time)
+        self.arm.reset_to(self.arm.ready_q)
+        self.station_box: str | None = None   # at (or on its way to) the pick station
+        self.station_since = 0.0
+        self.settling: dict[str, float] = {}  # released box -> sim time of release
+        self.planned: dict[str, Placement] = {}
+        self.done: set[str] = set()
+        self.known: set[str] = set()
+        self.counts = {name: 0 for name in COUNT_FIELDS.values()}
+        self.arrived = 0
+
+    def _sim_now(self) -> float:
+        return self.cell.world.sim_time
+
+    def _tick(self) -> None:
+        world = self.cell.world
+        dt = world.params.time_step
+        target = self.sim0 + (time.monotonic() - self.wall0) * self.time_scale
+        # At most 0.25 s of simulation per tick (a depth render can take 0.1 s): a slow machine
+        # falls behind real time instead of stalling.
+        n = min(int((target - world.sim_time) / dt), int(0.25 / dt))
+        started = time.process_time()
+        for _ in range(max(n, 0)):
+            q = self.tracker.target(world.sim_time)
+            if q is not None:
+                self.arm.command(q)
+            world.step(1)
+        self.step_cpu += time.process_time() - started
+        if n > 0:
+            self._check_station()
+            self._check_settling()
+        now = time.monotonic()
+        for key, rate in (('joints', 'joint_state_rate'), ('depth', 'depth_rate'),
+                          ('parcels', 'parcel_state_rate')):
+            if now >= self._due[key]:
+                self._due[key] = now + 1.0 / float(self._p(rate))
+                getattr(self, f'_publish_{key}')()
+        if now >= self._due['state']:
+            self._due['state'] = now + 1.0
+            self._publish_state()
+
+    def _report(self) -> None:
+        wall = time.monotonic() - self.wall0
+        sim = self.cell.world.sim_time - self.sim0
+        self.get_logger().info(
+            f'sim {sim:.1f} s in {wall:.1f} s wall: real time factor {sim / max(wall, 1e-9):.2f}'
+            f'; stepping used {self.step_cpu:.1f} s CPU ({sim / max(self.step_cpu, 1e-9):.1f}x '
+            f'real time capacity), depth rendering {self.render_cpu:.1f} s')
+
+    # -- publishing --------------------------------------------------------------------------
+
+    def _publish_joints(self) -> None:
+        msg = JointState(name=list(self.arm.joint_names))
+        msg.header.stamp = self.get_clock().now().to_msg()
+        q, qd = self.arm.joint_state()
+        msg.position, msg.velocity = [float(v) for v in q], [float(v) for v in qd]
+        self.joint_pub.publish(msg)
+        clock = Clock()
+        sim = self.cell.world.sim_time
+        clock.clock.sec = int(sim)
+        clock.clock.nanosec = int((sim - int(sim)) * 1e9)
+        self.clock_pub.publish(clock)
+
+    def _publish_depth(self) -> None:
+        from bpp_sim.ros_conversions import camera_info_msg, depth_to_image_msg
+
+        stamp = self.get_clock().now().to_msg()
+        started = time.process_time()
+        for k in range(len(self.cell.containers)):
+            depth, _ = self.cell.render_depth(k, rng=self.rng)
+            info = self.cell.camera_info(k)
+            frame = info['frame_id']
+            self.depth_pubs[k].publish(depth_to_image_msg(depth, stamp, frame))
+            self.info_pubs[k].publish(camera_info_msg(info['k'], info['width'],
+                                                      info['height'], stamp, frame,
+                                                      p=info['p']))
+        self.render_cpu += time.process_time() - started
+
+    def _publish_parcels(self) -> None:
+        from bpp_sim.ros_conversions import pose_msg
+
+        msg = ParcelStates()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.frame_id = 'world'
+        ids, pos, quat = self.cell.box_poses()
+        for i, box_id in enumerate(ids):
+            state = ParcelState(box_id=box_id, state=self._parcel_state(box_id))
+            state.pose = pose_msg(pos[i], quat[i])
+            msg.parcels.append(state)
+        self.parcels_pub.publish(msg)
+
+    def _parcel_state(self, box_id: str) -> int:
+        if self.arm.held == box_id:
+            return ParcelState.GRASPED
+        if box_id == self.station_box:
+            ready = self._sim_now() - self.station_since > 0.3
+            return ParcelState.AT_PICK_STATION if ready else ParcelState.ON_CONVEYOR
+        rec = self.cell.parcels[box_id]
+        return ParcelState.FALLEN if rec.container < 0 else ParcelState.IN_CONTAINER
+
+    def _publish_state(self) -> None:
+        for k, geom in enumerate(self.cell.containers):
+            msg = PackingState(container_id=k, arrived=self.arrived, **self.counts)
+            msg.header.stamp = self.get_clock().now().to_msg()
+            msg.header.frame_id = f'container_{k}'
+            parcels = self.cell.parcels
+            inside = [i for i in self.done if i in parcels and parcels[i].container == k]
+            msg.boxes_placed = len(inside)
+            volume = geom.length * geom.width * geom.height
+            msg.utilization = self.cell.inside_volume(k) / volume if inside else 0.0
+            self.state_pub.publish(msg)
+
+    def _outcome(self, box_id: str, status: int, reason: str = '', container: int = 0,
+                 settled: dict | None = None) -> None:
+        from bpp_sim.ros_conversions import pose_msg
+
+        if box_id in self.done:
+            return
+        self.done.add(box_id)
+        self.counts[COUNT_FIELDS[status]] += 1
+        msg = PlacementOutcome(box_id=box_id, container_id=max(container, 0), status=status,
+                               reason=reason)
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.frame_id = f'container_{max(container, 0)}'
+        plan = self.planned.get(box_id)
+        if plan is not None:
+            msg.planned_pose = plan.pose
+        if settled is not None:
+            msg.settled_pose = pose_msg(settled['centre'], settled['quat'])
+            msg.displacement = float(settled['displacement'])
+            msg.tilt = float(settled['tilt'])
+        level = self.get_logger().info if status == PlacementOutcome.PLACED else \
+            self.get_logger().warning
+        level(f'{box_id}: {COUNT_FIELDS[status]}' + (f' ({reason})' if reason else ''))
+        self.outcome_pub.publish(msg)
+        self._publish_state()
+
+    # -- parcels -----------------------------------------------------------------------------
+
+    def _on_spawn(self, request: SpawnBox.Request, response: SpawnBox.Response):
+        box = request.box
+        size = (box.size.x, box.size.y, box.size.z)
+        reason = check_box(box.id, size, box.mass, self.container_size, self.known)
+        if reason:
+            box_id = box.id or f'invalid-{self.arrived}'
+            self.known.add(box_id)
+            self.arrived += 1
+            self._outcome(box_id, PlacementOutcome.REJECTED_INVALID, reason)
+            response.success, response.reason = False, reason
+            return response
+        if self.station_box is not None:
+            response.success = False
+            response.reason = f'station busy: {self.station_box} waits to be picked'
+            return response
+        self.known.add(box.id)
+        self.arrived += 1
+        self.arm.spawn_at_station(box.id, size, box.mass)
+        self.station_box = box.id
+        self.station_since = self._sim_now()
+        response.success = True
+        return response
+
+    def _on_placement(self, msg: Placement) -> None:
+        self.planned[msg.box_id] = msg
+
+    def _on_rejected(self, msg: PlacementOutcome) -> None:
+        """The agent will not place this box: take it out of the cell and account for it."""
+        if msg.box_id in self.done or msg.box_id not in self.cell.parcels:
+            return
+        if self.arm.held == msg.box_id:
+            self.arm.suction(False)
+        self.settling.pop(msg.box_id, None)
+        self.cell.remove_parcel(msg.box_id)
+        if self.station_box == msg.box_id:
+            self.station_box = None
+        status = msg.status if msg.status in COUNT_FIELDS else PlacementOutcome.ARM_FAILED
+        self._outcome(msg.box_id, status, msg.reason or 'rejected by the agent')
+
+    def _check_station(self) -> None:
+        box = self.station_box
+        if box is not None and self.arm.held == box:
+            self.station_box = None
+
+    def _on_suction(self, request: SetBool.Request, response: SetBool.Response):
+        if request.data:
+            box_id = self.arm.suction(True)
+            response.success = box_id is not None
+            response.message = f'holding {box_id}' if box_id else 'no box top at the cup'
+            return response
+        released = self.arm.suction(False)
+        if released is not None:
+            self._released(released)
+        response.success, response.message = True, f'released {released or "nothing"}'
+        return response
+
+    def _released(self, box_id: str) -> None:
+        """A box let go: it belongs to its planned container (or where it is) and settles."""
+        rec = self.cell.parcels[box_id]
+        plan = self.planned.get(box_id)
+        if plan is not None:
+            rec.container = int(plan.container_id)
+            p = plan.pose.position
+            rec.planned_centre = np.array([p.x, p.y, p.z])
+        else:
+            _, pos, _ = self.cell.box_poses([box_id])
+            rec.container = self._container_under(pos[0])
+            rec.planned_centre = self.cell.containers[max(rec.container, 0)].to_container(
+                pos[0])
+        self.settling[box_id] = self._sim_now()
+
+    def _container_under(self, point_world: np.ndarray) -> int:
+        for k, geom in enumerate(self.cell.containers):
+            if geom.inside(geom.to_container(point_world)[None])[0]:
+                return k
+        return 0
+
+    def _check_settling(self) -> None:
+        if not self.settling:
+            return
+        now = self._sim_now()
+        ids = list(self.settling)
+        bodies = [self.cell.parcels[i].body for i in ids]
+        lin, ang = self.cell.world.velocities(bodies)
+        outcomes = None
+        for n, box_id in enumerate(ids):
+            age = now - self.settling[box_id]
+            resting = (np.linalg.norm(lin[n]) < 0.01 and np.linalg.norm(ang[n]) < 0.05)
+            if not (age > 0.15 and resting) and age < self.settle_timeout:
+                continue
+            outcomes = outcomes or self.cell.outcomes()
+            o = outcomes[box_id]
+            del self.settling[box_id]
+            reason = '' if o['status'] == 'placed' else (
+                f'{o["status"]} after release: tilt {math.degrees(o["tilt"]):.0f} deg, '
+                f'{o["displacement"] * 100:.1f} cm from the plan')
+            if not resting:
+                reason = (reason + '; ' if reason else '') + \
+                    f'still moving after {self.settle_timeout:.1f} s'
+            if o['status'] == 'fallen':
+                self.cell.parcels[box_id].container = -1
+            self._outcome(box_id, STATUS[o['status']], reason, o['container'], o)
+
+    def _on_reset(self, request: ResetCell.Request, response: ResetCell.Response):
+        pending = [i for i in self.known if i not in self.done]
+        self.cell.close()
+        self._build_cell()
+        if request.seed:
+            self.rng = np.random.default_rng(int(request.seed))
+        self.wall0, self.sim0 = time.monotonic(), self.cell.world.sim_time
+        self._publish_state()
+        response.success = True
+        response.message = (f'cell reset; {len(pending)} box(es) without an outcome were '
+                            f'cleared: {", ".join(sorted(pending))}' if pending else 'cell reset')
+        self.get_logger().info(response.message)
+        return response
+
+    def _on_trajectory(self, msg: JointTrajectory) -> None:
+        q, _ = self.arm.joint_state()
+        why = self.tracker.load(msg, self._sim_now(), q)
+        if why:
+            self.get_logger().error(f'trajectory refused: {why}')
+
+    def destroy_node(self) -> None:
+        self._report()
+        self.cell.close()
+        super().destroy_node()
+
+
+def _render_light_urdf(path: str) -> str:
+    """The URDF without its visual meshes: PyBullet then draws the collision meshes, which
+    halves the depth camera's render time and still shows the arm to the camera."""
+    import re
+    from pathlib import Path
+
+    out = Path(path).with_name(Path(path).stem + '_collision_visual.urdf')
+    if not out.exists():
+        text = re.sub(r'<visual>.*?</visual>', '', Path(path).read_text(), flags=re.S)
+        tmp = out.with_suffix(f'.{os.getpid()}.tmp')
+        tmp.write_text(text)
+        tmp.replace(out)
+    return str(out)
+
+
+class SimArm:
+    """The UR10 with its suction cup and the pick station, in the cell's PyBullet world.
+
+    Adapter until bpp_sim.physics provides the arm (Cell(with_arm=True)): the UR10 from
+    bpp_arm.urdf at bpp_arm.layout's default pose, joint position control, the suction cup as
+    a fixed constraint to the box whose top face is at the cup, and a table as the pick station.
+    """
+
+    def __init__(self, cell, suction_reach: float) -> None:
+        import pybullet as pb
+
+        from bpp_arm.kinematics import robot_params
+        from bpp_arm.layout import CellLayout
+        from bpp_arm.urdf import ur10_urdf_path
+
+        self.pb, self.cell, self.reach = pb, cell, suction_reach
+        c = cell.world.client
+        geom = cell.containers[0]
+        # layout: container frame in base -> base in the world (axes parallel, no turn).
+        self.layout = replace(CellLayout(), container_size=(geom.length, geom.width,
+                                                            geom.height))
+        base_in_world = geom.origin_array - np.asarray(self.layout.container_pose[:3])
+        self.base_world = base_in_world
+        # base_link is the DH base turned by pi about z.
+        self.body = pb.loadURDF(_render_light_urdf(ur10_urdf_path()), list(base_in_world),
+                                [0, 0, 1, 0],
+                                useFixedBase=True, physicsClientId=c)
+        names = {pb.getJointInfo(self.body, j, physicsClientId=c)[1].decode(): j
+                 for j in range(pb.getNumJoints(self.body, physicsClientId=c))}
+        self.joint_names = robot_params('ur10').joint_names()
+        self.joints = [names[n] for n in self.joint_names]
+        links = {pb.getJointInfo(self.body, j, physicsClientId=c)[12].decode(): j
+                 for j in range(pb.getNumJoints(self.body, physicsClientId=c))}
+        self.tool0 = links['tool0']
+        self.forces = [330.0, 330.0, 150.0, 54.0, 54.0, 54.0]
+        self.ready_q = self.layout.ready_q()
+        station = base_in_world + np.asarray(self.layout.pick_station)
+        self.station_top = station
+        half = [0.25, 0.25, station[2] / 2]
+        col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=c)
+        vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=half,
+                                   rgbaColor=[0.3, 0.3, 0.3, 1], physicsClientId=c)
+        self.table = pb.createMultiBody(0.0, col, vis, [station[0], station[1], half[2]],
+                                        physicsClientId=c)
+        pb.changeDynamics(self.table, -1, lateralFriction=0.8, physicsClientId=c)
+        self.held: str | None = None
+        self.constraint = None
+
+    def reset_to(self, q: np.ndarray) -> None:
+        for j, v in zip(self.joints, q):
+            self.pb.resetJointState(self.body, j, float(v), 0.0,
+                                    physicsClientId=self.cell.world.client)
+        self.command(q)
+
+    def command(self, q: np.ndarray) -> None:
+        self.pb.setJointMotorControlArray(self.body, self.joints, self.pb.POSITION_CONTROL,
+                                          targetPositions=[float(v) for v in q],
+                                          forces=self.forces, positionGains=[0.3] * 6,
+                                          physicsClientId=self.cell.world.client)
+
+    def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
+        states = self.pb.getJointStates(self.body, self.joints,
+                                        physicsClientId=self.cell.world.client)
+        return np.array([s[0] for s in states]), np.array([s[1] for s in states])
+
+    def tcp_world(self) -> tuple[np.ndarray, np.ndarray]:
+        """Cup face position and tool0's orientation matrix in the world."""
+        state = self.pb.getLinkState(self.body, self.tool0, computeForwardKinematics=True,
+                                     physicsClientId=self.cell.world.client)
+        rot = np.array(self.pb.getMatrixFromQuaternion(state[5])).reshape(3, 3)
+        return np.asarray(state[4]) + self.layout.tcp_offset * rot[:, 2], rot
+
+    def spawn_at_station(self, box_id: str, size: tuple, mass: float) -> None:
+        from bpp_sim.physics.cell import ParcelRecord
+        from bpp_sim.physics.parcels import ParcelSpec, spawn_parcel
+
+        spec = ParcelSpec.from_size(box_id, size, mass or None)
+        centre = self.station_top + np.array([0.0, 0.0, size[2] / 2 + 0.002])
+        body = spawn_parcel(self.cell.world, spec, centre)
+        zero = np.zeros(3)
+        self.cell.parcels[box_id] = ParcelRecord(spec, body, -1, zero, 0.0, zero, 0.0)
+
+    def suction(self, on: bool) -> str | None:
+        """On: grip the box whose top face is at the cup (its id, or None). Off: release (the
+        id of the box let go, or None)."""
+        pb, c = self.pb, self.cell.world.client
+        if not on:
+            released = self.held
+            if self.constraint is not None:
+                pb.removeConstraint(self.constraint, physicsClientId=c)
+            self.constraint, self.held = None, None
+            return released
+        if self.held is not None:
+            return self.held
+        cup, _ = self.tcp_world()
+        ids, pos, quat = self.cell.box_poses()
+        for i, box_id in enumerate(ids):
+            size = self.cell.parcels[box_id].spec.size
+            top = pos[i] + np.array([0.0, 0.0, size[2] / 2])
+            if abs(top[2] - cup[2]) <= self.reach and \
+                    np.hypot(*(top[:2] - cup[:2])) <= min(size[:2]) / 2:
+                self._attach(box_id, pos[i], quat[i])
+                return box_id
+        return None
+
+    def _attach(self, box_id: str, pos: np.ndarray, quat: np.ndarray) -> None:
+        pb, c = self.pb, self.cell.world.client
+        state = pb.getLinkState(self.body, self.tool0, computeForwardKinematics=True,
+                                physicsClientId=c)
+        inv_pos, inv_quat = pb.invertTransform(state[4], state[5])
+        rel_pos, rel_quat = pb.multiplyTransforms(inv_pos, inv_quat, list(pos), list(quat))
+        body = self.cell.parcels[box_id].body
+        self.constraint = pb.createConstraint(
+            self.body, self.tool0, body, -1, pb.JOINT_FIXED, [0, 0, 0], rel_pos, [0, 0, 0],
+            parentFrameOrientation=rel_quat, physicsClientId=c)
+        pb.changeConstraint(self.constraint, maxForce=2000.0, physicsClientId=c)
+        self.held = box_id
+
+
+def main(args: list[str] | None = None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = CellNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,226 @@
+"""The conveyor node: feeds a sequence's parcels to the cell's pick station one at a time.
+
+It reads a sequence file (or generates one from a dataset name and a seed), calls the cell's
+spawn service for the next parcel once the previous one has an outcome, and publishes the
+visible queue (the k next boxes, latched) whenever it changes. Box data is forwarded as it is:
+the cell validates it and reports invalid boxes, so every box that arrives is accounted for in
+one place. The end of the feed is an empty queue.
+
+Topics (all remappable): publishes `/conveyor/queue` (bpp_msgs/BoxQueue, reliable, latched);
+subscribes `/cell/placement_outcome`, `/cell/parcel_states`; calls `/cell/spawn_box`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from bpp_msgs.msg import Box, BoxQueue, ParcelState, ParcelStates, PlacementOutcome
+from bpp_msgs.srv import SpawnBox
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor)
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+# Latched so a node started (or restarted) mid-episode sees the current queue at once.
+QUEUE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+EVENTS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def load_feed(path: str | None, dataset: str, seed: int,
+              cell_size: float) -> list[dict]:
+    """The boxes to feed, each {'id', 'size' (m, 3 floats), 'mass' (kg, 0 unknown)}.
+
+    A JSON file is read without validation on purpose: bad box data must reach the cell, which
+    rejects it with a reason and counts it. CSV goes through the strict sequence loader.
+    Grid-unit sequences are converted to metres with cell_size.
+    """
+    from bpp_sim.packing import sequence as seqio
+
+    if path:
+        if Path(path).suffix.lower() == '.json':
+            try:
+                data = json.loads(Path(path).read_text(encoding='utf-8'))
+            except (OSError, json.JSONDecodeError) as exc:
+                raise seqio.SequenceError(f'{path}: cannot read a sequence ({exc})') from None
+            if not isinstance(data, dict) or not isinstance(data.get('boxes'), list):
+                raise seqio.SequenceError(f'{path}: missing "boxes": [...] list')
+            unit, raw = data.get('unit', 'cells'), data['boxes']
+        else:
+            seq = seqio.load(path)
+            unit, raw = seq.unit, seq.to_dict()['boxes']
+    else:
+        from bpp_sim.packing import datasets
+
+        seq = datasets.generate(dataset, seed)
+        unit, raw = seq.unit, seq.to_dict()['boxes']
+    scale = 1.0 if unit == 'm' else cell_size
+    feed = []
+    for i, entry in enumerate(raw):
+        entry = entry if isinstance(entry, dict) else {'size': entry}
+        size = entry.get('size', [])
+        size = list(size) if isinstance(size, (list, tuple)) else [size]
+        feed.append({'id': str(entry.get('id', f'b{i}')),
+                     'size': [_as_float(s) * scale for s in size],
+                     'mass': _as_float(entry.get('mass') or 0.0)})
+    return feed
+
+
+def _as_float(value: object) -> float:
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return math.nan  # the cell rejects it with the reason
+
+
+def box_msg(entry: dict) -> Box:
+    msg = Box(id=entry['id'], mass=float(entry['mass']))
+    size = list(entry['size']) + [math.nan] * (3 - len(entry['size']))
+    msg.size.x, msg.size.y, msg.size.z = (float(s) for s in size[:3])
+    return msg
+
+
+class ConveyorNode(Node):
+    def __init__(self) -> None:
+        super().__init__('conveyor_node')
+        self.declare_parameter('sequence_file', '', ParameterDescriptor(
+            description='JSON or CSV sequence to feed; empty: generate from dataset and seed'))
+        self.declare_parameter('dataset', 'metric-cut', ParameterDescriptor(
+            description='dataset generator used when sequence_file is empty'))
+        self.declare_parameter('seed', 0, ParameterDescriptor(
+            description='seed of the generated sequence',
+            integer_range=[IntegerRange(from_value=0, to_value=2**31 - 1, step=1)]))
+        self.declare_parameter('lookahead', 5, ParameterDescriptor(
+            description='how many boxes the queue shows (the visible k)',
+            integer_range=[IntegerRange(from_value=1, to_value=50, step=1)]))
+        self.declare_parameter('cell_size', 0.01, ParameterDescriptor(
+            description='metres per grid cell, for sequences in cells',
+            floating_point_range=[FloatingPointRange(from_value=0.001, to_value=1.0)]))
+        self.declare_parameter('stop_on_no_fit', True, ParameterDescriptor(
+            description='end the feed at the first box no container can take (the '
+                        "literature's protocol); false: go on with the next box"))
+        self.declare_parameter('retry_period', 1.0, ParameterDescriptor(
+            description='seconds before a refused spawn (station busy) is tried again',
+            floating_point_range=[FloatingPointRange(from_value=0.05, to_value=60.0)]))
+        p = self.get_parameter
+        self.lookahead = p('lookahead').value
+        self.stop_on_no_fit = p('stop_on_no_fit').value
+        self.retry_period = p('retry_period').value
+        self.feed = load_feed(p('sequence_file').value or None, p('dataset').value,
+                              p('seed').value, p('cell_size').value)
+        self.get_logger().info(f'{len(self.feed)} boxes to feed')
+
+        self.queue_pub = self.create_publisher(BoxQueue, '/conveyor/queue', QUEUE_QOS)
+        self.spawn_client = self.create_client(SpawnBox, '/cell/spawn_box')
+        self.create_subscription(PlacementOutcome, '/cell/placement_outcome',
+                                 self._on_outcome, EVENTS_QOS)
+        self.create_subscription(ParcelStates, '/cell/parcel_states', self._on_parcels,
+                                 rclpy.qos.qos_profile_sensor_data)
+        self.next_index = 0        # index of the box at (or on its way to) the pick station
+        self.spawned = False       # the cell accepted feed[next_index]
+        self.pending = None        # spawn future
+        self.retry_at = 0.0
+        self.finished = False
+        self.at_station = False
+        self.station_pose = None
+        self.create_timer(0.05, self._tick)
+
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _tick(self) -> None:
+        if self.finished or self.pending is not None or self.spawned:
+            return
+        if self.next_index >= len(self.feed):
+            self._finish('the sequence ended')
+            return
+        if self._now() < self.retry_at or not self.spawn_client.service_is_ready():
+            return
+        req = SpawnBox.Request(box=box_msg(self.feed[self.next_index]))
+        self.pending = self.spawn_client.call_async(req)
+        self.pending.add_done_callback(self._on_spawned)
+
+    def _on_spawned(self, future) -> None:
+        self.pending = None
+        box_id = self.feed[self.next_index]['id']
+        resp = future.result()
+        if resp is None:
+            self.retry_at = self._now() + self.retry_period
+            return
+        if resp.success:
+            self.spawned = True
+            self.at_station = False
+            self.publish_queue()
+            return
+        # Refused: invalid boxes get an outcome from the cell (which advances the feed);
+        # a busy station is retried.
+        self.get_logger().warning(f'cell refused box {box_id}: {resp.reason}')
+        self.spawned = True if 'invalid' in resp.reason else False
+        self.retry_at = self._now() + self.retry_period
+
+    def _on_outcome(self, msg: PlacementOutcome) -> None:
+        if self.next_index >= len(self.feed) or msg.box_id != self.feed[self.next_index]['id']:
+            return
+        self.next_index += 1
+        self.spawned = False
+        self.at_station = False
+        if msg.status == PlacementOutcome.REJECTED_NO_FIT and self.stop_on_no_fit:
+            self._finish(f'box {msg.box_id} fits nowhere ({msg.reason})')
+
+    def _on_parcels(self, msg: ParcelStates) -> None:
+        if not self.spawned or self.next_index >= len(self.feed):
+            return
+        entry = self.feed[self.next_index]
+        for parcel in msg.parcels:
+            if parcel.box_id != entry['id']:
+                continue
+            at_station = parcel.state == ParcelState.AT_PICK_STATION
+            if at_station != self.at_station:
+                self.at_station = at_station
+                self.station_pose = (msg.header.frame_id, parcel.pose)
+                self.publish_queue()
+
+    def publish_queue(self) -> None:
+        msg = BoxQueue()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        if not self.finished:
+            upcoming = self.feed[self.next_index:self.next_index + self.lookahead]
+            msg.boxes = [box_msg(b) for b in upcoming]
+            msg.at_pick_station = self.at_station
+        if self.at_station and self.station_pose is not None and not self.finished:
+            frame, pose = self.station_pose
+            msg.pick_pose.header.frame_id = frame
+            msg.pick_pose.header.stamp = msg.header.stamp
+            msg.pick_pose.pose.position.x = pose.position.x
+            msg.pick_pose.pose.position.y = pose.position.y
+            # The top-face centre: the suction cup grips there (the parcel rests upright).
+            msg.pick_pose.pose.position.z = pose.position.z + msg.boxes[0].size.z / 2
+            msg.pick_pose.pose.orientation = pose.orientation
+        self.queue_pub.publish(msg)
+
+    def _finish(self, why: str) -> None:
+        self.finished = True
+        self.get_logger().info(f'feed finished after {self.next_index} of {len(self.feed)} '
+                               f'boxes: {why}')
+        self.publish_queue()
+
+
+def main(args: list[str] | None = None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = ConveyorNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()
