@@ -14,11 +14,16 @@ def score_candidates(q_net: QNetwork, obs: dict, info: dict) -> np.ndarray:
     """Q of every candidate of one step in one batched pass; -inf where the mask is False."""
     view = step_view(obs, info)
     n = len(view['mask'])
+    # Pad the next boxes to what the network reads (an env with a shorter lookahead shows
+    # zero rows, as at the end of a sequence).
+    ahead = np.zeros((max(q_net.settings.next_boxes, len(view['next_boxes']), 1), 3),
+                     np.float32)
+    ahead[:len(view['next_boxes'])] = view['next_boxes']
     with torch.no_grad():
         q = q_net(torch.from_numpy(view['heightmaps']),
                   torch.from_numpy(view['rects']).unsqueeze(1),
                   torch.from_numpy(view['mask']).unsqueeze(1),
-                  torch.from_numpy(view['next_boxes']).unsqueeze(0).expand(n, -1, -1))
+                  torch.from_numpy(ahead).unsqueeze(0).expand(n, -1, -1))
     return q.squeeze(1).numpy()
 
 
