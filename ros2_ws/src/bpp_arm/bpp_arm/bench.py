@@ -47,9 +47,10 @@ def _stats(values: list[float]) -> dict[str, float]:
 def cycle_times(layout: CellLayout, config: PickPlaceConfig, n: int, seed: int = 0) -> dict:
     """Plan n pick-and-places from and back to the ready pose; durations and planning times."""
     ready = layout.ready_q(config.robot)
-    durations, planning, failures = [], [], []
+    durations, planning, cpu, failures = [], [], [], []
     phase_time: dict[str, list[float]] = {p: [] for p in PHASES}
     for centre, h, yaw, _floor in random_placements(layout, n, seed):
+        cpu_start = time.process_time()
         try:
             plan = plan_pick_and_place(
                 layout.pick_tcp(h), layout.place_tcp(centre, h), layout.place_yaw(yaw),
@@ -58,12 +59,14 @@ def cycle_times(layout: CellLayout, config: PickPlaceConfig, n: int, seed: int =
         except PlanningError as exc:
             failures.append(str(exc))
             continue
+        cpu.append(time.process_time() - cpu_start)
         durations.append(plan.duration)
         planning.append(plan.planning_time)
         for name, start, end in plan.phases:
             phase_time[name].append(end - start)
     return {'cycle_time_s': _stats(durations),
             'planning_time_ms': _stats([1e3 * p for p in planning]),
+            'planning_cpu_ms': _stats([1e3 * p for p in cpu]),
             'phase_median_s': {k: float(np.median(v)) for k, v in phase_time.items() if v},
             'planned': len(durations), 'failed': len(failures), 'failures': failures[:5]}
 
@@ -124,7 +127,10 @@ def bench(quick: bool = False) -> dict:
         print('  cycle time s     min {min:.2f}  p10 {p10:.2f}  median {median:.2f}  '
               'mean {mean:.2f}  p90 {p90:.2f}  max {max:.2f}'.format(**c))
         print('  planning ms      min {min:.1f}  median {median:.1f}  p90 {p90:.1f}  '
-              'max {max:.1f}  (target <= 20)'.format(**p))
+              'max {max:.1f}  (wall clock; target <= 20)'.format(**p))
+        print('  planning cpu ms  min {min:.1f}  median {median:.1f}  p90 {p90:.1f}  '
+              'max {max:.1f}  (process CPU time: less sensitive to a loaded machine)'.format(
+                  **results['cycles']['planning_cpu_ms']))
         print('  phase median s   ' + '  '.join(
             f'{k} {v:.2f}' for k, v in results['cycles']['phase_median_s'].items()))
     ik = results['ik_coverage']

@@ -157,13 +157,21 @@ def _wrap(angle: np.ndarray | float) -> np.ndarray:
 
 
 def inverse_batch(poses: np.ndarray, robot: str | URParams = 'ur10',
-                  wrist_3_default: float | np.ndarray = 0.0, tolerance: float = 1e-9
-                  ) -> tuple[np.ndarray, np.ndarray]:
+                  wrist_3_default: float | np.ndarray = 0.0, tolerance: float = 1e-9,
+                  branch: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """All 8 closed-form solutions for tool0 poses in `base` (N, 4, 4) -> (solutions (N, 8, 6)
     in (-pi, pi], valid (N, 8)). Branch k = 4 * shoulder + 2 * wrist + elbow is the same
-    continuous branch for every pose. At the wrist singularity (wrist 2 at 0 or pi) wrist 3 is
-    set to wrist_3_default (scalar or (N,)).
+    continuous branch for every pose; `branch` computes that one only (-> (N, 1, 6), (N, 1)).
+    At the wrist singularity (wrist 2 at 0 or pi) wrist 3 is set to wrist_3_default (scalar or
+    (N,)).
     """
+    signs = np.array([1.0, -1.0])
+    if branch is None:
+        shoulder = wrist = elbow = signs
+    elif 0 <= branch < 8:
+        shoulder, wrist, elbow = (signs[[(branch >> bit) & 1]] for bit in (2, 1, 0))
+    else:
+        raise ValueError(f'branch must be in 0..7, got {branch}')
     p = robot_params(robot)
     t = np.asarray(poses, dtype=float)
     if t.ndim != 3 or t.shape[1:] != (4, 4):
@@ -177,11 +185,11 @@ def inverse_batch(poses: np.ndarray, robot: str | URParams = 'ur10',
     ok_radius = radius >= abs(p.d4) - tolerance
     phi = np.arccos(np.clip(abs(p.d4) / np.maximum(radius, 1e-300), -1.0, 1.0))
     psi = np.arctan2(p05[:, 1], p05[:, 0])
-    q1 = psi[:, None] + np.array([1.0, -1.0]) * phi[:, None] + np.pi / 2          # (N, 2)
+    q1 = psi[:, None] + shoulder * phi[:, None] + np.pi / 2             # (N, s)
     s1, c1 = np.sin(q1), np.cos(q1)
     c5 = (pos[:, 0, None] * s1 - pos[:, 1, None] * c1 - p.d4) / p.d6
     ok5 = ok_radius[:, None] & (np.abs(c5) <= 1.0 + tolerance)
-    q5 = np.arccos(np.clip(c5, -1.0, 1.0))[:, :, None] * np.array([1.0, -1.0])   # (N, 2, 2)
+    q5 = np.arccos(np.clip(c5, -1.0, 1.0))[:, :, None] * wrist                  # (N, s, w)
     # These are s5 * (sin, cos) of wrist 3 up to sign. Their size, not sin(q5) (which acos
     # inflates to ~1e-8 from rounding), tells whether the wrist is singular.
     y6 = (-r[:, 0, 1, None] * s1 + r[:, 1, 1, None] * c1)[:, :, None]
@@ -200,7 +208,7 @@ def inverse_batch(poses: np.ndarray, robot: str | URParams = 'ur10',
     dist2 = px * px + py * py
     c3 = (dist2 - p.a2 ** 2 - p.a3 ** 2) / (2.0 * p.a2 * p.a3)
     ok3 = ok5[:, :, None] & (np.abs(c3) <= 1.0 + tolerance)
-    q3 = np.arccos(np.clip(c3, -1.0, 1.0))[..., None] * np.array([1.0, -1.0])  # (N, 2, 2, 2)
+    q3 = np.arccos(np.clip(c3, -1.0, 1.0))[..., None] * elbow                # (N, s, w, e)
     sin_ratio = -p.a3 * np.sin(q3) / np.sqrt(np.maximum(dist2, 1e-300))[..., None]
     q2 = np.arctan2(-py, -px)[..., None] - np.arcsin(np.clip(sin_ratio, -1.0, 1.0))
     t13 = _dh(q2, d[1], a[1], _ALPHA[1]) @ _dh(q3, d[2], a[2], _ALPHA[2])
@@ -212,7 +220,8 @@ def inverse_batch(poses: np.ndarray, robot: str | URParams = 'ur10',
                      np.broadcast_to(q5[..., None], shape),
                      np.broadcast_to(q6[..., None], shape)], axis=-1)
     valid = np.broadcast_to(ok3[..., None], shape)
-    return _wrap(sols.reshape(n, 8, 6)), valid.reshape(n, 8).copy()
+    k = shape[1] * shape[2] * shape[3]
+    return _wrap(sols.reshape(n, k, 6)), valid.reshape(n, k).copy()
 
 
 def inverse_all(pose: np.ndarray, robot: str | URParams = 'ur10',

@@ -19,10 +19,14 @@ import math
 
 import numpy as np
 
-from bpp_arm.kinematics import HOME, inverse_nearest, tool_down_pose
+from bpp_arm.kinematics import HOME, inverse_batch, nearest_within_limits, tool_down_pose
 
 # Suction cup face along tool0's z (m) of the cell's tool.
 DEFAULT_TCP_OFFSET = 0.10
+# IK branch of the ready pose (kinematics.inverse_batch numbering): elbow up, wrist 2 at
+# -pi/2 like HOME. Of the eight it reaches the most of the default container (99.5% of the
+# cells x heights, tool down); the planner then stays on it wherever it can.
+READY_BRANCH = 2
 
 
 def pose_matrix(x: float, y: float, z: float, yaw: float) -> np.ndarray:
@@ -83,7 +87,9 @@ class CellLayout:
         tcp = np.asarray(self.pick_station, float) + np.array([0.0, 0.0, height])
         pose = tool_down_pose(tcp, self.pick_yaw)
         pose[:3, 3] = tcp - self.tcp_offset * pose[:3, 2]
-        q = inverse_nearest(pose, HOME, robot)
+        sols, valid = inverse_batch(pose[None], robot)
+        q = nearest_within_limits(sols[0, READY_BRANCH], HOME, robot) \
+            if valid[0, READY_BRANCH] else None
         if q is None:
             raise ValueError(f'the pick station {self.pick_station} is out of reach')
         return q

@@ -32,7 +32,8 @@ import time
 import numpy as np
 
 from bpp_arm.kinematics import (
-    forward, HOME, inverse_batch, inverse_nearest, robot_params, tool_down_pose,
+    forward, HOME, inverse_batch, inverse_nearest, nearest_within_limits, robot_params,
+    tool_down_pose,
 )
 from bpp_arm.timing import (
     check_limits, concatenate, hold, MotionLimits, SampledTrajectory, time_joint_motion,
@@ -41,6 +42,8 @@ from bpp_arm.timing import (
 
 PHASES: tuple[str, ...] = ('approach', 'pick', 'lift', 'transfer', 'descend', 'release',
                            'retreat')
+# Largest shortfall of a joint-space transfer below the clearance fixed by lifting higher (m).
+MAX_TRANSFER_SAG = 0.25
 
 
 class PlanningError(RuntimeError):
@@ -143,9 +146,13 @@ def _ik(name: str, tcp: np.ndarray, yaw: float, q_ref: np.ndarray, cfg: PickPlac
 
 
 def _line(name: str, start_tcp: np.ndarray, end_tcp: np.ndarray, yaw: float,
-          q_start: np.ndarray, cfg: PickPlaceConfig, limits: MotionLimits
-          ) -> SampledTrajectory:
-    """Straight TCP line at fixed orientation, from rest to rest, on the IK branch of q_start.
+          q_start: np.ndarray, cfg: PickPlaceConfig, limits: MotionLimits,
+          exact_start: bool = True) -> SampledTrajectory:
+    """Straight TCP line at fixed orientation, from rest to rest, on one IK branch.
+
+    exact_start: the line starts at q_start (which must solve the start pose); otherwise
+    q_start is a reference and the line takes the branch nearest it that reaches along the
+    whole line (the caller then moves to the line's first sample).
 
     The 1-DoF ruckig profile s(t) is mapped through IK; joint velocities and accelerations
     follow from dq/ds and d2q/ds2 (central differences) by the chain rule. When the joint
@@ -153,6 +160,20 @@ def _line(name: str, start_tcp: np.ndarray, end_tcp: np.ndarray, yaw: float,
     """
     length = float(np.linalg.norm(end_tcp - start_tcp))
     direction = (end_tcp - start_tcp) / length if length > 0 else np.zeros(3)
+    start_pose = _tool0_pose(start_tcp, yaw, cfg.tcp_offset)
+    wrist_3 = float(q_start[5])
+    # Branch candidates from the two ends (all 8 there, cheap), nearest q_start first: the one
+    # that holds q_start (same angles up to whole turns) when exact_start.
+    ends = np.stack([start_pose, _tool0_pose(end_tcp, yaw, cfg.tcp_offset)])
+    sols, valid = inverse_batch(ends, cfg.robot, wrist_3_default=wrist_3)
+    gap = np.abs(np.angle(np.exp(1j * (sols[0] - q_start)))).max(axis=1)
+    gap[~valid.all(axis=0)] = np.inf
+    if exact_start:
+        gap[gap > 1e-5] = np.inf
+    candidates = [int(k) for k in np.argsort(gap) if np.isfinite(gap[k])]
+    if not candidates:
+        raise PlanningError(f'{name}: no IK branch reaches both ends of the straight line from '
+                            f'{start_tcp.round(3).tolist()} to {end_tcp.round(3).tolist()} m')
     eps = 1e-4
     scale = 1.0
     for _ in range(4):
@@ -161,29 +182,36 @@ def _line(name: str, start_tcp: np.ndarray, end_tcp: np.ndarray, yaw: float,
                                   cfg.linear_jerk * scale ** 3, cfg.sample_dt)
         n = len(t)
         s_all = np.concatenate([s, s - eps, s + eps])
-        poses = np.repeat(_tool0_pose(start_tcp, yaw, cfg.tcp_offset)[None], 3 * n, axis=0)
+        poses = np.repeat(start_pose[None], 3 * n, axis=0)
         poses[:, :3, 3] += s_all[:, None] * direction
-        sols, valid = inverse_batch(poses, cfg.robot, wrist_3_default=float(q_start[5]))
-        # The branch that holds q_start (same angles up to whole turns) at s = 0.
-        gap = np.abs(np.angle(np.exp(1j * (sols[0] - q_start)))).max(axis=1)
-        gap[~valid[0]] = np.inf
-        branch = int(np.argmin(gap))
-        if gap[branch] > 1e-5:
-            raise PlanningError(f'{name}: the start configuration is not an IK solution of the '
-                                f'line start (internal error)')
-        if not valid[:, branch].all():
-            raise PlanningError(f'{name}: the straight line leaves the workspace')
-        q = sols[:, branch].reshape(3, n, 6)
-        # Whole turns: keep each sample nearest q_start's unwrapped angles.
-        q = q_start + np.angle(np.exp(1j * (q - q_start)))
-        q_mid, q_lo, q_hi = q
+        for branch in candidates:
+            sols, valid = inverse_batch(poses, cfg.robot, wrist_3_default=wrist_3,
+                                        branch=branch)
+            if valid.all():
+                break
+        else:
+            raise PlanningError(f'{name}: the straight line from ({start_tcp.round(3).tolist()})'
+                                f' to ({end_tcp.round(3).tolist()}) m leaves the workspace')
+        candidates = [branch]
+        q_mid, q_lo, q_hi = sols[:, 0].reshape(3, n, 6)
+        # Whole turns: the first sample nearest q_start within the limits, then continuous.
+        first = nearest_within_limits(q_mid[0], q_start, cfg.robot)
+        if first is None:
+            raise PlanningError(f'{name}: the line start is outside the joint limits')
+        q_mid = np.unwrap(q_mid, axis=0)
+        q_mid += first - q_mid[0]
+        q_lo = q_mid + np.angle(np.exp(1j * (q_lo - q_mid)))
+        q_hi = q_mid + np.angle(np.exp(1j * (q_hi - q_mid)))
+        if np.any(q_mid < limits.position_lower) or np.any(q_mid > limits.position_upper):
+            raise PlanningError(f'{name}: the straight line leaves the joint limits')
         if np.abs(np.diff(q_mid, axis=0)).max(initial=0.0) > 0.5:
             raise PlanningError(f'{name}: the straight line passes a singularity')
         dq = (q_hi - q_lo) / (2 * eps)
         ddq = (q_hi - 2 * q_mid + q_lo) / eps ** 2
         vel = dq * sd[:, None]
         acc = ddq * (sd ** 2)[:, None] + dq * sdd[:, None]
-        q_mid[0] = q_start
+        if exact_start:
+            q_mid[0] = q_start
         vel[0] = vel[-1] = acc[0] = acc[-1] = 0.0
         segment = SampledTrajectory(robot_params(cfg.robot).joint_names(), t, q_mid, vel, acc)
         report = check_limits(segment, limits)
@@ -248,7 +276,9 @@ def plan_pick_and_place(pick_tcp, place_tcp, yaw: float, *, pick_yaw: float = 0.
     above_pick = np.array([pick[0], pick[1], pick[2] + cfg.approach_height])
     q_above_pick = _ik('above-pick', above_pick, pick_yaw, q0, cfg)
     q_pick = _ik('pick', pick, pick_yaw, q_above_pick, cfg)
-    approach_line = _line('approach', above_pick, pick, pick_yaw, q_above_pick, cfg, limits)
+    approach_line = _line('approach', above_pick, pick, pick_yaw, q_above_pick, cfg, limits,
+                          exact_start=False)
+    q_above_pick = approach_line.positions[0]
 
     # The place yaw, either way round: the one with the smaller wrist turn.
     q_lift_guess = _ik('lift', np.array([pick[0], pick[1], transfer_z]), pick_yaw, q_pick, cfg)
@@ -262,6 +292,8 @@ def plan_pick_and_place(pick_tcp, place_tcp, yaw: float, *, pick_yaw: float = 0.
         _ik('above-place', np.array([place[0], place[1], transfer_z]), yaw, q_lift_guess, cfg)
     place_yaw = min(options)[1]
 
+    # The place itself, before any timing: its own clear reason when out of reach.
+    _ik('place', place, place_yaw, q_lift_guess, cfg)
     target_clear = obstacle_top_z + cfg.clearance + box_height
     for _ in range(6):
         top_pick = np.array([pick[0], pick[1], transfer_z])
@@ -271,7 +303,10 @@ def plan_pick_and_place(pick_tcp, place_tcp, yaw: float, *, pick_yaw: float = 0.
         else:
             lift = _line('lift', pick, top_pick, pick_yaw, approach_line.positions[-1], cfg,
                          limits)
-        q_top_place = _ik('above-place', top_place, place_yaw, lift.positions[-1], cfg)
+        _ik('above-place', top_place, place_yaw, lift.positions[-1], cfg)
+        descend = _line('descend', top_place, place, place_yaw, lift.positions[-1], cfg,
+                        limits, exact_start=False)
+        q_top_place = descend.positions[0]
         try:
             transfer = time_joint_motion(lift.positions[-1], q_top_place, limits,
                                          cfg.sample_dt, names)
@@ -280,12 +315,18 @@ def plan_pick_and_place(pick_tcp, place_tcp, yaw: float, *, pick_yaw: float = 0.
         deficit = target_clear - _transfer_clearance(transfer, cfg)
         if deficit <= 1e-3:
             break
+        if deficit > MAX_TRANSFER_SAG:
+            # Not a sag a higher transfer fixes: the descend needs another IK branch (wrist or
+            # elbow flip) and the joint move between branches sweeps the tool down.
+            raise PlanningError(
+                f'transfer: the joint move to the place branch would sweep the parcel '
+                f'{deficit:.2f} m below the clearance (IK branch change; place out of the '
+                f'comfortable workspace)')
         transfer_z += deficit + 0.01
     else:
         raise PlanningError(f'transfer: cannot clear obstacles up to z={obstacle_top_z:.3f} m '
                             f'(the joint move sags {deficit:.3f} m below the clearance)')
 
-    descend = _line('descend', top_place, place, place_yaw, q_top_place, cfg, limits)
     q_place = descend.positions[-1]
     retreat_line = reversed_motion(descend)
     try:

@@ -1,0 +1,203 @@
+"""Pick-and-place planning and ruckig timing: geometry, limits, failures."""
+
+import math
+
+from hypothesis import given, settings, strategies as st
+import numpy as np
+import pytest
+
+from bpp_arm.kinematics import forward, HOME
+from bpp_arm.layout import CellLayout
+from bpp_arm.planning import (
+    obstacle_top_from_heightmap, PHASES, PickPlaceConfig, plan_pick_and_place, PlanningError,
+)
+from bpp_arm.timing import check_limits, MotionLimits, time_joint_motion, time_path
+
+LAYOUT = CellLayout()
+CONFIG = PickPlaceConfig(tcp_offset=0.1)
+LIMITS = CONFIG.limits()
+PICK = np.array([0.95, 0.0, 0.1])
+PLACE = np.array([-0.2, 0.6, -0.6])
+
+
+def tcp_positions(plan, cfg=CONFIG):
+    poses = forward(plan.trajectory.positions, cfg.robot)
+    return poses[:, :3, 3] + cfg.tcp_offset * poses[:, :3, 2], poses
+
+
+def samples_in(plan, phase):
+    start, end = {n: (a, b) for n, a, b in plan.phases}[phase]
+    t = plan.trajectory.t
+    return (t >= start - 1e-9) & (t <= end + 1e-9)
+
+
+@pytest.fixture(scope='module')
+def plan():
+    return plan_pick_and_place(PICK, PLACE, 0.5, box_height=0.2, obstacle_top_z=-0.05,
+                               q_start=LAYOUT.ready_q(), config=CONFIG)
+
+
+def test_phases_in_order_and_contiguous(plan):
+    assert [p[0] for p in plan.phases] == list(PHASES)
+    assert plan.phases[0][1] == 0.0
+    for (_, _, end), (_, start, _) in zip(plan.phases, plan.phases[1:]):
+        assert start == pytest.approx(end)
+    assert plan.phases[-1][2] == pytest.approx(plan.duration)
+    assert plan.phase_at(plan.suction_on_time + 1e-6) == 'pick'
+    assert plan.phase_at(plan.suction_off_time + 1e-6) == 'release'
+    assert plan.phase_at(plan.duration + 1.0) == 'done'
+
+
+def test_tcp_passes_through_pick_and_place(plan):
+    tcp, poses = tcp_positions(plan)
+    t = plan.trajectory.t
+    at_pick = np.argmin(np.abs(t - plan.suction_on_time))
+    at_place = np.argmin(np.abs(t - plan.suction_off_time))
+    np.testing.assert_allclose(tcp[at_pick], PICK, atol=1e-4)
+    np.testing.assert_allclose(tcp[at_place], PLACE, atol=1e-4)
+    # Tool straight down at both; the place yaw is 0.5 either way round (box symmetry).
+    np.testing.assert_allclose(poses[at_place, :3, 2], [0, 0, -1], atol=1e-6)
+    yaw = math.atan2(poses[at_place, 1, 0], poses[at_place, 0, 0])
+    assert math.isclose(math.cos(2 * (yaw - 0.5)), 1.0, abs_tol=1e-6)
+
+
+def test_trajectory_within_limits_and_ends_at_rest(plan):
+    report = check_limits(plan.trajectory, LIMITS)
+    assert report.ok, report.violations
+    tr = plan.trajectory
+    assert np.all(np.diff(tr.t) > 0)
+    np.testing.assert_allclose(tr.velocities[-1], 0.0)
+    np.testing.assert_allclose(tr.positions[0], LAYOUT.ready_q())
+    np.testing.assert_allclose(tr.positions[-1], LAYOUT.ready_q())
+
+
+def test_velocities_integrate_to_positions(plan):
+    # The sampled velocities are the derivative of the sampled positions (trapezoid rule).
+    tr = plan.trajectory
+    dt = np.diff(tr.t)[:, None]
+    predicted = tr.positions[:-1] + 0.5 * (tr.velocities[:-1] + tr.velocities[1:]) * dt
+    assert np.abs(predicted - tr.positions[1:]).max() < 2e-3
+    predicted_v = tr.velocities[:-1] + 0.5 * (tr.accelerations[:-1] + tr.accelerations[1:]) * dt
+    assert np.abs(predicted_v - tr.velocities[1:]).max() < 0.05
+
+
+@pytest.mark.parametrize('phase', ['lift', 'descend', 'retreat'])
+def test_straight_segments_are_vertical_lines(plan, phase):
+    tcp, poses = tcp_positions(plan)
+    sel = samples_in(plan, phase)
+    if phase == 'retreat':
+        # Only its straight part: the samples up to the transfer height.
+        z_top = np.flatnonzero(tcp[:, 2] >= plan.transfer_tcp_z - 1e-6)
+        sel &= np.arange(len(sel)) <= z_top[z_top > np.flatnonzero(sel)[0]][0]
+    xy = tcp[sel, :2]
+    assert np.abs(xy - xy[0]).max() < 1e-4
+    np.testing.assert_allclose(poses[sel, :3, 2], np.tile([0, 0, -1], (sel.sum(), 1)),
+                               atol=1e-6)
+
+
+def test_transfer_clears_walls_and_stack(plan):
+    tcp, _ = tcp_positions(plan)
+    sel = samples_in(plan, 'transfer')
+    box_bottom = tcp[sel, 2] - 0.2
+    assert box_bottom.min() >= -0.05 + CONFIG.clearance - 1e-3
+
+
+def test_high_obstacle_raises_the_transfer():
+    low = plan_pick_and_place(PICK, PLACE, 0.0, box_height=0.2, obstacle_top_z=-0.05,
+                              q_start=LAYOUT.ready_q(), config=CONFIG)
+    high = plan_pick_and_place(PICK, PLACE, 0.0, box_height=0.2, obstacle_top_z=0.2,
+                               q_start=LAYOUT.ready_q(), config=CONFIG)
+    assert high.transfer_tcp_z >= 0.2 + CONFIG.clearance + 0.2 - 1e-9
+    assert high.transfer_tcp_z > low.transfer_tcp_z
+
+
+def test_unreachable_place_fails_before_motion():
+    with pytest.raises(PlanningError, match='no IK solution.*place'):
+        plan_pick_and_place(PICK, [2.5, 0.0, 0.0], 0.0, config=CONFIG)
+    with pytest.raises(PlanningError, match='no IK solution within the joint limits for the pla'):
+        plan_pick_and_place(PICK, [-0.6, 1.05, -0.8], 0.0, config=CONFIG)
+    with pytest.raises(PlanningError, match='no IK solution.*pick'):
+        plan_pick_and_place([0.0, 0.0, 1.8], PLACE, 0.0, config=CONFIG)
+
+
+@pytest.mark.parametrize('kwargs, match', [
+    ({'pick_tcp': [0, 0]}, 'pick_tcp'),
+    ({'place_tcp': [0, math.nan, 0]}, 'place_tcp'),
+    ({'yaw': math.inf}, 'yaw'),
+    ({'box_height': -0.1}, 'box_height'),
+    ({'q_start': np.zeros(5)}, 'q_start'),
+    ({'q_start': np.array([0, 0, 4.0, 0, 0, 0])}, 'q_start is outside'),
+])
+def test_bad_input_is_named(kwargs, match):
+    args = {'pick_tcp': PICK, 'place_tcp': PLACE, 'yaw': 0.0}
+    args.update(kwargs)
+    with pytest.raises(PlanningError, match=match):
+        plan_pick_and_place(args.pop('pick_tcp'), args.pop('place_tcp'), args.pop('yaw'),
+                            config=CONFIG, **args)
+
+
+def test_ur10e_and_home_start():
+    cfg = PickPlaceConfig(robot='ur10e', tcp_offset=0.05)
+    plan = plan_pick_and_place(PICK, PLACE, 1.0, box_height=0.1, q_start=HOME, config=cfg)
+    tcp, _ = tcp_positions(plan, cfg)
+    assert np.linalg.norm(tcp - PLACE, axis=1).min() < 1e-4
+    assert check_limits(plan.trajectory, cfg.limits()).ok
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.floats(0.05, 1.15), st.floats(0.05, 0.65), st.floats(0.1, 0.4),
+       st.sampled_from([0.0, math.pi / 2]))
+def test_plans_across_the_container_respect_limits(x, y, h, yaw):
+    # Away from the far wall's floor corners (out of reach: bench.ik_coverage counts them).
+    centre = np.array([x, y, h / 2])
+    plan = plan_pick_and_place(LAYOUT.pick_tcp(h), LAYOUT.place_tcp(centre, h), yaw,
+                               box_height=h, obstacle_top_z=LAYOUT.obstacle_top_z(),
+                               q_start=LAYOUT.ready_q(), config=CONFIG)
+    report = check_limits(plan.trajectory, LIMITS)
+    assert report.ok, report.violations
+
+
+def test_limit_checker_catches_breaches(plan):
+    from dataclasses import replace
+    tr = plan.trajectory
+    fast = replace(tr, velocities=tr.velocities * 3.0)
+    assert any('velocity' in v for v in check_limits(fast, LIMITS).violations)
+    jerky = replace(tr, accelerations=tr.accelerations * 3.0)
+    assert any('acceleration' in v for v in check_limits(jerky, LIMITS).violations)
+    t = tr.t.copy()
+    t[5] = t[4]
+    assert any('strictly increasing' in v
+               for v in check_limits(replace(tr, t=t), LIMITS).violations)
+    moving = replace(tr, velocities=tr.velocities.copy())
+    moving.velocities[-1, 0] = 0.1
+    assert any('zero velocity' in v for v in check_limits(moving, LIMITS).violations)
+    far = replace(tr, positions=tr.positions.copy())
+    far.positions[3, 2] = 3.5
+    assert any('elbow_joint leaves' in v for v in check_limits(far, LIMITS).violations)
+
+
+def test_ruckig_joint_motion_is_time_optimal_bound():
+    limits = MotionLimits.for_robot('ur10')
+    q0, q1 = np.zeros(6), np.array([1.5, -0.5, 2.0, 0.3, 0.0, -1.0])
+    seg = time_joint_motion(q0, q1, limits, dt=0.01)
+    np.testing.assert_allclose(seg.positions[-1], q1)
+    np.testing.assert_allclose(seg.velocities[[0, -1]], 0.0, atol=1e-12)
+    # No faster than the slowest joint at full speed, and jerk-limited, not instantaneous.
+    bound = np.max(np.abs(q1 - q0) / limits.velocity)
+    assert seg.duration > bound
+    assert check_limits(seg, limits).ok
+    slow = time_joint_motion(q0, q1, limits.scaled(0.5), dt=0.01)
+    assert slow.duration > 1.9 * seg.duration
+
+
+def test_time_path_reaches_length():
+    t, s, sd, sdd = time_path(0.3, 1.0, 4.0, 40.0, dt=0.01)
+    assert s[-1] == 0.3 and sd[-1] == 0.0 and sd.max() <= 1.0 + 1e-9
+    assert np.all(np.diff(t) > 0)
+
+
+def test_obstacle_top_from_heightmap():
+    hm = np.zeros((4, 4))
+    assert obstacle_top_from_heightmap(hm, -0.85, 0.8) == pytest.approx(-0.05)
+    hm[1, 2] = 0.95
+    assert obstacle_top_from_heightmap(hm, -0.85, 0.8) == pytest.approx(0.10)
