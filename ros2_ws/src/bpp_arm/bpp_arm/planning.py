@@ -289,6 +289,7 @@ def plan_pick_and_place(pick_tcp, place_tcp, yaw: float, *, pick_yaw: float = 0.
         if q is not None:
             options.append((float(np.abs(q - q_lift_guess).max()), place_yaw))
     if not options:
+        _ik('place', place, yaw, q_lift_guess, cfg)
         _ik('above-place', np.array([place[0], place[1], transfer_z]), yaw, q_lift_guess, cfg)
     place_yaw = min(options)[1]
 
