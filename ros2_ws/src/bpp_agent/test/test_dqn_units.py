@@ -60,6 +60,28 @@ def test_batched_scores_equal_one_by_one():
         assert torch.allclose(q_all[0, j], q_one[0, 0], atol=1e-6)
 
 
+def test_split_first_layer_equals_the_concatenated_network():
+    """forward() splits the first layer by input block; it must equal Fig. 7 computed
+    literally: concat(h, h') -> max-pool -> flatten (+ extras) -> MLP."""
+    torch.manual_seed(1)
+    net = QNetwork((6, 4), 5, NetworkSettings(inputs='multi', next_boxes=1))
+    hm = torch.randint(0, 4, (2, 6, 4)).float()
+    rects = _rects([[[0, 0, 2, 2, 3, 1], [1, 2, 3, 2, 1, 2]],
+                    [[4, 0, 2, 4, 2, 3], [0, 0, 1, 1, 0, 1]]])
+    ahead = torch.rand(2, 1, 3) * 4
+    q = net(hm, rects, torch.ones(2, 2, dtype=torch.bool), ahead)
+    for b in range(2):
+        for j in range(2):
+            after = afterstates(hm[b], rects[b, j:j + 1])[0]
+            maps = torch.stack((hm[b], after)).unsqueeze(0) / 5
+            flat = net.pool(maps).flatten(1)
+            extra = torch.cat([rects[b, j, [2, 3, 5]] / torch.tensor([6.0, 4, 5]),
+                               rects[b, j, [0, 1, 4]] / torch.tensor([6.0, 4, 5]),
+                               ahead[b, 0] / torch.tensor([6.0, 4, 5])])
+            ref = net.mlp(torch.cat([flat[0], extra]).unsqueeze(0))
+            assert torch.allclose(q[b, j], ref[0, 0], atol=1e-5)
+
+
 def test_multi_input_sees_box_dims_the_paper_net_does_not():
     net = QNetwork((4, 4), 4, NetworkSettings(inputs='multi', position=False))
     assert net.n_extra_features() == 3

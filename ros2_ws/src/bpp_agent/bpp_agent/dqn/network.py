@@ -69,15 +69,11 @@ class QNetwork(nn.Module):
             return 0
         return 3 * int(s.box_dims) + 3 * int(s.position) + 3 * s.next_boxes
 
-    def features(self, heightmap: torch.Tensor, rects: torch.Tensor,
-                 next_boxes: torch.Tensor | None) -> torch.Tensor:
-        """The network input of M candidates: heightmap (M, L, W), rects (M, 6),
-        next_boxes (M, k, 3) or None -> (M, 2 * pooled [+ extras])."""
-        after = afterstates(heightmap, rects.unsqueeze(1)).squeeze(1)        # (M, L, W)
-        maps = torch.stack((heightmap, after), dim=1) / self.height
-        flat = self.pool(maps).flatten(1)
+    def extra_features(self, rects: torch.Tensor,
+                       next_boxes: torch.Tensor | None) -> torch.Tensor | None:
+        """The multi-input vector of M candidates: rects (M, 6), next_boxes (M, k, 3)."""
         if self.settings.inputs == 'paper':
-            return flat
+            return None
         scale = rects.new_tensor([self.grid[0], self.grid[1], self.height])
         extras = []
         if self.settings.box_dims:
@@ -85,11 +81,11 @@ class QNetwork(nn.Module):
         if self.settings.position:
             extras.append(rects[:, [0, 1, 4]] / scale)
         if self.settings.next_boxes:
-            if next_boxes is None:
-                raise ValueError('network.next_boxes > 0 needs next_boxes')
-            ahead = next_boxes[:, :self.settings.next_boxes] / scale
-            extras.append(ahead.flatten(1))
-        return torch.cat([flat, *extras], dim=-1)
+            if next_boxes is None or next_boxes.shape[1] < self.settings.next_boxes:
+                raise ValueError(f'network.next_boxes = {self.settings.next_boxes} needs as '
+                                 'many next boxes in the input')
+            extras.append((next_boxes[:, :self.settings.next_boxes] / scale).flatten(1))
+        return torch.cat(extras, dim=-1) if extras else None
 
     def forward(self, heightmap: torch.Tensor, rects: torch.Tensor, mask: torch.Tensor,
                 next_boxes: torch.Tensor | None = None) -> torch.Tensor:
@@ -101,7 +97,19 @@ class QNetwork(nn.Module):
             return q
         step, cand = mask.nonzero(as_tuple=True)
         # Only the valid candidates are built and scored: most rows are padding.
-        ahead = None if next_boxes is None else next_boxes[step]
-        feats = self.features(heightmap[step], rects[step, cand].to(heightmap.dtype), ahead)
-        q[step, cand] = self.mlp(feats).squeeze(-1)
+        rect = rects[step, cand].to(heightmap.dtype)
+        after = afterstates(heightmap[step], rect.unsqueeze(1)).squeeze(1)    # (M, L, W)
+        pooled_now = self.pool(heightmap.unsqueeze(1) / self.height).flatten(1)  # (B, P)
+        pooled_after = self.pool(after.unsqueeze(1) / self.height).flatten(1)  # (M, P)
+        # The first layer on [pool(h), pool(h'), extras] split by input block: the observed
+        # map's part is computed once per step, not once per candidate (same weights and
+        # result as nn.Linear on the concatenation).
+        first = self.mlp[0]
+        n = pooled_now.shape[1]
+        hidden = (pooled_now @ first.weight[:, :n].T)[step] + first.bias
+        hidden = hidden + pooled_after @ first.weight[:, n:2 * n].T
+        extras = self.extra_features(rect, None if next_boxes is None else next_boxes[step])
+        if extras is not None:
+            hidden = hidden + extras @ first.weight[:, 2 * n:].T
+        q[step, cand] = self.mlp[1:](hidden).squeeze(-1)
         return q

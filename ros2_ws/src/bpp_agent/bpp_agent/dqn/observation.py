@@ -21,8 +21,8 @@ def candidate_rects(candidates: Any) -> np.ndarray:
 
 
 def step_view(obs: dict, info: dict) -> dict[str, np.ndarray]:
-    """The agent's view of one step: one heightmap row per candidate (its container's), the
-    candidates' rects, the action mask and the next boxes."""
+    """The agent's view of one step: container 0's heightmap, the candidates' rects (and
+    containers), the action mask and the next boxes."""
     for key in ('heightmaps', 'box'):
         if key not in obs:
             raise KeyError(f'packing obs has no {key!r} (keys: {sorted(obs)})')
@@ -31,12 +31,11 @@ def step_view(obs: dict, info: dict) -> dict[str, np.ndarray]:
             raise KeyError(f'packing info has no {key!r} (keys: {sorted(info)})')
     heightmaps = np.asarray(obs['heightmaps'], dtype=np.float32)
     candidates = info['candidates']
-    container = np.asarray(candidates.container, dtype=np.int64)
     mask = np.asarray(info['action_mask'], dtype=bool)
     next_boxes = np.asarray(obs.get('next_boxes', np.zeros((0, 3))), dtype=np.float32)
     return {
         'heightmap': heightmaps[0],
-        'heightmaps': heightmaps[np.clip(container, 0, len(heightmaps) - 1)],
+        'container': np.asarray(candidates.container, dtype=np.int64),
         'rects': candidate_rects(candidates),
         'mask': mask,
         'next_boxes': next_boxes.reshape(-1, 3),

@@ -11,20 +11,26 @@ from bpp_agent.dqn.observation import step_view
 
 
 def score_candidates(q_net: QNetwork, obs: dict, info: dict) -> np.ndarray:
-    """Q of every candidate of one step in one batched pass; -inf where the mask is False."""
+    """Q of every candidate of one step in one batched pass; -inf where the mask is False.
+
+    One network row per container (its heightmap is pooled once), each masked to the
+    candidates in that container."""
     view = step_view(obs, info)
-    n = len(view['mask'])
+    heightmaps = np.asarray(obs['heightmaps'], dtype=np.float32)
+    container = view['container']
+    mask = view['mask'][None] & (container[None] == np.arange(len(heightmaps))[:, None])
     # Pad the next boxes to what the network reads (an env with a shorter lookahead shows
     # zero rows, as at the end of a sequence).
     ahead = np.zeros((max(q_net.settings.next_boxes, len(view['next_boxes']), 1), 3),
                      np.float32)
     ahead[:len(view['next_boxes'])] = view['next_boxes']
+    n_rows = len(heightmaps)
     with torch.no_grad():
-        q = q_net(torch.from_numpy(view['heightmaps']),
-                  torch.from_numpy(view['rects']).unsqueeze(1),
-                  torch.from_numpy(view['mask']).unsqueeze(1),
-                  torch.from_numpy(ahead).unsqueeze(0).expand(n, -1, -1))
-    return q.squeeze(1).numpy()
+        q = q_net(torch.from_numpy(heightmaps),
+                  torch.from_numpy(view['rects']).unsqueeze(0).expand(n_rows, -1, -1),
+                  torch.from_numpy(mask),
+                  torch.from_numpy(ahead).unsqueeze(0).expand(n_rows, -1, -1))
+    return q.max(dim=0).values.numpy()
 
 
 class DQNPolicy:
