@@ -45,6 +45,7 @@ BAG_TOPICS: dict[str, str] = {
     '/agent/heightmap/believed': 'sensor_msgs/msg/Image',
     '/agent/decision_ms': 'std_msgs/msg/Float64',
     '/clock': 'rosgraph_msgs/msg/Clock',
+    '/speed_scaling_state_broadcaster/speed_scaling': 'std_msgs/msg/Float64',
 }
 STATUS_NAMES = ('placed', 'rejected_no_fit', 'rejected_invalid', 'fell', 'toppled',
                 'arm_failed')
@@ -279,6 +280,8 @@ class DemoConfig:
     container_size: tuple[float, float, float] = (1.2, 0.8, 0.8)
     cell_size: float = 0.01
     extra_params: dict[str, dict] = field(default_factory=dict)
+    # Replace a node's command (tests: a stand-in node); the params file is appended.
+    commands: dict[str, list[str]] = field(default_factory=dict)
 
 
 def node_params(cfg: DemoConfig) -> dict[str, dict]:
@@ -311,9 +314,12 @@ def run_graph(cfg: DemoConfig, progress=print) -> dict:
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     params_file = out / 'params.yaml'
     write_params(params_file, node_params(cfg))
-    procs = [NodeProcess(name, [executable(pkg, exe), '--ros-args', '--params-file',
-                                str(params_file)], out / 'logs' / f'{name}.log')
-             for name, (pkg, exe) in NODES.items()]
+    procs = []
+    for name, (pkg, exe) in NODES.items():
+        command = cfg.commands.get(name) or [executable(pkg, exe)]
+        procs.append(NodeProcess(name, command + ['--ros-args', '--params-file',
+                                                  str(params_file)],
+                                 out / 'logs' / f'{name}.log'))
     bag_path = out / 'bag' if cfg.record_bag else None
     if bag_path is not None and bag_path.exists():
         import shutil

@@ -10,7 +10,9 @@ Topics (all remappable):
   publishes   /joint_states (sensor_msgs/JointState, reliable like the UR driver's broadcaster),
               /cell/container_<k>/depth/image (32FC1) and .../camera_info (sensor QoS),
               /cell/parcel_states (sensor QoS), /cell/placement_outcome (reliable),
-              /cell/packing_state (reliable, latched), /clock (simulated time)
+              /cell/packing_state (reliable, latched), /clock (simulated time),
+              /speed_scaling_state_broadcaster/speed_scaling (std_msgs/Float64, percent: the
+              simulated seconds per wall second achieved, as the driver's speed scaling)
   subscribes  /scaled_joint_trajectory_controller/joint_trajectory, /agent/placement (the
               planned pose of each box), /agent/rejected (boxes the agent will not place)
   services    /cell/spawn_box (bpp_msgs/SpawnBox), /cell/reset (bpp_msgs/ResetCell),
@@ -36,6 +38,7 @@ from rclpy.qos import (DurabilityPolicy, qos_profile_sensor_data, QoSProfile,
                        ReliabilityPolicy)
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
+from std_msgs.msg import Float64
 from std_srvs.srv import SetBool
 from trajectory_msgs.msg import JointTrajectory
 
@@ -163,6 +166,11 @@ class CellNode(Node):
 
         self.joint_pub = self.create_publisher(JointState, '/joint_states', 10)
         self.clock_pub = self.create_publisher(Clock, '/clock', 10)
+        # As the UR driver: the share (percent) of nominal speed trajectories run at; here the
+        # simulated seconds per wall second actually achieved.
+        self.scaling_pub = self.create_publisher(
+            Float64, '/speed_scaling_state_broadcaster/speed_scaling', 10)
+        self._rate_window = (time.monotonic(), 0.0)
         self.parcels_pub = self.create_publisher(ParcelStates, '/cell/parcel_states',
                                                  qos_profile_sensor_data)
         self.outcome_pub = self.create_publisher(PlacementOutcome, '/cell/placement_outcome',
@@ -272,6 +280,11 @@ class CellNode(Node):
         self.joint_pub.publish(msg)
         clock = Clock()
         sim = self.cell.world.sim_time
+        wall = time.monotonic()
+        wall0, sim0 = self._rate_window
+        if wall - wall0 >= 0.5:
+            self.scaling_pub.publish(Float64(data=100.0 * (sim - sim0) / (wall - wall0)))
+            self._rate_window = (wall, sim)
         clock.clock.sec = int(sim)
         clock.clock.nanosec = int((sim - int(sim)) * 1e9)
         self.clock_pub.publish(clock)
@@ -344,9 +357,11 @@ class CellNode(Node):
             msg.settled_pose = pose_msg(settled['centre'], settled['quat'])
             msg.displacement = float(settled['displacement'])
             msg.tilt = float(settled['tilt'])
-        level = self.get_logger().info if status == PlacementOutcome.PLACED else \
-            self.get_logger().warning
-        level(f'{box_id}: {COUNT_FIELDS[status]}' + (f' ({reason})' if reason else ''))
+        text = f'{box_id}: {COUNT_FIELDS[status]}' + (f' ({reason})' if reason else '')
+        if status == PlacementOutcome.PLACED:
+            self.get_logger().info(text)
+        else:
+            self.get_logger().warning(text)
         self.outcome_pub.publish(msg)
         self._publish_state()
 
@@ -410,17 +425,20 @@ class CellNode(Node):
 
     def _released(self, box_id: str) -> None:
         """A box let go: it belongs to its planned container (or where it is) and settles."""
+        from bpp_sim.ros_conversions import pose_to_arrays
+
         rec = self.cell.parcels[box_id]
         plan = self.planned.get(box_id)
+        _, pos, quat = self.cell.box_poses([box_id])
         if plan is not None:
             rec.container = int(plan.container_id)
-            p = plan.pose.position
-            rec.planned_centre = np.array([p.x, p.y, p.z])
+            rec.planned_centre, rec.planned_quat = pose_to_arrays(plan.pose)
         else:
-            _, pos, _ = self.cell.box_poses([box_id])
             rec.container = self._container_under(pos[0])
-            rec.planned_centre = self.cell.containers[max(rec.container, 0)].to_container(
-                pos[0])
+            rec.planned_centre = self.cell.containers[rec.container].to_container(pos[0])
+            rec.planned_quat = quat[0]
+        rec.released_centre = self.cell.containers[rec.container].to_container(pos[0])
+        rec.released_quat = quat[0]
         self.settling[box_id] = self._sim_now()
 
     def _container_under(self, point_world: np.ndarray) -> int:
@@ -575,8 +593,10 @@ class SimArm:
         spec = ParcelSpec.from_size(box_id, size, mass or None)
         centre = self.station_top + np.array([0.0, 0.0, size[2] / 2 + 0.002])
         body = spawn_parcel(self.cell.world, spec, centre)
-        zero = np.zeros(3)
-        self.cell.parcels[box_id] = ParcelRecord(spec, body, -1, zero, 0.0, zero, 0.0)
+        upright = np.array([0.0, 0.0, 0.0, 1.0])
+        self.cell.parcels[box_id] = ParcelRecord(
+            spec=spec, body=body, container=-1, planned_centre=np.zeros(3),
+            planned_quat=upright, released_centre=np.zeros(3), released_quat=upright)
 
     def suction(self, on: bool) -> str | None:
         """On: grip the box whose top face is at the cup (its id, or None). Off: release (the
