@@ -31,7 +31,8 @@ ORIENTATIONS: dict[str, tuple[tuple[int, int, int], ...]] = {
 }
 GENERATORS = ('corners', 'grid', 'extreme')
 
-# (container, x, y, z, dx, dy, dz) -> stable?  (the `stack` rule's structure lives in the env)
+# (container, x, y, z, dx, dy, dz) -> stable? Called for `stack` only on raised candidates that
+# already passed the box's own `com` test (the structure lives in the env).
 StackCheck = Callable[[int, int, int, int, int, int, int], bool]
 
 

@@ -265,7 +265,8 @@ class StructuredPacking(gym.Env):
         mass = float(self.masses[self.index])
 
         def stack_check(c, x, y, z, dx, dy, dz):
-            return self.structures[c].check(x, y, z, dx, dy, dz, mass)
+            # candidates_for_box has already applied the box's own (com) support test.
+            return self.structures[c].check(x, y, z, dx, dy, dz, mass, own_checked=True)
 
         points = None
         if cfg.candidates == 'corners':

@@ -36,11 +36,11 @@ def _cross(o, a, b) -> float:
     return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
 
 
-def convex_hull(points: np.ndarray) -> np.ndarray:
-    """Counter-clockwise hull vertices (collinear and repeated points dropped), Andrew's chain."""
-    pts = sorted(set(map(tuple, np.asarray(points, dtype=float).tolist())))
+def _hull_list(pts: list) -> list:
+    """Andrew's monotone chain on a few points: plain Python beats numpy at this size."""
+    pts = sorted(set(pts))
     if len(pts) <= 2:
-        return np.array(pts, dtype=float)
+        return pts
 
     def half(seq):
         out: list = []
@@ -51,35 +51,56 @@ def convex_hull(points: np.ndarray) -> np.ndarray:
         return out
 
     lower, upper = half(pts), half(reversed(pts))
-    return np.array(lower[:-1] + upper[:-1], dtype=float)
+    return lower[:-1] + upper[:-1]
 
 
-def support_polygon(points: np.ndarray) -> np.ndarray:
-    """The hull of the contact corners shrunk by HULL_SHRINK toward its vertices' mean."""
-    hull = convex_hull(points)
-    centre = hull.mean(axis=0)
-    return hull - (hull - centre) * HULL_SHRINK
+def convex_hull(points) -> np.ndarray:
+    """Counter-clockwise hull vertices (collinear and repeated points dropped)."""
+    pts = [(float(p[0]), float(p[1])) for p in np.asarray(points, dtype=float).tolist()]
+    return np.array(_hull_list(pts), dtype=float)
 
 
-def strictly_inside(point: np.ndarray, polygon: np.ndarray) -> bool:
+def _shrunk(hull: list) -> list:
+    n = len(hull)
+    mx = sum(p[0] for p in hull) / n
+    my = sum(p[1] for p in hull) / n
+    k = 1.0 - HULL_SHRINK
+    return [(mx + (p[0] - mx) * k, my + (p[1] - my) * k) for p in hull]
+
+
+def support_polygon(points) -> list:
+    """The hull of the contact corners shrunk by HULL_SHRINK toward its vertices' mean
+    (CCW list of (x, y))."""
+    pts = points if isinstance(points, list) else \
+        [(float(p[0]), float(p[1])) for p in np.asarray(points, dtype=float).tolist()]
+    hull = _hull_list(pts)
+    return _shrunk(hull) if hull else hull
+
+
+def strictly_inside(point, polygon) -> bool:
     """True when point is inside the CCW convex polygon and on none of its edges."""
-    if len(polygon) < 3:
+    n = len(polygon)
+    if n < 3:
         return False
-    edges = np.roll(polygon, -1, axis=0) - polygon
-    rel = np.asarray(point, dtype=float)[:2] - polygon
-    cross = edges[:, 0] * rel[:, 1] - edges[:, 1] * rel[:, 0]
-    return bool((cross > _EPS).all())
+    px, py = float(point[0]), float(point[1])
+    ax, ay = polygon[-1]
+    for bx, by in polygon:
+        if (bx - ax) * (py - ay) - (by - ay) * (px - ax) <= _EPS:
+            return False
+        ax, ay = bx, by
+    return True
 
 
-def contact_corners(contact: np.ndarray, x0: int, y0: int) -> np.ndarray:
+def contact_corners(contact: np.ndarray, x0: int, y0: int) -> list:
     """Corner points of the contact cells (bool (dx, dy) window at x0, y0) that can be on
     the hull: per row, the outer corners of its first and last contact cell."""
     rows = np.flatnonzero(contact.any(axis=1))
     first = contact[rows].argmax(axis=1)
-    last = contact.shape[1] - 1 - contact[rows, ::-1].argmax(axis=1)
-    xs = np.concatenate([rows, rows + 1, rows, rows + 1]) + x0
-    ys = np.concatenate([first, first, last + 1, last + 1]) + y0
-    return np.stack([xs, ys], axis=1)
+    last = contact.shape[1] - contact[rows, ::-1].argmax(axis=1)
+    pts = []
+    for r, f, e in zip((rows + x0).tolist(), (first + y0).tolist(), (last + y0).tolist()):
+        pts += [(r, f), (r + 1, f), (r, e), (r + 1, e)]
+    return pts
 
 
 def heightmap_stable(rule: str, heightmap: np.ndarray, xs: np.ndarray, ys: np.ndarray,
@@ -100,10 +121,14 @@ def heightmap_stable(rule: str, heightmap: np.ndarray, xs: np.ndarray, ys: np.nd
     if rule == 'support-ratio':
         return on_floor | (contact.sum(axis=(1, 2)) >= support_ratio * dx * dy - _EPS)
     # com: one hull per raised candidate.
-    out = on_floor.copy()
-    full = contact.all(axis=(1, 2))
-    out |= full  # a full contact rectangle always holds its centre strictly inside
-    for i in np.flatnonzero(~out):
+    out = on_floor | contact.all(axis=(1, 2))  # a full contact rectangle holds its centre
+    # The shrunk hull lies inside the contact's bounding box: a centre not strictly inside
+    # that box fails without building the hull.
+    rows, cols = contact.any(axis=2), contact.any(axis=1)
+    lo_x, hi_x = rows.argmax(axis=1), dx - rows[:, ::-1].argmax(axis=1)
+    lo_y, hi_y = cols.argmax(axis=1), dy - cols[:, ::-1].argmax(axis=1)
+    maybe = (lo_x < dx / 2) & (dx / 2 < hi_x) & (lo_y < dy / 2) & (dy / 2 < hi_y)
+    for i in np.flatnonzero(~out & maybe):
         polygon = support_polygon(contact_corners(contact[i], int(xs[i]), int(ys[i])))
         out[i] = strictly_inside((xs[i] + dx / 2, ys[i] + dy / 2), polygon)
     return out
@@ -121,7 +146,7 @@ class StackStructure:
         self.half: list[tuple[float, float]] = []  # half extents of each footprint
         self.mass: list[float] = []
         self.supports: list[list[tuple[int, tuple[int, int, int, int]]]] = []
-        self.polygon: list[np.ndarray | None] = []
+        self.polygon: list[list | None] = []
         self.loads: list[dict[int, tuple[np.ndarray, float]]] = []
 
     def _contacts(self, x: int, y: int, z: int, dx: int, dy: int):
@@ -129,19 +154,21 @@ class StackStructure:
         if z == 0:
             return []
         win_top = self.top[x:x + dx, y:y + dy]
-        ids = np.unique(self.owner[x:x + dx, y:y + dy][win_top == z])
+        ids = sorted(set(self.owner[x:x + dx, y:y + dy][win_top == z].tolist()))
         out = []
-        for s in ids.tolist():
+        for s in ids:
             sx, sy = self.centre[s][0], self.centre[s][1]
             hx, hy = self.half[s]
             rect = (max(x, sx - hx), max(y, sy - hy), min(x + dx, sx + hx), min(y + dy, sy + hy))
             out.append((s, rect))
         return out
 
-    def _polygon_of(self, supports) -> np.ndarray:
-        corners = [(r[0], r[1]) for _, r in supports] + [(r[0], r[3]) for _, r in supports] + \
-                  [(r[2], r[1]) for _, r in supports] + [(r[2], r[3]) for _, r in supports]
-        return support_polygon(np.array(corners, dtype=float))
+    @staticmethod
+    def _polygon_of(supports) -> list:
+        corners = []
+        for _, r in supports:
+            corners += [(r[0], r[1]), (r[0], r[3]), (r[2], r[1]), (r[2], r[3])]
+        return support_polygon(corners)
 
     def _stack_of(self, s: int, pending: dict) -> tuple[np.ndarray, float]:
         loads = self.loads[s]
@@ -189,28 +216,34 @@ class StackStructure:
         return [(np.array([mids[i][0], mids[i][1], centre[2]]), mass * ratios[i])
                 for i in range(len(supports))]
 
-    def _passes(self, upper: int, supports, polygon, centre, mass, pending: dict) -> bool:
+    def _passes(self, upper: int, supports, polygon, centre, mass, pending: dict,
+                own_checked: bool = False) -> bool:
         if not supports:
             return True
-        if not strictly_inside(centre, polygon):
+        if not own_checked and not strictly_inside(centre, polygon):
             return False
         for (s, _), share in zip(supports, self._distribute(centre, mass, supports)):
             pending.setdefault(s, {})[upper] = share
         for s, _ in supports:
+            if not self.supports[s]:
+                continue  # on the floor: stable whatever it carries
             c, m = self._stack_of(s, pending)
             if not self._passes(s, self.supports[s], self.polygon[s], c, m, pending):
                 return False
         return True
 
     def check(self, x: int, y: int, z: int, dx: int, dy: int, dz: int, mass: float,
-              pending: dict | None = None) -> bool:
-        """Would a box placed here (its bottom at z) and every box under it stay stable?"""
+              pending: dict | None = None, own_checked: bool = False) -> bool:
+        """Would a box placed here (its bottom at z) and every box under it stay stable?
+        own_checked: the box's own support test already passed (the heightmap `com` test
+        is the same test), so only the load passed down remains."""
         supports = self._contacts(x, y, z, dx, dy)
         if not supports:
             return True
         centre = np.array([x + dx / 2, y + dy / 2, z + dz / 2])
-        return self._passes(len(self.mass), supports, self._polygon_of(supports), centre,
-                            mass, {} if pending is None else pending)
+        polygon = None if own_checked else self._polygon_of(supports)
+        return self._passes(len(self.mass), supports, polygon, centre, mass,
+                            {} if pending is None else pending, own_checked)
 
     def add(self, x: int, y: int, z: int, dx: int, dy: int, dz: int, mass: float) -> bool:
         """Commit a placed box; returns whether it passed the rule (it is recorded anyway)."""
