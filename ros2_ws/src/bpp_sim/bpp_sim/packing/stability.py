@@ -148,6 +148,7 @@ class StackStructure:
         self.supports: list[list[tuple[int, tuple[int, int, int, int]]]] = []
         self.polygon: list[list | None] = []
         self.loads: list[dict[int, tuple[np.ndarray, float]]] = []
+        self.all_stable = True  # every committed box passed: unchanged stacks need no recheck
 
     def _contacts(self, x: int, y: int, z: int, dx: int, dy: int):
         """Supports of a footprint at height z and their contact rectangles (x1, y1, x2, y2)."""
@@ -222,11 +223,15 @@ class StackStructure:
             return True
         if not own_checked and not strictly_inside(centre, polygon):
             return False
-        for (s, _), share in zip(supports, self._distribute(centre, mass, supports)):
+        shares = self._distribute(centre, mass, supports)
+        for (s, _), share in zip(supports, shares):
             pending.setdefault(s, {})[upper] = share
-        for s, _ in supports:
+        for (s, _), (_, added) in zip(supports, shares):
             if not self.supports[s]:
                 continue  # on the floor: stable whatever it carries
+            if added == 0.0 and self.all_stable and \
+                    self.loads[s].get(upper, (None, 0.0))[1] == 0.0:
+                continue  # its load is unchanged, and every committed stack passed
             c, m = self._stack_of(s, pending)
             if not self._passes(s, self.supports[s], self.polygon[s], c, m, pending):
                 return False
@@ -260,4 +265,5 @@ class StackStructure:
         self.loads.append({})
         self.owner[x:x + dx, y:y + dy] = len(self.mass) - 1
         self.top[x:x + dx, y:y + dy] = z + dz
+        self.all_stable = self.all_stable and stable
         return stable
