@@ -24,7 +24,7 @@ network:
   hidden: [800, 400, 200]
 train:
   seed: 1
-  total_steps: 600000
+  total_steps: 200000
   num_envs: 2
   async_envs: false
   buffer_size: 100000
@@ -40,7 +40,7 @@ train:
   max_grad_norm: 10.0
   start_epsilon: 1.0
   end_epsilon: 0.02
-  exploration_fraction: 0.25
+  exploration_fraction: 0.3
   learning_starts: 5000
   train_frequency: 4
   target_network_frequency: 2000

@@ -48,6 +48,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--lookahead', type=int, default=1, metavar='K')
     parser.add_argument('--workers', type=int, default=1,
                         help='processes (sequences are split between them)')
+    parser.add_argument('--include', nargs='+', default=[], metavar='DIR',
+                        help='merge the results of earlier `bpp eval` runs (their eval.json) '
+                             'into this table; policies run here replace theirs')
     parser.add_argument('--out', required=True, metavar='DIR',
                         help='writes eval.md, eval.json, eval.png')
 
@@ -100,6 +103,7 @@ def _check_dqn(checkpoint: str | None, seeds: range, dataset: str) -> tuple[dict
 
 
 def run(args: argparse.Namespace) -> int:
+    import contextlib
     import json
     import time
     from concurrent.futures import ProcessPoolExecutor
@@ -129,9 +133,22 @@ def run(args: argparse.Namespace) -> int:
     env_kwargs = {'stability': args.stability, 'orientations': args.orientations,
                   'candidates': args.candidates, 'lookahead': args.lookahead}
     results: dict[str, dict[str, dict]] = {}
-    with ProcessPoolExecutor(args.workers, mp_context=get_context('spawn')) as pool:
+    commands = []
+    for folder in args.include:
+        path = Path(folder) / 'eval.json'
+        if not path.is_file():
+            raise CommandError(f'--include {folder}: no eval.json there')
+        earlier = json.loads(path.read_text(encoding='utf-8'))
+        commands.append(earlier['command'])
+        for dataset, by_policy in earlier['results'].items():
+            results.setdefault(dataset, {}).update(by_policy)
+    # One worker runs in this process (no pool start-up); more fan out over spawned ones.
+    pool = (ProcessPoolExecutor(args.workers, mp_context=get_context('spawn'))
+            if args.workers > 1 else None)
+    with pool or contextlib.nullcontext():
+        run_jobs = pool.map if pool is not None else map
         for dataset in args.dataset:
-            results[dataset] = {}
+            results.setdefault(dataset, {})
             for name in args.policy:
                 kwargs, skip = {}, None
                 if name == 'dqn':
@@ -146,7 +163,7 @@ def run(args: argparse.Namespace) -> int:
                 todo = list(seeds) if name == 'dqn' else list(seeds)[:baseline]
                 chunks = [todo[i::args.workers] for i in range(args.workers)]
                 jobs = [(name, kwargs, dataset, c, env_kwargs) for c in chunks if c]
-                rows = [r for part in pool.map(_pack_chunk, jobs) for r in part]
+                rows = [r for part in run_jobs(_pack_chunk, jobs) for r in part]
                 util = np.array([r['utilization'] for r in rows])
                 results[dataset][name] = {
                     'sequences': len(rows), 'utilization_mean': float(util.mean()),
@@ -164,17 +181,20 @@ def run(args: argparse.Namespace) -> int:
              f'--candidates {args.candidates}', f'--lookahead {args.lookahead}']
     if args.checkpoint:
         parts.append(f'--checkpoint {args.checkpoint}')
+    if args.include:
+        parts.append(f'--include {" ".join(args.include)}')
     command = 'bpp eval ' + ' '.join(parts)
     (out / 'eval.json').write_text(json.dumps({'command': command, 'results': results},
                                               indent=1), encoding='utf-8')
-    (out / 'eval.md').write_text(markdown_table(results, command), encoding='utf-8')
+    (out / 'eval.md').write_text(markdown_table(results, [*commands, command]),
+                                 encoding='utf-8')
     histogram(results, out / 'eval.png')
     print(f'wrote {out}/eval.md, eval.json, eval.png')
     return 0
 
 
-def markdown_table(results: dict, command: str) -> str:
-    lines = [f'`{command}`', '']
+def markdown_table(results: dict, commands: list[str]) -> str:
+    lines = [line for c in commands for line in (f'`{c}`', '')]
     for dataset, by_policy in results.items():
         lines += [f'**{dataset}**', '', '| policy | utilization % (mean +- std) | items placed '
                   '| decision ms (median) | sequences |', '|---|---|---|---|---|']

@@ -232,6 +232,8 @@ def train(config: DQNConfig, out_dir: str | Path, resume: bool = False,
                                   f'{wall_before + time.perf_counter() - start:.1f}',
                                   f'{epsilon:.4f}', f'{utilization:.4f}', len(ep.reward),
                                   f'{np.mean(recent):.4f}', f'{loss:.5f}', f'{q_mean:.4f}'])
+                    if episodes % t.log_every_episodes == 0:
+                        log_file.flush()  # so a background run can be watched
                 else:
                     ep.next_state.append((next_obs['heightmap'][i], next_obs['rects'][i],
                                           next_obs['mask'][i], next_obs['next_boxes'][i]))
