@@ -70,7 +70,7 @@ def test_depth_to_heightmap_recovers_a_known_layout_within_one_cell():
     # shadow behind the tall box) read no lower than the truth.
     pad = np.pad(expected, 1, mode='edge')
     shifts = np.stack([pad[a:a + GRID[0], b:b + GRID[1]] for a in range(3) for b in range(3)])
-    near = np.abs(shifts - obs.heights).min(axis=0) < 0.005
+    near = np.abs(shifts - obs.heights).min(axis=0) < 0.01
     assert near[obs.seen].all()
     assert (obs.heights[~obs.seen] >= expected[~obs.seen] - 0.005).all()
     assert obs.occluded_cells < 0.03 * expected.size

@@ -68,7 +68,7 @@ def test_box_that_leaves_the_container_has_fallen(cell):
 def test_release_is_kept_inside_the_walls(cell):
     spec = ParcelSpec.from_size('edge', (0.2, 0.2, 0.2))
     rec = cell.place_direct(spec, 0, np.array([0.05, 0.4, 0.1]), 0.0, np.random.default_rng(0))
-    assert rec.released_centre[0] == pytest.approx(0.101)
+    assert rec.released_centre[0] == pytest.approx(0.1)
 
 
 def test_spawn_inside_a_neighbour_is_lifted_clear(cell):

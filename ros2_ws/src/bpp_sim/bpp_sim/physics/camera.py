@@ -75,10 +75,12 @@ class DepthCamera:
         self.rotation = look_at_rotation(forward=[0, 0, -1], down=[0, -1, 0])
         fy = (params.height / 2) / np.tan(np.deg2rad(self.fov_deg) / 2)
         self.fx = self.fy = float(fy)
-        # TinyRenderer samples pixel u at NDC (2u / W - 1): the principal point is W/2, not the
-        # (W-1)/2 of a pixel-centre convention (measured: half a pixel of shift otherwise).
+        # TinyRenderer samples pixel u at NDC x = 2u / W - 1, and (its rows are flipped) row v at
+        # NDC y = 1 - 2 (v + 1) / H: the principal point is (W/2, H/2 - 1), not the pixel-centre
+        # convention's ((W-1)/2, (H-1)/2). Measured: box edges otherwise read 0.5 px (columns)
+        # and 1 px (rows) off.
         self.cx = params.width / 2
-        self.cy = params.height / 2
+        self.cy = params.height / 2 - 1
         up = -self.rotation[:, 1]
         self._view = pb.computeViewMatrix(list(self.position), list(self.target), list(up))
         self._proj = pb.computeProjectionMatrixFOV(self.fov_deg, params.width / params.height,

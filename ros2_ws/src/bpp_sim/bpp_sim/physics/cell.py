@@ -19,7 +19,8 @@ from bpp_sim.physics.parcels import ParcelSpec, spawn_parcel
 from bpp_sim.physics.placement import PlacementErrorModel
 from bpp_sim.physics.settling import (FALLEN, OutcomeParams, SettleParams, SettleReport,
                                       classify, settle)
-from bpp_sim.physics.transforms import quat_from_yaw, rotation_matrices, world_extents
+from bpp_sim.physics.transforms import (quat_from_matrix, quat_from_yaw, rotation_matrices,
+                                        world_extents)
 from bpp_sim.physics.world import PhysicsParams, World
 
 
@@ -39,6 +40,8 @@ class CellConfig:
     placement_error: PlacementErrorModel = field(default_factory=PlacementErrorModel)
     # Arm mode: the UR10 on its pedestal and the conveyor (not needed for direct mode).
     with_arm: bool = False
+    # Draw the floor (for pictures; it slows the depth camera's TinyRenderer down).
+    floor_visual: bool = False
 
     def __post_init__(self) -> None:
         if self.n_containers < 1:
@@ -58,15 +61,15 @@ class ParcelRecord:
     body: int
     container: int
     planned_centre: np.ndarray
-    planned_yaw: float
+    planned_quat: np.ndarray
     released_centre: np.ndarray
-    released_yaw: float
+    released_quat: np.ndarray
 
 
 class Cell:
     def __init__(self, config: CellConfig | None = None, gui: bool = False) -> None:
         self.config = config or CellConfig()
-        self.world = World(self.config.physics, gui=gui)
+        self.world = World(self.config.physics, gui=gui, floor_visual=self.config.floor_visual)
         self.containers = [self.config.container_geometry(i)
                            for i in range(self.config.n_containers)]
         g0 = self.containers[0]
@@ -112,49 +115,72 @@ class Cell:
             raise ValueError(f'container {container} does not exist '
                              f'(the cell has {len(self.containers)})')
 
-    def place_direct(self, spec: ParcelSpec, container: int, centre: np.ndarray, yaw: float,
-                     rng: np.random.Generator,
+    def place_direct(self, spec: ParcelSpec, container: int, centre: np.ndarray,
+                     orientation: float | np.ndarray, rng: np.random.Generator,
                      error: PlacementErrorModel | None = None) -> ParcelRecord:
-        """Release a parcel near its planned resting pose (container frame, box centre) with the
-        placement error model; it is not settled yet (call `settle()`)."""
+        """Release a parcel near its planned resting pose with the placement error model; it is
+        not settled yet (call `settle()`).
+
+        centre: planned box centre in the container frame (m); orientation: a yaw (rad) or a
+        3x3 rotation (box axes -> container axes), as planned.
+        """
         self._check_new(spec, container)
         error = error or self.config.placement_error
         centre = np.asarray(centre, dtype=float)
+        planned = np.asarray(orientation, dtype=float)
+        if planned.ndim == 0:
+            planned = rotation_matrices(quat_from_yaw(float(planned)))[0]
         offset, dyaw = error.sample(rng)
-        quat = quat_from_yaw(yaw + dyaw)
+        quat = quat_from_matrix(rotation_matrices(quat_from_yaw(dyaw))[0] @ planned)
         release = self._clear_release(spec, container, centre + offset, quat)
         body = spawn_parcel(self.world, spec, self.containers[container].to_world(release), quat)
-        rec = ParcelRecord(spec, body, container, centre.copy(), float(yaw), release, yaw + dyaw)
+        rec = ParcelRecord(spec, body, container, centre.copy(), quat_from_matrix(planned),
+                           release, quat)
         self.parcels[spec.id] = rec
         return rec
 
     def _clear_release(self, spec: ParcelSpec, container: int, centre: np.ndarray,
-                       quat: np.ndarray, clearance: float = 1e-3,
-                       lateral_slack: float = 0.01) -> np.ndarray:
-        """Where a robot would actually let go near `centre`: the footprint kept inside the
-        walls (a cell guards its moves against them), and lifted onto any box that overlaps
-        it by more than `lateral_slack` sideways, as a lowered box stops on what is in the way.
-        Smaller side overlaps are left to the solver to push apart."""
+                       quat: np.ndarray, clearance: float = 0.0,
+                       lateral_slack: float = 0.015) -> np.ndarray:
+        """Where a robot would actually let go near `centre`, spawning inside nothing (the solver
+        would blow an overlap apart): the footprint kept inside the walls (a cell guards its
+        moves against them); a box overlapped by at most `lateral_slack` sideways is slid off
+        (a compliant descent slides along its side), one overlapped more is landed on (a
+        lowered box stops on what is in the way)."""
         geom = self.containers[container]
         half = world_extents(np.asarray(spec.size), quat)[0] / 2
+        inner = np.array([geom.length, geom.width])
+        lo_wall = np.minimum(half[:2] + clearance, inner / 2)
+        hi_wall = np.maximum(inner - half[:2] - clearance, inner / 2)
         centre = centre.copy()
-        for axis, inner in ((0, geom.length), (1, geom.width)):
-            lo, hi = half[axis] + clearance, inner - half[axis] - clearance
-            if lo <= hi:
-                centre[axis] = min(max(centre[axis], lo), hi)
+        centre[:2] = np.clip(centre[:2], lo_wall, hi_wall)
         others = [r for r in self.parcels.values() if r.container == container]
         if not others:
             return centre
         pos, quats = self.world.poses([r.body for r in others])
         other_half = world_extents(np.array([r.spec.size for r in others]), quats) / 2
-        other_lo = geom.to_container(pos) - other_half
-        other_hi = geom.to_container(pos) + other_half
-        for _ in range(len(others)):
+        other_c = geom.to_container(pos)
+        other_lo, other_hi = other_c - other_half, other_c + other_half
+        squeezed = np.zeros(len(others), dtype=bool)
+        for _ in range(3 * len(others)):
             overlap = np.minimum(centre + half, other_hi) - np.maximum(centre - half, other_lo)
-            blocking = (overlap > 0).all(axis=1) & (overlap[:, :2].min(axis=1) > lateral_slack)
-            if not blocking.any():
+            hit = np.flatnonzero((overlap > 0).all(axis=1) & ~squeezed)
+            if not len(hit):
                 break
-            centre[2] = other_hi[blocking, 2].max() + half[2] + clearance
+            j = hit[np.argmax(overlap[hit].min(axis=1))]
+            axis = int(np.argmin(overlap[j, :2]))
+            if overlap[j, axis] > lateral_slack:
+                centre[2] = other_hi[j, 2] + half[2] + clearance  # land on it
+                continue
+            moved = centre.copy()
+            away = 1.0 if centre[axis] >= other_c[j, axis] else -1.0
+            moved[axis] += away * (overlap[j, axis] + clearance)
+            moved[:2] = np.clip(moved[:2], lo_wall, hi_wall)
+            if np.allclose(moved, centre):
+                # Squeezed between a wall and this box: the few millimetres are left to the
+                # solver, as a real box is pressed into the gap.
+                squeezed[j] = True
+            centre = moved
         return centre
 
     def remove_parcel(self, box_id: str) -> None:
@@ -192,8 +218,9 @@ class Cell:
                 continue
             centres = geom.to_container(pos[sel])
             planned = np.array([self.parcels[ids[n]].planned_centre for n in sel])
+            planned_q = np.array([self.parcels[ids[n]].planned_quat for n in sel])
             status, displaced, tilt, disp = classify(geom, centres, quat[sel], planned,
-                                                     self.config.outcome)
+                                                     planned_q, self.config.outcome)
             for m, n in enumerate(sel):
                 out[ids[n]] = {'status': str(status[m]), 'displaced': bool(displaced[m]),
                                'tilt': float(tilt[m]), 'displacement': float(disp[m]),
@@ -229,19 +256,19 @@ class Cell:
         return self.cameras[container].render(self.world, rng=rng, rgb=rgb)
 
     def observe(self, container: int, grid_shape: tuple[int, int], cell_size: float,
-                rng: np.random.Generator | None = None,
-                occlusion: str = 'neighbour-max') -> ObservedHeightmap:
+                rng: np.random.Generator | None = None, occlusion: str = 'neighbour-max',
+                min_coverage: float = 0.0) -> ObservedHeightmap:
         """Render the container's depth and turn it into a heightmap (metres) on the grid."""
         depth, _ = self.render_depth(container, rng=rng)
         cam, geom = self.cameras[container], self.containers[container]
-        # The rasteriser bleeds the wall rim up to a pixel inwards: drop that band (at most half
-        # a cell, so every border cell keeps pixels of its own).
+        # The rasteriser bleeds the wall rim up to a pixel or two inwards: drop that band (less
+        # than a cell; a border cell left with no pixels is blind and filled conservatively).
         rim_pixel = (cam.params.mount_height - geom.height) / cam.fx
-        inset = min(0.5 * cell_size, max(1e-3, 1.5 * rim_pixel))
+        inset = min(0.9 * cell_size, max(1e-3, 2.0 * rim_pixel))
         return heightmap_from_depth(depth, cam.camera_info()['k'],
                                     self.container_from_optical(container), grid_shape,
                                     cell_size, geom.height, occlusion=occlusion,
-                                    wall_inset=inset)
+                                    wall_inset=inset, min_coverage=min_coverage)
 
     def render_view(self, width: int = 640, height: int = 480,
                     distance: float | None = None) -> np.ndarray:

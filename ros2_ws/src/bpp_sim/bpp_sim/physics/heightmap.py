@@ -15,6 +15,10 @@ import numpy as np
 # How blind cells are filled: from their seen neighbours' maximum, or at the container height
 # (nothing may be placed there at all).
 OCCLUSION_MODES = ('neighbour-max', 'full')
+# Points near the walls this close (m) to the wall top are the rim (its corners blur), not a
+# box.
+_RIM_TOLERANCE = 0.05
+_ON_WALL = 2e-4
 
 
 @dataclass(frozen=True)
@@ -49,16 +53,24 @@ def heightmap_from_depth(depth: np.ndarray, k: list[float] | np.ndarray,
                          container_from_optical: np.ndarray, grid_shape: tuple[int, int],
                          cell_size: float, max_height: float,
                          occlusion: str = 'neighbour-max', wall_inset: float = 1e-3,
-                         max_slope_deg: float | None = 70.0) -> ObservedHeightmap:
+                         max_slope_deg: float | None = 45.0,
+                         min_coverage: float = 0.0) -> ObservedHeightmap:
     """The maximum height per container cell seen in one depth image.
 
     container_from_optical: 4x4 transform of the camera's optical frame in the container frame.
     Cell (i, j) spans x in [i, i+1) * cell_size and y in [j, j+1) * cell_size. Points within
-    `wall_inset` of the grid's outer edges are dropped: they are the inner faces of the walls,
-    seen edge-on, and would read as wall-high boxes in the border cells. Pixels on surfaces
+    `wall_inset` of the grid's outer edges that read as high as the walls are dropped: they
+    are the rim, drawn a pixel or two too far inwards, and would read as wall-high boxes in the
+    border cells. Pixels on surfaces
     steeper than `max_slope_deg` (box sides, mixed pixels across an edge) are dropped too: a side
     lying on a cell boundary would otherwise spill its lower heights into the next cell.
+
+    min_coverage: a cell reads the highest height that more than this share of its pixels reach
+    (0: the plain maximum). A sliver of a neighbouring box a few millimetres into the cell (a
+    placement error) then does not make the whole cell that box's height.
     """
+    if not 0.0 <= min_coverage < 1.0:
+        raise ValueError(f'min_coverage must be in [0, 1), got {min_coverage}')
     if occlusion not in OCCLUSION_MODES:
         raise ValueError(f'occlusion must be one of {OCCLUSION_MODES}, got {occlusion!r}')
     if depth.ndim != 2:
@@ -67,23 +79,73 @@ def heightmap_from_depth(depth: np.ndarray, k: list[float] | np.ndarray,
     t = np.asarray(container_from_optical, dtype=np.float32)
     pts = deproject(depth, k) @ t[:3, :3].T + t[:3, 3]
     if max_slope_deg is not None:
-        steep = _steep_pixels(pts.reshape(depth.shape + (3,)), max_slope_deg)
+        if abs(t[2, 2]) > 0.999:  # looking straight down: slopes from depth differences
+            steep = _steep_pixels_top_down(depth, float(np.asarray(k).ravel()[0]),
+                                           max_slope_deg)
+        else:
+            steep = _steep_pixels(pts.reshape(depth.shape + (3,)), max_slope_deg)
         pts[steep.reshape(-1)] = np.nan
     x, y = pts[:, 0], pts[:, 1]
+    ext_x, ext_y = n_x * cell_size, n_y * cell_size
     # NaN compares False: invalid pixels are dropped here too.
-    in_x = (x >= wall_inset) & (x <= n_x * cell_size - wall_inset)
-    ok = in_x & (y >= wall_inset) & (y <= n_y * cell_size - wall_inset)
+    ok = (x >= 0) & (x <= ext_x) & (y >= 0) & (y <= ext_y)
+    in_band = (x < wall_inset) | (x > ext_x - wall_inset)
+    in_band |= (y < wall_inset) | (y > ext_y - wall_inset)
+    ok &= ~(in_band & (pts[:, 2] >= max_height - _RIM_TOLERANCE))
+    # Points on the walls' inner planes are wall (the slope test misses the corners).
+    on_wall = (x < _ON_WALL) | (x > ext_x - _ON_WALL) | (y < _ON_WALL) | (y > ext_y - _ON_WALL)
+    ok &= ~on_wall
     i = np.minimum(np.floor(x[ok] / cell_size), n_x - 1)
     j = np.minimum(np.floor(y[ok] / cell_size), n_y - 1)
     flat = (i * n_y + j).astype(np.intp)
     z = pts[ok, 2]
     heights = np.full(n_x * n_y, -np.inf, dtype=np.float32)
-    np.maximum.at(heights, flat, z)
+    if min_coverage > 0.0 and len(z):
+        _coverage_heights(heights, flat, z, min_coverage)
+    else:
+        np.maximum.at(heights, flat, z)
     heights = heights.reshape(n_x, n_y)
     seen = np.isfinite(heights)
     heights = np.clip(np.where(seen, heights, np.nan), 0.0, max_height)
     filled = _fill_blind(heights, seen, max_height, occlusion)
     return ObservedHeightmap(filled.astype(np.float32), seen, int((~seen).sum()), int(ok.sum()))
+
+
+def _coverage_heights(out: np.ndarray, flat: np.ndarray, z: np.ndarray, min_coverage: float,
+                      surface_tolerance: float = 0.005, passes: int = 4) -> None:
+    """out[c] = the highest surface (heights within surface_tolerance) that more than
+    min_coverage of cell c's points lie on. Peels thin top layers off, a few passes (a cell
+    still thin after them keeps its maximum: conservative)."""
+    counts = np.bincount(flat, minlength=len(out))
+    np.maximum.at(out, flat, z)
+    for _ in range(passes):
+        on_top = z >= out[flat] - surface_tolerance
+        share = np.bincount(flat[on_top], minlength=len(out)) / np.maximum(counts, 1)
+        thin = (share <= min_coverage) & (counts > 0)
+        drop = on_top & thin[flat]
+        if not drop.any():
+            return
+        keep = ~drop
+        flat, z = flat[keep], z[keep]
+        rest = np.full_like(out, -np.inf)
+        np.maximum.at(rest, flat, z)
+        # A cell whose every point was on the thin top layer keeps it.
+        out[thin] = np.where(np.isfinite(rest[thin]), rest[thin], out[thin])
+
+
+def _steep_pixels_top_down(depth: np.ndarray, focal: float, max_slope_deg: float
+                           ) -> np.ndarray:
+    """_steep_pixels for a camera looking straight down: a horizontal surface has constant
+    depth, so the slope to a neighbour is the depth step over the pixel's footprint."""
+    d = np.pad(depth.astype(np.float32), 1, constant_values=np.nan)
+    centre = d[1:-1, 1:-1]
+    limit = np.float32(np.tan(np.deg2rad(max_slope_deg)) / focal) * centre
+    with np.errstate(invalid='ignore'):
+        forward = ~((np.abs(d[1:-1, 2:] - centre) <= limit)
+                    & (np.abs(d[2:, 1:-1] - centre) <= limit))
+        backward = ~((np.abs(d[1:-1, :-2] - centre) <= limit)
+                     & (np.abs(d[:-2, 1:-1] - centre) <= limit))
+    return forward & backward
 
 
 def _steep_pixels(points: np.ndarray, max_slope_deg: float) -> np.ndarray:

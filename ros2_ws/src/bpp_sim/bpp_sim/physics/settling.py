@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bpp_sim.physics.containers import ContainerGeometry
-from bpp_sim.physics.transforms import tilt_angles
+from bpp_sim.physics.transforms import relative_tilts, tilt_angles
 from bpp_sim.physics.world import World
 
 PLACED, TOPPLED, FALLEN = 'placed', 'toppled', 'fallen'
@@ -69,15 +69,22 @@ class OutcomeParams:
 
 
 def classify(geom: ContainerGeometry, centres_container: np.ndarray, quats: np.ndarray,
-             planned_centres: np.ndarray, params: OutcomeParams | None = None
+             planned_centres: np.ndarray, planned_quats: np.ndarray | None = None,
+             params: OutcomeParams | None = None
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Status per box (`placed`/`toppled`/`fallen`), displaced flag, tilt (rad), displacement (m).
 
-    Centres are box centres in the container frame, shape (N, 3).
+    Centres are box centres in the container frame, shape (N, 3). Tilt is measured from the
+    planned orientation (upright when planned_quats is None).
     """
     params = params or OutcomeParams()
     centres = np.atleast_2d(centres_container)
-    tilt = tilt_angles(quats) if len(centres) else np.zeros(0)
+    if not len(centres):
+        tilt = np.zeros(0)
+    elif planned_quats is None:
+        tilt = tilt_angles(quats)
+    else:
+        tilt = relative_tilts(quats, planned_quats)
     displacement = np.linalg.norm(centres - np.atleast_2d(planned_centres), axis=1)
     inside = geom.inside(centres, margin=0.0) if len(centres) else np.zeros(0, bool)
     status = np.where(~inside, FALLEN, np.where(tilt > params.tilt_threshold, TOPPLED, PLACED))

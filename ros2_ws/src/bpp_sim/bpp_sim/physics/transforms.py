@@ -54,3 +54,43 @@ def look_at_rotation(forward: np.ndarray, down: np.ndarray) -> np.ndarray:
     y = y / np.linalg.norm(y)
     x = np.cross(y, z)
     return np.stack([x, y, z], axis=1)
+
+
+def quat_from_matrix(r: np.ndarray) -> np.ndarray:
+    """Quaternion xyzw of a 3x3 rotation matrix (Shepperd's method, stable for all angles)."""
+    r = np.asarray(r, dtype=float)
+    tr = np.trace(r)
+    if tr > 0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = [(r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s, s / 4]
+    else:
+        i = int(np.argmax(np.diag(r)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * np.sqrt(1.0 + r[i, i] - r[j, j] - r[k, k])
+        q = [0.0, 0.0, 0.0, (r[k, j] - r[j, k]) / s]
+        q[i] = s / 4
+        q[j] = (r[j, i] + r[i, j]) / s
+        q[k] = (r[k, i] + r[i, k]) / s
+    q = np.asarray(q)
+    return q / np.linalg.norm(q)
+
+
+def permutation_rotation(perm: tuple[int, int, int]) -> np.ndarray:
+    """A proper rotation taking the box's own axis perm[k] onto container axis k (the packing
+    core's orientation permutations); a mirrored result has its last column negated (a box is
+    symmetric, so that is the same placement)."""
+    r = np.zeros((3, 3))
+    for k, axis in enumerate(perm):
+        r[k, axis] = 1.0
+    if np.linalg.det(r) < 0:
+        r[:, perm[2]] *= -1.0
+    return r
+
+
+def relative_tilts(quats_xyzw: np.ndarray, planned_xyzw: np.ndarray) -> np.ndarray:
+    """Angle (rad) by which each box's planned-vertical axis now leans off the world z axis."""
+    r = rotation_matrices(quats_xyzw)
+    p = rotation_matrices(planned_xyzw)
+    # The box axis that was planned vertical is p^T e_z; where it points now is r p^T e_z.
+    up_now = np.einsum('nij,nj->ni', r, p[:, 2, :])
+    return np.arccos(np.clip(up_now[:, 2], -1.0, 1.0))

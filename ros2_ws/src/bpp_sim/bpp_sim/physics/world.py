@@ -34,9 +34,14 @@ class PhysicsParams:
 class World:
     """One PyBullet client (DIRECT by default) with a floor plane at z = 0."""
 
-    def __init__(self, params: PhysicsParams | None = None, gui: bool = False) -> None:
+    def __init__(self, params: PhysicsParams | None = None, gui: bool = False,
+                 floor_visual: bool = True) -> None:
         self.params = params or PhysicsParams()
         self.gui = gui
+        # TinyRenderer's cost grows with the pixels each triangle covers: a floor drawn under
+        # a depth camera costs more than everything else in view (measured 87 -> 35 ms at
+        # 320x240), and the camera only needs the container. Pictures want it.
+        self.floor_visual = floor_visual
         self.client = pb.connect(pb.GUI if gui else pb.DIRECT)
         if self.client < 0:
             raise RuntimeError('could not connect to PyBullet' + (' (GUI)' if gui else ''))
@@ -55,9 +60,12 @@ class World:
         if self.gui:
             pb.configureDebugVisualizer(pb.COV_ENABLE_GUI, 0, physicsClientId=c)
         plane = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=c)
-        plane_vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=[6.0, 6.0, 0.001],
-                                         visualFramePosition=[0, 0, -0.003],
-                                         rgbaColor=[0.55, 0.55, 0.52, 1.0], physicsClientId=c)
+        plane_vis = -1
+        if self.floor_visual:
+            plane_vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=[3.0, 3.0, 0.001],
+                                             visualFramePosition=[0, 0, -0.003],
+                                             rgbaColor=[0.55, 0.55, 0.52, 1.0],
+                                             physicsClientId=c)
         self.floor = pb.createMultiBody(0.0, plane, plane_vis, physicsClientId=c)
         pb.changeDynamics(self.floor, -1, lateralFriction=self.params.floor_friction,
                           physicsClientId=c)

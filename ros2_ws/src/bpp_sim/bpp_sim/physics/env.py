@@ -1,0 +1,313 @@
+"""`PhysicsPacking`: the structured environment's API on the PyBullet cell, closed loop.
+
+Same observation, action and info as `StructuredPacking`. A chosen candidate is executed in
+`direct` mode (the box is released just above its target with the placement error model) and
+settled; the heightmap the policy sees next, and plans on, is the depth camera's after settling.
+The believed heightmap (the observation before the step plus the box as planned) is kept
+beside it and the gap between the two is reported in `info['physics']` every step.
+
+Every box ends in the episode record once: `placements` (upright, inside; settled pose),
+`toppled`, `fallen` or `unplaced`. A box that is knocked over later is re-filed: the record
+holds its final state. `utilization` counts only the boxes of `placements`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+
+from bpp_sim.packing.candidates import ORIENTATIONS
+from bpp_sim.packing.env import PackingConfig, StructuredPacking
+from bpp_sim.physics.camera import CameraParams
+from bpp_sim.physics.cell import Cell, CellConfig
+from bpp_sim.physics.containers import ContainerGeometry
+from bpp_sim.physics.parcels import DEFAULT_DENSITY, ParcelSpec
+from bpp_sim.physics.placement import PlacementErrorModel
+from bpp_sim.physics.settling import FALLEN, PLACED, TOPPLED, OutcomeParams, SettleParams
+from bpp_sim.physics.transforms import permutation_rotation, world_extents
+from bpp_sim.physics.world import PhysicsParams
+
+HEIGHT_ROUNDING = ('nearest', 'up')
+# With 'up', observed heights within this much (m) above a cell boundary still round down to
+# it: the camera sees a 0.2 m box top at 0.2003 m, which must not become a whole cell higher.
+_CELL_ROUND_SLACK = 0.003
+
+
+@dataclass(frozen=True)
+class PhysicsOptions:
+    """What the physics env adds to PackingConfig. Also read from config.extra['physics'] (a
+    dict of these field names; nested dataclasses as dicts)."""
+
+    # Metres per cell for sequences in cells (RS-125 and the AAAI sets): 10 cells -> 0.8 m.
+    unit_cell_size: float = 0.08
+    placement_error: PlacementErrorModel = field(default_factory=PlacementErrorModel)
+    camera: CameraParams = field(default_factory=CameraParams)
+    physics: PhysicsParams = field(default_factory=PhysicsParams)
+    settle: SettleParams = field(default_factory=SettleParams)
+    outcome: OutcomeParams = field(default_factory=OutcomeParams)
+    occlusion: str = 'neighbour-max'
+    # A cell's observed height is one that more than this share of it reaches: a box nudged a
+    # few mm into a cell does not claim it (the next box released there slides off it).
+    min_coverage: float = 0.5
+    # Observed metres -> cells: 'nearest' (a top tilted by a few mm stays on its level; the
+    # release height is taken from the metric map, so nothing collides) or 'up' (never below).
+    height_rounding: str = 'nearest'
+    density: float = DEFAULT_DENSITY  # kg/m^3 for boxes without a mass (cells: volume in m^3)
+    friction: float = 0.5
+    restitution: float = 0.0
+    wall_thickness: float = 0.02
+    gui: bool = False
+
+    def __post_init__(self) -> None:
+        if not self.unit_cell_size > 0:
+            raise ValueError(f'unit_cell_size must be > 0 m, got {self.unit_cell_size}')
+        if self.height_rounding not in HEIGHT_ROUNDING:
+            raise ValueError(f'height_rounding must be one of {HEIGHT_ROUNDING}, '
+                             f'got {self.height_rounding!r}')
+        if not self.density > 0:
+            raise ValueError(f'density must be > 0 kg/m^3, got {self.density}')
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> 'PhysicsOptions':
+        nested = {'placement_error': PlacementErrorModel, 'camera': CameraParams,
+                  'physics': PhysicsParams, 'settle': SettleParams, 'outcome': OutcomeParams}
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f'unknown physics option(s) {", ".join(unknown)}; '
+                             f'choose from {", ".join(sorted(known))}')
+        kw = {}
+        for key, value in data.items():
+            if key in nested and isinstance(value, dict):
+                sub = nested[key]
+                bad = sorted(set(value) - {f.name for f in fields(sub)})
+                if bad:
+                    raise ValueError(f'unknown {key} option(s) {", ".join(bad)}')
+                value = sub(**value)
+            kw[key] = value
+        return cls(**kw)
+
+
+class PhysicsPacking(StructuredPacking):
+    """StructuredPacking whose placements are simulated and whose state is seen by camera."""
+
+    OUTCOMES = ('placed', 'unplaced', 'fallen', 'toppled')
+
+    def __init__(self, config: PackingConfig | None = None,
+                 physics: PhysicsOptions | None = None) -> None:
+        super().__init__(config)
+        if physics is None:
+            physics = PhysicsOptions.from_dict(dict(self.config.extra.get('physics', {})))
+        self.physics = physics
+        self.cell: Cell | None = None
+        self._cell_key: tuple | None = None
+
+    # ----------------------------------------------------------------- set-up
+
+    def _load_sequence(self, seq) -> None:
+        super()._load_sequence(seq)
+        self.cell_size = self.config.resolution if seq.metric else self.physics.unit_cell_size
+        scale = 1.0 if seq.metric else self.cell_size
+        self.metric_sizes = np.array([b.size for b in seq.boxes], dtype=float).reshape(-1, 3)
+        self.metric_sizes *= scale
+        length, width, height = self.config.container_size
+        inner = tuple(float(v) * scale for v in seq.container) if seq.metric else \
+            (length * scale, width * scale, height * scale)
+        self._build_cell(inner)
+        self.parcel_specs = []
+        for box, size in zip(seq.boxes, self.metric_sizes):
+            self.parcel_specs.append(ParcelSpec.from_size(
+                box.id, tuple(size), mass=box.mass if seq.metric else None,
+                density=self.physics.density, friction=self.physics.friction,
+                restitution=self.physics.restitution))
+
+    def _build_cell(self, inner: tuple[float, float, float]) -> None:
+        key = (inner, self.config.n_containers)
+        if self.cell is not None and self._cell_key == key:
+            return
+        if self.cell is not None:
+            self.cell.close()
+        p = self.physics
+        geom = ContainerGeometry(*inner, wall_thickness=p.wall_thickness)
+        cfg = CellConfig(n_containers=self.config.n_containers, container=geom,
+                         first_container_origin=(-inner[0] / 2, 0.45, p.wall_thickness),
+                         camera=p.camera, physics=p.physics, settle=p.settle,
+                         outcome=p.outcome, placement_error=p.placement_error)
+        self.cell = Cell(cfg, gui=p.gui)
+        self._cell_key = key
+
+    def _reset_state(self) -> None:
+        super()._reset_state()
+        self.cell.reset()
+        n = self.config.n_containers
+        self.observed_m = np.zeros((n, *self.spec_grid.shape), dtype=np.float32)
+        self.believed = self.heightmaps.copy()
+        self.occluded = np.zeros(n, dtype=np.int64)
+        self.box_ids: dict[str, int] = {}
+        self.physical: dict[int, dict] = {}
+        self.last_physics: dict[str, Any] = {}
+        self._noise_rng = np.random.default_rng(self.np_random.integers(2**63))
+        for c in range(n):
+            self._observe_container(c)
+
+    def close(self) -> None:
+        if self.cell is not None:
+            self.cell.close()
+            self.cell = None
+        super().close()
+
+    # ------------------------------------------------------------- execution
+
+    def _place(self, index: int, cand: dict) -> dict:
+        c, x, y = cand['container'], cand['x'], cand['y']
+        dx, dy, dz = (int(s) for s in cand['size'])
+        perm = ORIENTATIONS[self.config.orientations][cand['orientation']]
+        rotation = permutation_rotation(perm)
+        ext = np.abs(rotation) @ self.metric_sizes[index]
+        # Planned rest: centred on its cells (a box smaller than its rounded-up cells keeps
+        # slack on every side), bottom on the observed surface.
+        bottom = float(self.observed_m[c, x:x + dx, y:y + dy].max())
+        centre = np.array([(x + dx / 2) * self.cell_size, (y + dy / 2) * self.cell_size,
+                           bottom + ext[2] / 2])
+        believed = self.heightmaps[c].copy()
+        z_plan = int(believed[x:x + dx, y:y + dy].max())
+        believed[x:x + dx, y:y + dy] = z_plan + dz
+        spec = self.parcel_specs[index]
+        self.cell.place_direct(spec, c, centre, rotation, self.np_random)
+        report = self.cell.settle()
+        self.box_ids[spec.id] = index
+        changed = self._refresh_outcomes()
+        status = self.physical[index]['status']
+        if status == PLACED:
+            # Stack structure and corner points follow the settled footprint (to the nearest
+            # cell); the heightmap is then replaced by what the camera sees.
+            fx, fy, fdx, fdy = self._settled_footprint(index)
+            z = self._update_belief(c, fx, fy, (fdx, fdy, dz), index)
+            rec = self._record(index, 'placed', c, (x, y, z), (dx, dy, dz), cand['orientation'])
+        else:
+            rec = self._record(index, status)
+        self._observe_container(c)
+        self.believed[c] = believed
+        self.last_physics = self._step_report(c, index, report, changed)
+        return rec
+
+    def _settled_footprint(self, index: int) -> tuple[int, int, int, int]:
+        """(x, y, dx, dy) cells of a settled box's footprint, edges to the nearest cell."""
+        phys = self.physical[index]
+        ext = world_extents(self.metric_sizes[index], phys['quat'])[0]
+        lo = np.rint((phys['centre'][:2] - ext[:2] / 2) / self.cell_size).astype(int)
+        hi = np.rint((phys['centre'][:2] + ext[:2] / 2) / self.cell_size).astype(int)
+        shape = np.array(self.spec_grid.shape)
+        lo = np.clip(lo, 0, shape - 1)
+        hi = np.clip(np.maximum(hi, lo + 1), 1, shape)
+        return int(lo[0]), int(lo[1]), int(hi[0] - lo[0]), int(hi[1] - lo[1])
+
+    def _refresh_outcomes(self) -> list[str]:
+        """Re-classify every box in the cell; returns ids whose status changed."""
+        changed = []
+        for box_id, out in self.cell.outcomes().items():
+            i = self.box_ids[box_id]
+            old = self.physical.get(i)
+            if old is not None and old['status'] != out['status']:
+                changed.append(box_id)
+            self.physical[i] = out
+        return changed
+
+    def _observe_container(self, c: int) -> None:
+        obs = self.cell.observe(c, self.spec_grid.shape, self.cell_size, rng=self._noise_rng,
+                                occlusion=self.physics.occlusion,
+                                min_coverage=self.physics.min_coverage)
+        self.observed_m[c] = obs.heights
+        self.occluded[c] = obs.occluded_cells
+        if self.physics.height_rounding == 'nearest':
+            cells = np.rint(obs.heights / self.cell_size)
+        else:
+            cells = np.ceil((obs.heights - _CELL_ROUND_SLACK) / self.cell_size)
+        self.heightmaps[c] = np.clip(cells, 0, self.config.container_size[2]).astype(np.int32)
+
+    def _step_report(self, c: int, index: int, report, changed: list[str]) -> dict:
+        gap = self.observed_m[c] / self.cell_size - self.believed[c]
+        out = self.physical[index]
+        return {
+            'status': out['status'], 'displaced': out['displaced'],
+            'displacement_m': out['displacement'], 'tilt_rad': out['tilt'],
+            'settled': report.settled, 'settle_steps': report.steps,
+            'changed': changed, 'occluded_cells': int(self.occluded[c]),
+            'gap_mean_abs': float(np.abs(gap).mean()), 'gap_max_abs': float(np.abs(gap).max()),
+            'cells_differ': int((np.abs(gap) >= 1.0).sum()),
+        }
+
+    # ----------------------------------------------------------------- views
+
+    def _observe(self) -> dict:
+        """The camera's heightmaps (cells) after settling; self.heightmaps holds them."""
+        return super()._observe()
+
+    def _info(self) -> dict:
+        info = super()._info()
+        info['physics'] = dict(getattr(self, 'last_physics', {}))
+        if hasattr(self, 'believed'):
+            info['believed_heightmaps'] = self.believed.astype(np.float32)
+        return info
+
+    def step(self, action: int):
+        self.last_physics = {}
+        return super().step(action)
+
+    def utilization(self) -> float:
+        """Volume of the boxes resting upright inside their container / containers used."""
+        if self.sequence is None or not hasattr(self, 'physical'):
+            return 0.0
+        packed = sum(self.sequence.boxes[i].volume for i, o in self.physical.items()
+                     if o['status'] == PLACED)
+        return packed / (self._real_volume * self.containers_used())
+
+    def episode_record(self) -> dict:
+        """The placements format with the settled result, plus `physics` (planned and settled
+        pose of every simulated box, counts)."""
+        out = super().episode_record()
+        seq = self.sequence
+        unit = 1.0 if seq.metric else self.cell_size
+        placements, lists = [], {FALLEN: [], TOPPLED: []}
+        boxes = []
+        ids, _, quats = self.cell.box_poses()
+        quat_of = dict(zip(ids, quats))
+        for i, box in enumerate(seq.boxes):
+            phys = self.physical.get(i)
+            if phys is None:
+                continue
+            rec = self.cell.parcels[box.id]
+            centre = phys['centre'] / unit
+            pose = {'position': _rounded(centre), 'quaternion': _rounded(quat_of[box.id])}
+            if phys['status'] == PLACED:
+                ext = world_extents(self.metric_sizes[i], quat_of[box.id])[0] / unit
+                placements.append({'id': box.id, 'container': phys['container'],
+                                   'position': _rounded(centre - ext / 2),
+                                   'size': _rounded(ext)})
+            else:
+                lists[phys['status']].append({'id': box.id, 'pose': pose})
+            boxes.append({'id': box.id, 'container': phys['container'],
+                          'status': phys['status'], 'displaced': phys['displaced'],
+                          'planned': {'position': _rounded(rec.planned_centre / unit),
+                                      'quaternion': _rounded(rec.planned_quat)},
+                          'settled': pose,
+                          'displacement_m': round(phys['displacement'], 6),
+                          'tilt_deg': round(float(np.rad2deg(phys['tilt'])), 3)})
+        out['placements'] = placements
+        out['fallen'] = lists[FALLEN]
+        out['toppled'] = lists[TOPPLED]
+        out['unplaced'] = [b.id for i, b in enumerate(seq.boxes)
+                           if self.outcomes.get(i, {}).get('status') == 'unplaced']
+        out['utilization'] = self.utilization()
+        out['physics'] = {'env': 'physics', 'mode': 'direct', 'cell_size_m': self.cell_size,
+                          'pose_frame': 'container (box centre)', 'boxes': boxes,
+                          'counts': {s: sum(b['status'] == s for b in boxes)
+                                     for s in (PLACED, TOPPLED, FALLEN)},
+                          'displaced': sum(b['displaced'] for b in boxes)}
+        return out
+
+
+def _rounded(values: np.ndarray, digits: int = 6) -> list[float]:
+    return [round(float(v), digits) for v in values]
