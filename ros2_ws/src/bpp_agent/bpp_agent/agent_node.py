@@ -89,6 +89,11 @@ class AgentNode(Node):
             integer_range=[IntegerRange(from_value=0, to_value=100000, step=1)]))
         d('occlusion', 'neighbour-max', ParameterDescriptor(
             description='how blind heightmap cells are filled: neighbour-max or full'))
+        d('placement_margin', 0.02, ParameterDescriptor(
+            description='added to a box\'s length and width (m) before it is rounded up to '
+                        'cells: the gap a real arm needs to set a box beside a wall or another '
+                        'box without touching it (half on each side)',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=0.2)]))
         d('settle_margin', 0.3, ParameterDescriptor(
             description='seconds after the outcome before a depth image counts as fresh',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=10.0)]))
@@ -141,6 +146,7 @@ class AgentNode(Node):
         self.generator, self.support_ratio = p('generator'), float(p('support_ratio'))
         self.max_candidates = int(p('max_candidates')) or None
         self.occlusion, self.settle_margin = p('occlusion'), float(p('settle_margin'))
+        self.margin = float(p('placement_margin'))
         kwargs = {'checkpoint': p('checkpoint')} if p('checkpoint') else {}
         self.policy = make_policy(p('policy'), **kwargs)
         self.policy.reset()
@@ -196,6 +202,11 @@ class AgentNode(Node):
             maps.append(obs.heights)
         return np.stack(maps)
 
+    def footprint_cells(self, size_m: tuple[float, float, float]) -> tuple[int, int, int]:
+        """The cells a box is planned with: its footprint grown by the placement margin."""
+        return self.spec.box_cells((size_m[0] + self.margin, size_m[1] + self.margin,
+                                    size_m[2]))
+
     def _decide(self, q: BoxQueue) -> None:
         from bpp_sim.packing.candidates import heightmap_candidates, heightmaps_after
         from bpp_sim.ros_conversions import heightmap_to_image_msg, pose_msg, yaw_quaternion
@@ -208,7 +219,7 @@ class AgentNode(Node):
         heights_m = self.observed_heightmaps()
         cells = np.clip(np.round(heights_m / self.cell_size), 0, self.spec.height)
         cells = cells.astype(np.int32)
-        box_cells = self.spec.box_cells(size_m)
+        box_cells = self.footprint_cells(size_m)
         cands, mask = heightmap_candidates(
             cells, box_cells, self.spec.height, orientations=self.orientations, rule=self.rule,
             generator=self.generator, support_ratio=self.support_ratio,
@@ -223,7 +234,7 @@ class AgentNode(Node):
                          f'(rule {self.rule})')
             self.decision_pub.publish(Float64(data=(time.perf_counter() - start) * 1e3))
             return
-        next_boxes = np.array([self.spec.box_cells((b.size.x, b.size.y, b.size.z))
+        next_boxes = np.array([self.footprint_cells((b.size.x, b.size.y, b.size.z))
                                for b in q.boxes[1:]], dtype=np.float32).reshape(-1, 3)
         obs = {'heightmaps': cells.astype(np.float32),
                'box': np.asarray(box_cells, dtype=np.float32), 'next_boxes': next_boxes}

@@ -108,10 +108,12 @@ class TrajectoryTracker:
             t = np.concatenate([[0.0], t])
             q = np.vstack([current, q])
         self.t, self.q = t + start, q
+        self.max_error, self.warned, self.reported = 0.0, False, False
         return ''
 
     def hold(self, q: np.ndarray, now: float) -> None:
         self.t, self.q = np.array([now]), np.asarray(q, float)[None]
+        self.max_error, self.warned, self.reported = 0.0, False, False
 
     def target(self, now: float) -> np.ndarray | None:
         if self.t is None:
@@ -157,6 +159,10 @@ class CellNode(Node):
         d('suction_reach', 0.03, ParameterDescriptor(
             description='how far (m) the cup face may be from a box top to grip it',
             floating_point_range=[FloatingPointRange(from_value=0.001, to_value=0.2)]))
+        d('arm_collisions', False, ParameterDescriptor(
+            description='let the UR10\'s links collide with the containers and parcels; off '
+                        'by default because the arm planner has no collision model of the '
+                        'arm (the held parcel always collides)'))
         d('seed', 0, ParameterDescriptor(description='seed of the camera noise stream'))
         self._p = lambda name: self.get_parameter(name).value
         self.time_scale = float(self._p('time_scale'))
@@ -219,7 +225,8 @@ class CellNode(Node):
                                              height=int(self._p('camera_height'))))
         self.cell = Cell(cfg)
         self.rng = np.random.default_rng(int(self._p('seed')) or None)
-        self.arm = SimArm(self.cell, float(self._p('suction_reach')))
+        self.arm = SimArm(self.cell, float(self._p('suction_reach')),
+                          bool(self._p('arm_collisions')))
         self.tracker = TrajectoryTracker(self.arm.joint_names)
         self.tracker.hold(self.arm.ready_q, self.cell.world.sim_time)
         self.arm.reset_to(self.arm.ready_q)
@@ -248,6 +255,8 @@ class CellNode(Node):
             if q is not None:
                 self.arm.command(q)
             world.step(1)
+        if n > 0 and q is not None:
+            self._track_error(q)
         self.step_cpu += time.process_time() - started
         if n > 0:
             self._check_station()
@@ -256,11 +265,30 @@ class CellNode(Node):
         for key, rate in (('joints', 'joint_state_rate'), ('depth', 'depth_rate'),
                           ('parcels', 'parcel_state_rate')):
             if now >= self._due[key]:
-                self._due[key] = now + 1.0 / float(self._p(rate))
+                # Keep the average rate: the next one is due a period after this one was.
+                self._due[key] = max(self._due[key] + 1.0 / float(self._p(rate)), now - 0.05)
                 getattr(self, f'_publish_{key}')()
         if now >= self._due['state']:
             self._due['state'] = now + 1.0
             self._publish_state()
+
+    def _track_error(self, target: np.ndarray) -> None:
+        """Largest joint error of the trajectory in progress, logged when it ends."""
+        actual, _ = self.arm.joint_state()
+        err = float(np.abs(actual - target).max())
+        tracker = self.tracker
+        tracker.max_error = max(tracker.max_error, err)
+        if tracker.max_error > 0.1 and not tracker.warned:
+            tracker.warned = True
+            self.get_logger().warning(
+                f'arm lags its trajectory by {err:.2f} rad (joints '
+                f'{np.round(actual, 2).tolist()}, target {np.round(target, 2).tolist()}); '
+                f'contacts: {self.arm.contacts()}')
+        if tracker.t is not None and len(tracker.t) > 1 and self._sim_now() > tracker.t[-1] \
+                and not tracker.reported:
+            tracker.reported = True
+            self.get_logger().info(f'trajectory done: largest tracking error '
+                                   f'{tracker.max_error:.3f} rad')
 
     def _report(self) -> None:
         wall = time.monotonic() - self.wall0
@@ -412,6 +440,9 @@ class CellNode(Node):
             self.station_box = None
 
     def _on_suction(self, request: SetBool.Request, response: SetBool.Response):
+        cup, _ = self.arm.tcp_world()
+        self.get_logger().info(f'suction {"on" if request.data else "off"} with the cup at '
+                               f'{np.round(cup, 3).tolist()} (world)')
         if request.data:
             box_id = self.arm.suction(True)
             response.success = box_id is not None
@@ -522,7 +553,7 @@ class SimArm:
     a fixed constraint to the box whose top face is at the cup, and a table as the pick station.
     """
 
-    def __init__(self, cell, suction_reach: float) -> None:
+    def __init__(self, cell, suction_reach: float, collisions: bool = False) -> None:
         import pybullet as pb
 
         from bpp_arm.kinematics import robot_params
@@ -548,6 +579,9 @@ class SimArm:
         links = {pb.getJointInfo(self.body, j, physicsClientId=c)[12].decode(): j
                  for j in range(pb.getNumJoints(self.body, physicsClientId=c))}
         self.tool0 = links['tool0']
+        if not collisions:
+            for link in range(-1, pb.getNumJoints(self.body, physicsClientId=c)):
+                pb.setCollisionFilterGroupMask(self.body, link, 0, 0, physicsClientId=c)
         self.forces = [330.0, 330.0, 150.0, 54.0, 54.0, 54.0]
         self.ready_q = self.layout.ready_q()
         station = base_in_world + np.asarray(self.layout.pick_station)
@@ -561,6 +595,17 @@ class SimArm:
         pb.changeDynamics(self.table, -1, lateralFriction=0.8, physicsClientId=c)
         self.held: str | None = None
         self.constraint = None
+
+    def contacts(self) -> list[str]:
+        """What the arm touches now: 'link->body' names, for diagnostics."""
+        pb, c = self.pb, self.cell.world.client
+        names = {r.body: i for i, r in self.cell.parcels.items()}
+        out = set()
+        for pt in pb.getContactPoints(bodyA=self.body, physicsClientId=c):
+            other = names.get(pt[2], 'container' if pt[2] in self.cell.container_bodies
+                              else f'body {pt[2]}')
+            out.add(f'link {pt[3]}->{other}')
+        return sorted(out)
 
     def reset_to(self, q: np.ndarray) -> None:
         for j, v in zip(self.joints, q):
