@@ -36,7 +36,13 @@ def score_candidates(q_net: QNetwork, obs: dict, info: dict) -> np.ndarray:
 class DQNPolicy:
     name = 'dqn'
 
-    def __init__(self, checkpoint: str | None = None, device: str = 'cpu') -> None:
+    def __init__(self, checkpoint: str | None = None, device: str = 'cpu',
+                 threads: int | None = 1) -> None:
+        # One intra-op thread: the per-step batch is small, and on a loaded 2-core machine
+        # torch's thread pool makes a 1 ms decision take 100 ms (measured with bpp pack).
+        # Process-wide; threads=None leaves torch's setting alone.
+        if threads is not None:
+            torch.set_num_threads(threads)
         path = checkpoint if checkpoint is not None else default_checkpoint()
         self.checkpoint = str(path)
         self.q_net, self.config, self.meta = load_policy(path, device)
