@@ -133,3 +133,34 @@ def test_resume_continues_the_step_count(tmp_path, monkeypatch):
     assert second['episodes'] > first['episodes']
     with pytest.raises(FileNotFoundError, match='cannot resume'):
         train_module.train(config, tmp_path / 'nothing', resume=True, progress=False)
+
+
+def test_policy_scores_each_candidate_in_its_own_container(tmp_path):
+    from bpp_agent.dqn.checkpoint import save_policy
+    from bpp_agent.dqn.policy import score_candidates
+
+    config = config_from_dict({'network': {'hidden': [32, 16]}})
+    torch.manual_seed(0)
+    q_net = build_network(config)
+    path = tmp_path / 'p.pt'
+    save_policy(path, config, q_net)
+    policy = make_policy('dqn', checkpoint=str(path))
+    env = StructuredPacking(PackingConfig(stability='flat', n_containers=2,
+                                          multi_container='parallel'))
+    obs, info = env.reset(options={'sequence': datasets.generate('rs125', seed=5)})
+    for _ in range(6):  # fill container 0 a bit so the two heightmaps differ
+        cands = info['candidates']
+        first0 = int(np.flatnonzero(info['action_mask'] & (cands.container == 0))[0])
+        obs, _, _, _, info = env.step(first0)
+    q = score_candidates(policy.q_net, obs, info)
+    cands, mask = info['candidates'], info['action_mask']
+    for j in np.flatnonzero(mask)[:10]:
+        c = int(cands.container[j])
+        with torch.no_grad():
+            one = policy.q_net(torch.from_numpy(obs['heightmaps'][c:c + 1]),
+                               torch.from_numpy(candidate_rects(cands)[j:j + 1]).unsqueeze(0),
+                               torch.ones(1, 1, dtype=torch.bool))
+        assert q[j] == pytest.approx(float(one[0, 0]), abs=1e-5)
+    assert np.isinf(q[~mask]).all()
+    action, score = policy.select(obs, info)
+    assert mask[action] and score == pytest.approx(q[mask].max())
