@@ -112,5 +112,11 @@ def test_noise_and_dropout_need_an_rng_and_apply():
     with pytest.raises(ValueError, match='rng'):
         cell.render_depth(0)
     depth, _ = cell.render_depth(0, rng=np.random.default_rng(0))
-    assert 0.03 < np.isnan(depth).mean() < 0.2
     cell.close()
+    clean = Cell(CellConfig(camera=CameraParams(width=64, height=48)))
+    truth, _ = clean.render_depth(0)
+    clean.close()
+    valid = np.isfinite(truth)  # the floor outside the container is not drawn: no return
+    assert 0.05 < np.isnan(depth[valid]).mean() < 0.15
+    kept = valid & np.isfinite(depth)
+    assert 0.0005 < np.abs(depth[kept] - truth[kept]).mean() < 0.005

@@ -22,8 +22,9 @@ class CameraParams:
 
     width: int = 320
     height: int = 240
-    # Height of the optical centre above the container floor (m). Higher shrinks blind zones.
-    mount_height: float = 2.5
+    # Height of the optical centre above the container floor (m). Higher shrinks blind zones
+    # (the paper's remedy); the fitted field of view keeps the pixels per cell the same.
+    mount_height: float = 4.0
     # Vertical field of view (deg); None fits the container's walls with `fit_margin`.
     fov_deg: float | None = None
     fit_margin: float = 1.1

@@ -141,12 +141,13 @@ class Cell:
 
     def _clear_release(self, spec: ParcelSpec, container: int, centre: np.ndarray,
                        quat: np.ndarray, clearance: float = 0.0,
-                       lateral_slack: float = 0.015) -> np.ndarray:
+                       lateral_slack: float = 0.04) -> np.ndarray:
         """Where a robot would actually let go near `centre`, spawning inside nothing (the solver
         would blow an overlap apart): the footprint kept inside the walls (a cell guards its
-        moves against them); a box overlapped by at most `lateral_slack` sideways is slid off
-        (a compliant descent slides along its side), one overlapped more is landed on (a
-        lowered box stops on what is in the way)."""
+        moves against them); a box overlapped by at most `lateral_slack` (and half the new box)
+        sideways is slid off (a compliant descent slides along its side: placement error plus a
+        neighbour's own displacement reach a couple of centimetres), one overlapped more is
+        landed on (a lowered box stops on what is in the way)."""
         geom = self.containers[container]
         half = world_extents(np.asarray(spec.size), quat)[0] / 2
         inner = np.array([geom.length, geom.width])
@@ -169,7 +170,7 @@ class Cell:
                 break
             j = hit[np.argmax(overlap[hit].min(axis=1))]
             axis = int(np.argmin(overlap[j, :2]))
-            if overlap[j, axis] > lateral_slack:
+            if overlap[j, axis] > min(lateral_slack, half[axis]):
                 centre[2] = other_hi[j, 2] + half[2] + clearance  # land on it
                 continue
             moved = centre.copy()

@@ -50,7 +50,7 @@ class PhysicsOptions:
     occlusion: str = 'neighbour-max'
     # A cell's observed height is one that more than this share of it reaches: a box nudged a
     # few mm into a cell does not claim it (the next box released there slides off it).
-    min_coverage: float = 0.5
+    min_coverage: float = 0.3
     # Observed metres -> cells: 'nearest' (a top tilted by a few mm stays on its level; the
     # release height is taken from the metric map, so nothing collides) or 'up' (never below).
     height_rounding: str = 'nearest'

@@ -39,8 +39,8 @@ class World:
         self.params = params or PhysicsParams()
         self.gui = gui
         # TinyRenderer's cost grows with the pixels each triangle covers: a floor drawn under
-        # a depth camera costs more than everything else in view (measured 87 -> 35 ms at
-        # 320x240), and the camera only needs the container. Pictures want it.
+        # a depth camera costs more than everything else in view, and the camera only needs
+        # the container. Pictures want it.
         self.floor_visual = floor_visual
         self.client = pb.connect(pb.GUI if gui else pb.DIRECT)
         if self.client < 0:
@@ -60,7 +60,10 @@ class World:
         if self.gui:
             pb.configureDebugVisualizer(pb.COV_ENABLE_GUI, 0, physicsClientId=c)
         plane = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=c)
-        plane_vis = -1
+        # A body without a visual shape is drawn from its collision shape: the infinite plane
+        # then costs TinyRenderer more than the whole scene. A speck out of sight stands in.
+        plane_vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=[1e-4] * 3,
+                                         visualFramePosition=[0, 0, -1.0], physicsClientId=c)
         if self.floor_visual:
             plane_vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=[3.0, 3.0, 0.001],
                                              visualFramePosition=[0, 0, -0.003],
