@@ -85,7 +85,7 @@ def strictly_inside(point, polygon) -> bool:
     px, py = float(point[0]), float(point[1])
     ax, ay = polygon[-1]
     for bx, by in polygon:
-        if (bx - ax) * (py - ay) - (by - ay) * (px - ax) <= _EPS:
+        if not (bx - ax) * (py - ay) - (by - ay) * (px - ax) > _EPS:  # NaN is outside too
             return False
         ax, ay = bx, by
     return True
@@ -181,6 +181,8 @@ class StackStructure:
         for c, m in loads.values():
             moment = moment + c * m
             mass += m
+        if not mass > 0:
+            return moment, mass
         return moment / mass, mass
 
     @staticmethod
@@ -233,6 +235,8 @@ class StackStructure:
                     self.loads[s].get(upper, (None, 0.0))[1] == 0.0:
                 continue  # its load is unchanged, and every committed stack passed
             c, m = self._stack_of(s, pending)
+            if not m > 0:
+                return False  # least squares can hand out negative shares: no real support
             if not self._passes(s, self.supports[s], self.polygon[s], c, m, pending):
                 return False
         return True
