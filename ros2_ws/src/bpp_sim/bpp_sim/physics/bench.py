@@ -1,0 +1,189 @@
+"""`bpp bench physics`: speed and fidelity figures of the PyBullet cell (printed, not asserted).
+
+1. Direct-mode placements per second with 40 boxes in the container: release + settle alone,
+   and with the closed-loop observation (depth render + heightmap). Target >= 10/s.
+2. Depth render + heightmap time at 320x240 and 640x480 (40 boxes in view).
+3. Blind cells against camera height (a fixed layout with tall boxes near the walls).
+4. Structured vs physics utilization of DBL on the same sequences, toppled/fallen share,
+   believed-vs-observed height error. Targets: ratio >= 0.95, toppled + fallen <= 2%.
+5. False accepts per stability rule: the share of the placements a rule accepts that topple,
+   fall or move (> 2 cm) in physics, and what the rule costs in utilization.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from bpp_sim.packing import datasets
+from bpp_sim.packing.env import PackingConfig, StructuredPacking
+from bpp_sim.packing.stability import RULES
+from bpp_sim.physics.camera import CameraParams
+from bpp_sim.physics.cell import Cell, CellConfig
+from bpp_sim.physics.env import PhysicsOptions, PhysicsPacking
+from bpp_sim.physics.parcels import ParcelSpec
+
+
+def _layered_cell(n_boxes: int, camera: CameraParams | None = None,
+                  seed: int = 0) -> tuple[Cell, np.random.Generator, int]:
+    """A cell with n_boxes 0.2 x 0.2 x 0.15 m boxes stacked in 6 x 4 layers, settled."""
+    cell = Cell(CellConfig(camera=camera or CameraParams()))
+    rng = np.random.default_rng(seed)
+    for n in range(n_boxes):
+        layer, k = divmod(n, 24)
+        i, j = divmod(k, 4)
+        centre = np.array([0.1 + 0.2 * i, 0.1 + 0.2 * j, 0.075 + 0.15 * layer])
+        cell.place_direct(ParcelSpec.from_size(f'f{n}', (0.2, 0.2, 0.15)), 0, centre, 0.0, rng)
+        cell.settle()
+    return cell, rng, n_boxes
+
+
+def placement_rate(n_in: int = 40, n_timed: int = 8, observe: bool = False) -> float:
+    """Placements per second onto a container already holding n_in boxes."""
+    cell, rng, n = _layered_cell(n_in)
+    start = time.perf_counter()
+    for m in range(n_timed):
+        k = n + m
+        layer, idx = divmod(k, 24)
+        i, j = divmod(idx, 4)
+        centre = np.array([0.1 + 0.2 * i, 0.1 + 0.2 * j, 0.075 + 0.15 * layer])
+        cell.place_direct(ParcelSpec.from_size(f't{m}', (0.2, 0.2, 0.15)), 0, centre, 0.0, rng)
+        cell.settle()
+        cell.outcomes()
+        if observe:
+            cell.observe(0, (120, 80), 0.01, min_coverage=0.3)
+    rate = n_timed / (time.perf_counter() - start)
+    cell.close()
+    return rate
+
+
+def observation_ms(width: int, height: int, repeats: int) -> tuple[float, float]:
+    """Median (render, heightmap) milliseconds for a 40-box container at a resolution."""
+    from bpp_sim.physics.heightmap import heightmap_from_depth
+    cell, _, _ = _layered_cell(40, CameraParams(width=width, height=height))
+    render, hm = [], []
+    k = cell.cameras[0].camera_info()['k']
+    t = cell.container_from_optical(0)
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        depth, _ = cell.render_depth(0)
+        t1 = time.perf_counter()
+        heightmap_from_depth(depth, k, t, (120, 80), 0.01, 0.8, min_coverage=0.3)
+        t2 = time.perf_counter()
+        render.append(t1 - t0)
+        hm.append(t2 - t1)
+    cell.close()
+    return 1e3 * float(np.median(render)), 1e3 * float(np.median(hm))
+
+
+def blind_cells(mount_heights: tuple[float, ...]) -> dict[float, int]:
+    """Blind cells (of 120 x 80) behind a fixed layout of tall boxes, per camera height."""
+    out = {}
+    layout = [((0.3, 0.2, 0.5), (0.0, 0.0)), ((0.2, 0.3, 0.6), (0.9, 0.4)),
+              ((0.4, 0.2, 0.4), (0.4, 0.6)), ((0.2, 0.2, 0.3), (0.5, 0.3))]
+    for h in mount_heights:
+        cell = Cell(CellConfig(camera=CameraParams(mount_height=h)))
+        rng = np.random.default_rng(0)
+        for n, (size, (x, y)) in enumerate(layout):
+            centre = np.array([x + size[0] / 2, y + size[1] / 2, size[2] / 2])
+            cell.place_direct(ParcelSpec.from_size(f'k{n}', size), 0, centre, 0.0, rng)
+            cell.settle()
+        out[h] = cell.observe(0, (120, 80), 0.01).occluded_cells
+        cell.close()
+    return out
+
+
+def _sequences(dataset: str, n: int, seed0: int = 0) -> list:
+    kw = {} if dataset == 'metric-cut' else {'n': 150}
+    return [datasets.generate(dataset, np.random.default_rng(seed0 + s), **kw) for s in range(n)]
+
+
+def compare(dataset: str, rule: str, sequences: list, policy_name: str = 'dbl',
+            options: PhysicsOptions | None = None, **policy_kw) -> dict:
+    """Structured and physics runs of one policy on the same sequences."""
+    from bpp_agent.policy import make_policy
+    cfg = PackingConfig(stability=rule).for_sequence(sequences[0])
+    structured = StructuredPacking(cfg)
+    physics = PhysicsPacking(cfg, physics=options)
+    su, pu, boxes, bad, moved, accepted, gaps = [], [], 0, 0, 0, 0, []
+    sim_time = 0.0
+    for s, seq in enumerate(sequences):
+        for env, utils in ((structured, su), (physics, pu)):
+            policy = make_policy(policy_name, **policy_kw)
+            obs, info = env.reset(seed=s, options={'sequence': seq})
+            policy.reset(s)
+            done = False
+            start = time.perf_counter()
+            while not done:
+                action = policy.select(obs, info)[0] if info['action_mask'].any() else 0
+                obs, _, done, _, info = env.step(action)
+                if env is physics and info['physics']:
+                    gaps.append(info['physics']['gap_mean_abs'])
+            utils.append(env.utilization())
+            if env is physics:
+                sim_time += time.perf_counter() - start
+                rec = env.episode_record()['physics']
+                boxes += len(rec['boxes'])
+                accepted += len(rec['boxes'])
+                bad += rec['counts']['toppled'] + rec['counts']['fallen']
+                moved += rec['displaced']
+    physics.close()
+    s_mean, p_mean = float(np.mean(su)), float(np.mean(pu))
+    return {'dataset': dataset, 'rule': rule, 'policy': policy_name,
+            'sequences': len(sequences), 'structured': s_mean, 'physics': p_mean,
+            'ratio': p_mean / s_mean if s_mean > 0 else float('nan'),
+            'boxes': boxes, 'toppled_or_fallen': bad, 'displaced': moved,
+            'bad_share': bad / max(boxes, 1),
+            'false_accept_share': (bad + moved) / max(accepted, 1),
+            'gap_cells': float(np.mean(gaps)) if gaps else 0.0,
+            'placements_per_s': boxes / sim_time if sim_time > 0 else 0.0}
+
+
+def _print_compare(rows: list[dict]) -> None:
+    print(f'{"data":10} {"rule":13} {"policy":6} {"seq":>3} {"struct":>7} {"phys":>7} '
+          f'{"ratio":>6} {"boxes":>5} {"top+fall":>8} {"moved":>5} {"false-acc":>9} '
+          f'{"gap":>6} {"pl/s":>5}')
+    for r in rows:
+        print(f'{r["dataset"]:10} {r["rule"]:13} {r["policy"]:6} {r["sequences"]:3d} '
+              f'{100 * r["structured"]:6.1f}% {100 * r["physics"]:6.1f}% {r["ratio"]:6.3f} '
+              f'{r["boxes"]:5d} {100 * r["bad_share"]:7.1f}% {r["displaced"]:5d} '
+              f'{100 * r["false_accept_share"]:8.1f}% {r["gap_cells"]:6.3f} '
+              f'{r["placements_per_s"]:5.1f}')
+
+
+def bench(quick: bool = False) -> dict:
+    out: dict = {}
+    timed = 4 if quick else 12
+    rate = placement_rate(40, timed, observe=False)
+    rate_obs = placement_rate(40, timed, observe=True)
+    print(f'direct mode, 40 boxes in the container: {rate:.1f} placements/s (release + settle),'
+          f' {rate_obs:.1f}/s with the depth observation (target >= 10/s)')
+    out['placements_per_s'] = rate
+    out['placements_per_s_observed'] = rate_obs
+
+    repeats = 3 if quick else 10
+    for w, h in ((320, 240), (640, 480)):
+        r_ms, h_ms = observation_ms(w, h, repeats)
+        print(f'depth {w}x{h}: render {r_ms:.1f} ms + heightmap (120x80) {h_ms:.1f} ms '
+              f'(median of {repeats})')
+        out[f'render_ms_{w}x{h}'] = r_ms
+        out[f'heightmap_ms_{w}x{h}'] = h_ms
+
+    heights = (1.6, 2.5, 4.0) if quick else (1.6, 2.0, 2.5, 4.0, 6.0)
+    blind = blind_cells(heights)
+    print('blind cells (of 9600) behind a fixed layout, by camera height above the floor: '
+          + ', '.join(f'{h:.1f} m: {n}' for h, n in blind.items()))
+    out['blind_cells'] = {str(h): n for h, n in blind.items()}
+
+    n_seq = 1 if quick else 8
+    rows = []
+    for dataset in ('rs125', 'metric-cut'):
+        seqs = _sequences(dataset, n_seq)
+        for rule in (('flat', 'none') if quick else RULES):
+            rows.append(compare(dataset, rule, seqs))
+    print('\nDBL, structured vs physics (default placement error), same sequences and seeds; '
+          'false-acc = toppled + fallen + displaced > 2 cm, per placement accepted:')
+    _print_compare(rows)
+    out['compare'] = rows
+    return out
