@@ -97,3 +97,21 @@ def test_stack_is_never_looser_than_com(seed):
         np.testing.assert_array_equal(com_c.orientation, c.orientation)
         assert not (info['action_mask'] & ~com_mask).any()
         obs, _, done, _, info = env.step(int(rng.choice(np.flatnonzero(info['action_mask']))))
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10_000), dx=st.integers(1, 6), dy=st.integers(1, 5))
+def test_com_matches_brute_force_hull_of_all_cell_corners(seed, dx, dy):
+    from bpp_sim.packing.candidates import drop_heights
+    hm = np.random.default_rng(seed).integers(0, 4, (10, 8)).astype(np.int32)
+    z = drop_heights(hm, dx, dy)
+    xs, ys = (a.ravel() for a in np.indices(z.shape))
+    zs = z[xs, ys]
+    got = heightmap_stable('com', hm, xs, ys, zs, dx, dy)
+    for i in range(len(xs)):
+        if zs[i] == 0:
+            assert got[i]
+            continue
+        cells = np.argwhere(hm[xs[i]:xs[i] + dx, ys[i]:ys[i] + dy] == zs[i])
+        pts = [(xs[i] + a + u, ys[i] + b + v) for a, b in cells for u in (0, 1) for v in (0, 1)]
+        assert got[i] == strictly_inside((xs[i] + dx / 2, ys[i] + dy / 2), support_polygon(pts))

@@ -91,16 +91,36 @@ def strictly_inside(point, polygon) -> bool:
     return True
 
 
-def contact_corners(contact: np.ndarray, x0: int, y0: int) -> list:
-    """Corner points of the contact cells (bool (dx, dy) window at x0, y0) that can be on
-    the hull: per row, the outer corners of its first and last contact cell."""
-    rows = np.flatnonzero(contact.any(axis=1))
-    first = contact[rows].argmax(axis=1)
-    last = contact.shape[1] - contact[rows, ::-1].argmax(axis=1)
-    pts = []
-    for r, f, e in zip((rows + x0).tolist(), (first + y0).tolist(), (last + y0).tolist()):
-        pts += [(r, f), (r + 1, f), (r, e), (r + 1, e)]
-    return pts
+def contact_hull_points(contact: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> list:
+    """For each candidate's contact cells (bool (N, dx, dy), window corners xs, ys), the
+    corner points that can be hull vertices, as a list of [(x, y), ...].
+
+    Vectorised over all candidates: at every grid line x = k only the lowest and the highest
+    contact corner can be on the hull, and inside a run of equal values only the run's ends."""
+    n, dx, dy = contact.shape
+    big = 1 << 30
+    rows = contact.any(axis=2)
+    first = np.where(rows, contact.argmax(axis=2), big)
+    end = np.where(rows, dy - contact[:, :, ::-1].argmax(axis=2), -big)
+    low = np.empty((n, dx + 1), dtype=first.dtype)     # grid lines k = 0..dx
+    low[:, 0], low[:, dx] = first[:, 0], first[:, -1]
+    np.minimum(first[:, :-1], first[:, 1:], out=low[:, 1:dx])
+    high = np.empty((n, dx + 1), dtype=end.dtype)
+    high[:, 0], high[:, dx] = end[:, 0], end[:, -1]
+    np.maximum(end[:, :-1], end[:, 1:], out=high[:, 1:dx])
+    keep = []
+    for line, missing in ((low, big), (high, -big)):
+        mask = line != missing
+        mask[:, 1:dx] &= (line[:, 1:dx] != line[:, :dx - 1]) | (line[:, 1:dx] != line[:, 2:])
+        keep.append(mask)
+    points: list = [[] for _ in range(n)]
+    for line, mask in ((low, keep[0]), (high, keep[1])):
+        ci, k = np.nonzero(mask)
+        px = (k + xs[ci]).tolist()
+        py = (line[ci, k] + ys[ci]).tolist()
+        for c, a, b in zip(ci.tolist(), px, py):
+            points[c].append((a, b))
+    return points
 
 
 def heightmap_stable(rule: str, heightmap: np.ndarray, xs: np.ndarray, ys: np.ndarray,
@@ -128,9 +148,12 @@ def heightmap_stable(rule: str, heightmap: np.ndarray, xs: np.ndarray, ys: np.nd
     lo_x, hi_x = rows.argmax(axis=1), dx - rows[:, ::-1].argmax(axis=1)
     lo_y, hi_y = cols.argmax(axis=1), dy - cols[:, ::-1].argmax(axis=1)
     maybe = (lo_x < dx / 2) & (dx / 2 < hi_x) & (lo_y < dy / 2) & (dy / 2 < hi_y)
-    for i in np.flatnonzero(~out & maybe):
-        polygon = support_polygon(contact_corners(contact[i], int(xs[i]), int(ys[i])))
-        out[i] = strictly_inside((xs[i] + dx / 2, ys[i] + dy / 2), polygon)
+    todo = np.flatnonzero(~out & maybe)
+    if len(todo):
+        tx, ty = np.asarray(xs)[todo], np.asarray(ys)[todo]
+        for i, x0, y0, pts in zip(todo.tolist(), tx.tolist(), ty.tolist(),
+                                  contact_hull_points(contact[todo], tx, ty)):
+            out[i] = strictly_inside((x0 + dx / 2, y0 + dy / 2), support_polygon(pts))
     return out
 
 
