@@ -133,26 +133,33 @@ def heightmap_stable(rule: str, heightmap: np.ndarray, xs: np.ndarray, ys: np.nd
         return np.ones(n, dtype=bool)
     if rule not in HEIGHTMAP_RULES:
         raise ValueError(f'rule {rule!r} needs the box structure, not only a heightmap')
-    windows = sliding_window_view(heightmap, (dx, dy))[xs, ys]
-    contact = windows == np.asarray(zs)[:, None, None]
-    on_floor = np.asarray(zs) == 0
+    xs, ys, zs = np.asarray(xs), np.asarray(ys), np.asarray(zs)
+    out = zs == 0  # on the floor
+    # Level under the whole footprint (min == drop height): a separable sliding min.
+    rows = sliding_window_view(heightmap, dx, axis=0).min(axis=-1)
+    level = sliding_window_view(rows, dy, axis=1).min(axis=-1)[xs, ys] == zs
+    out |= level
     if rule == 'flat':
-        return contact.all(axis=(1, 2))
+        return out
+    raised = np.flatnonzero(~out)
+    if len(raised) == 0:
+        return out
+    rx, ry = xs[raised], ys[raised]
+    contact = sliding_window_view(heightmap, (dx, dy))[rx, ry] == zs[raised][:, None, None]
     if rule == 'support-ratio':
-        return on_floor | (contact.sum(axis=(1, 2)) >= support_ratio * dx * dy - _EPS)
-    # com: one hull per raised candidate.
-    out = on_floor | contact.all(axis=(1, 2))  # a full contact rectangle holds its centre
-    # The shrunk hull lies inside the contact's bounding box: a centre not strictly inside
-    # that box fails without building the hull.
-    rows, cols = contact.any(axis=2), contact.any(axis=1)
-    lo_x, hi_x = rows.argmax(axis=1), dx - rows[:, ::-1].argmax(axis=1)
-    lo_y, hi_y = cols.argmax(axis=1), dy - cols[:, ::-1].argmax(axis=1)
-    maybe = (lo_x < dx / 2) & (dx / 2 < hi_x) & (lo_y < dy / 2) & (dy / 2 < hi_y)
-    todo = np.flatnonzero(~out & maybe)
-    if len(todo):
-        tx, ty = np.asarray(xs)[todo], np.asarray(ys)[todo]
-        for i, x0, y0, pts in zip(todo.tolist(), tx.tolist(), ty.tolist(),
-                                  contact_hull_points(contact[todo], tx, ty)):
+        out[raised] = contact.sum(axis=(1, 2)) >= support_ratio * dx * dy - _EPS
+        return out
+    # com (a level footprint holds its centre). The shrunk hull lies inside the contact's
+    # bounding box: a centre not strictly inside that box fails without building the hull.
+    rows_any, cols_any = contact.any(axis=2), contact.any(axis=1)
+    lo_x, hi_x = rows_any.argmax(axis=1), dx - rows_any[:, ::-1].argmax(axis=1)
+    lo_y, hi_y = cols_any.argmax(axis=1), dy - cols_any[:, ::-1].argmax(axis=1)
+    in_x = (lo_x < dx / 2) & (dx / 2 < hi_x)
+    maybe = np.flatnonzero(in_x & (lo_y < dy / 2) & (dy / 2 < hi_y))
+    if len(maybe):
+        tx, ty = rx[maybe], ry[maybe]
+        for i, x0, y0, pts in zip(raised[maybe].tolist(), tx.tolist(), ty.tolist(),
+                                  contact_hull_points(contact[maybe], tx, ty)):
             out[i] = strictly_inside((x0 + dx / 2, y0 + dy / 2), support_polygon(pts))
     return out
 
