@@ -1,5 +1,6 @@
 """The PyBullet cell: settling heights, toppling reports, determinism, bad input."""
 
+from hypothesis import given, settings, strategies as st
 import numpy as np
 import pytest
 
@@ -123,3 +124,17 @@ def test_duplicate_id_and_unknown_container_are_refused(cell):
     with pytest.raises(ValueError, match='container 3'):
         cell.place_direct(ParcelSpec.from_size('b', (0.2, 0.2, 0.2)), 3,
                           np.array([0.6, 0.2, 0.1]), 0.0, np.random.default_rng(0))
+
+
+@given(st.permutations([0, 1, 2]), st.floats(-np.pi, np.pi))
+@settings(max_examples=40, deadline=None)
+def test_orientation_rotations_round_trip(perm, yaw):
+    from bpp_sim.physics.transforms import (permutation_rotation, quat_from_matrix,
+                                            quat_from_yaw, rotation_matrices, world_extents)
+    r = permutation_rotation(tuple(perm))
+    assert np.linalg.det(r) == pytest.approx(1.0)
+    size = np.array([0.5, 0.3, 0.2])
+    np.testing.assert_allclose(world_extents(size, quat_from_matrix(r))[0], size[list(perm)],
+                               atol=1e-9)
+    m = rotation_matrices(quat_from_yaw(yaw))[0] @ r
+    np.testing.assert_allclose(rotation_matrices(quat_from_matrix(m))[0], m, atol=1e-9)

@@ -78,6 +78,7 @@ class Cell:
         self.cameras = [DepthCamera(self.config.camera, g.centre_world, fov)
                         for g in self.containers]
         self.parcels: dict[str, ParcelRecord] = {}
+        self.on_conveyor: dict[str, tuple[ParcelSpec, int]] = {}
         self.arm = None
         self.conveyor = None
         self._build()
@@ -96,6 +97,7 @@ class Cell:
         """Empty the cell: every parcel removed, the arm at home."""
         self.world.reset()
         self.parcels.clear()
+        self.on_conveyor.clear()
         self._build()
 
     def close(self) -> None:
@@ -239,6 +241,98 @@ class Cell:
         return float(sum(np.prod(self.parcels[i].spec.size) for i, o in outs.items()
                          if o['container'] == container and o['status'] != FALLEN))
 
+    # -- arm mode ----------------------------------------------------------------------------
+
+    def _need_arm(self) -> None:
+        if self.arm is None or self.conveyor is None:
+            raise RuntimeError('arm mode needs a cell built with CellConfig(with_arm=True)')
+
+    def spawn_at_pick(self, spec: ParcelSpec, ride: bool = False) -> int:
+        """Put a parcel on the conveyor: at the pick station, or at the belt's start (ride)."""
+        self._need_arm()
+        if spec.id in self.parcels or spec.id in self.on_conveyor:
+            raise ValueError(f'parcel id {spec.id!r} is already in the cell')
+        body = self.conveyor.spawn(spec) if ride else self.conveyor.spawn_at_station(spec)
+        self.on_conveyor[spec.id] = (spec, body)
+        return body
+
+    def joint_states(self) -> tuple[list[str], np.ndarray, np.ndarray]:
+        self._need_arm()
+        return self.arm.joint_states()
+
+    def set_joint_targets(self, q: np.ndarray, qd: np.ndarray | None = None) -> None:
+        self._need_arm()
+        self.arm.set_joint_targets(q, qd)
+
+    def set_suction(self, on: bool) -> str | None:
+        """Suction on grasps the parcel under the cup (returns its id), off releases."""
+        self._need_arm()
+        bodies = {b: i for i, (_, b) in self.on_conveyor.items()}
+        bodies.update({r.body: i for i, r in self.parcels.items()})
+        held = self.arm.set_suction(on, list(bodies))
+        if held is None:
+            return None
+        box_id = bodies[held]
+        if box_id in self.on_conveyor:
+            self.conveyor.take(held)
+        return box_id
+
+    def follow(self, trajectory, suction_on_time: float | None = None,
+               suction_off_time: float | None = None) -> dict:
+        """Track a sampled joint trajectory (t, positions, velocities, joint_names) with
+        position control, one physics step at a time, switching suction at the given times.
+        Returns the largest tracking error (rad) and the id grasped, if any."""
+        self._need_arm()
+        names = list(trajectory.joint_names)
+        order = [names.index(n) for n in self.arm_joint_names]
+        dt = self.world.params.time_step
+        steps = int(np.ceil(trajectory.duration / dt)) + 1
+        grasped, worst = None, 0.0
+        for k in range(steps):
+            t = k * dt
+            q, qd = trajectory.state_at(t)
+            self.arm.set_joint_targets(np.asarray(q)[order], np.asarray(qd)[order])
+            if suction_on_time is not None and grasped is None and t >= suction_on_time:
+                grasped = self.set_suction(True)
+                suction_on_time = None if grasped else suction_on_time
+            if suction_off_time is not None and t >= suction_off_time:
+                self.set_suction(False)
+                suction_off_time = None
+            self.conveyor.advance(dt)
+            self.world.step(1)
+            _, measured, _ = self.arm.joint_states()
+            worst = max(worst, float(np.abs(measured - np.asarray(q)[order]).max()))
+        return {'grasped': grasped, 'max_tracking_error': worst, 'steps': steps}
+
+    def execute_plan(self, box_id: str, plan, container: int, centre: np.ndarray,
+                     orientation: float | np.ndarray) -> dict:
+        """Arm mode: follow a bpp_arm PickPlacePlan for the parcel waiting at the pick
+        station, then settle; the parcel is filed with its planned pose (container frame)."""
+        self._need_arm()
+        if box_id not in self.on_conveyor:
+            raise ValueError(f'parcel {box_id!r} is not on the conveyor')
+        self._check_new(self.on_conveyor[box_id][0], container)
+        spec, body = self.on_conveyor[box_id]
+        report = self.follow(plan.trajectory, plan.suction_on_time, plan.suction_off_time)
+        self.set_suction(False)
+        planned = np.asarray(orientation, dtype=float)
+        if planned.ndim == 0:
+            planned = rotation_matrices(quat_from_yaw(float(planned)))[0]
+        if report['grasped'] == box_id:
+            del self.on_conveyor[box_id]
+            pos, quat = self.world.poses([body])
+            self.parcels[box_id] = ParcelRecord(
+                spec, body, container, np.asarray(centre, dtype=float),
+                quat_from_matrix(planned), self.containers[container].to_container(pos[0]),
+                quat[0])
+        report['settle'] = self.settle(release_height=0.0)
+        return report
+
+    @property
+    def arm_joint_names(self) -> list[str]:
+        from bpp_sim.physics.robot import JOINT_NAMES
+        return list(JOINT_NAMES)
+
     # -- sensing -----------------------------------------------------------------------------
 
     def container_from_optical(self, container: int) -> np.ndarray:
@@ -281,8 +375,8 @@ class Cell:
         if self.arm is not None:
             target = (target + self.arm.base_position) / 2
         distance = distance or 1.5 + 1.3 * float(np.linalg.norm(hi[:2] - lo[:2]))
-        view = pb.computeViewMatrixFromYawPitchRoll(list(target), distance, yaw=-60.0,
-                                                    pitch=-45.0, roll=0.0, upAxisIndex=2)
+        view = pb.computeViewMatrixFromYawPitchRoll(list(target), distance, yaw=-30.0,
+                                                    pitch=-62.0, roll=0.0, upAxisIndex=2)
         proj = pb.computeProjectionMatrixFOV(45.0, width / height, 0.05, 20.0)
         _, _, rgba, _, _ = pb.getCameraImage(width, height, view, proj,
                                              renderer=pb.ER_TINY_RENDERER,

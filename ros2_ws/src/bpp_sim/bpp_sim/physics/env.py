@@ -59,6 +59,10 @@ class PhysicsOptions:
     restitution: float = 0.0
     wall_thickness: float = 0.02
     gui: bool = False
+    # Draw the floor (pictures) and load the UR10 and conveyor (pictures; direct mode does not
+    # use them).
+    floor_visual: bool = False
+    with_arm: bool = False
 
     def __post_init__(self) -> None:
         if not self.unit_cell_size > 0:
@@ -134,7 +138,8 @@ class PhysicsPacking(StructuredPacking):
         cfg = CellConfig(n_containers=self.config.n_containers, container=geom,
                          first_container_origin=(-inner[0] / 2, 0.45, p.wall_thickness),
                          camera=p.camera, physics=p.physics, settle=p.settle,
-                         outcome=p.outcome, placement_error=p.placement_error)
+                         outcome=p.outcome, placement_error=p.placement_error,
+                         floor_visual=p.floor_visual, with_arm=p.with_arm)
         self.cell = Cell(cfg, gui=p.gui)
         self._cell_key = key
 
@@ -194,11 +199,14 @@ class PhysicsPacking(StructuredPacking):
         return rec
 
     def _settled_footprint(self, index: int) -> tuple[int, int, int, int]:
-        """(x, y, dx, dy) cells of a settled box's footprint, edges to the nearest cell."""
+        """(x, y, dx, dy) cells of a settled box's footprint: the cells it covers more than
+        min_coverage of, as the observed heightmap counts them (so its corner points land on
+        the first free cell)."""
         phys = self.physical[index]
         ext = world_extents(self.metric_sizes[index], phys['quat'])[0]
-        lo = np.rint((phys['centre'][:2] - ext[:2] / 2) / self.cell_size).astype(int)
-        hi = np.rint((phys['centre'][:2] + ext[:2] / 2) / self.cell_size).astype(int)
+        cover = self.physics.min_coverage
+        lo = np.floor((phys['centre'][:2] - ext[:2] / 2) / self.cell_size + cover).astype(int)
+        hi = np.ceil((phys['centre'][:2] + ext[:2] / 2) / self.cell_size - cover).astype(int)
         shape = np.array(self.spec_grid.shape)
         lo = np.clip(lo, 0, shape - 1)
         hi = np.clip(np.maximum(hi, lo + 1), 1, shape)

@@ -1,0 +1,121 @@
+"""The UR10 on its pedestal with a suction tool on tool0, under joint position control.
+
+Loaded from bpp_arm's URDF (example-robot-data's UR10, meshes resolved). Where it stands is
+bpp_arm.layout's default cell: the UR `base` frame at world (0, 0.2, 0.87), yaw 0, so
+`base_link` (the URDF's root) is turned by pi. Joints are addressed by name, never by index.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pybullet as pb
+
+from bpp_sim.physics.transforms import rotation_matrices
+from bpp_sim.physics.world import World
+
+JOINT_NAMES = ('shoulder_pan_joint', 'shoulder_lift_joint', 'elbow_joint', 'wrist_1_joint',
+               'wrist_2_joint', 'wrist_3_joint')
+# Joint torque limits (N m) of the UR10 (UR's technical specification, sizes 4/4/3/2/2/2).
+MAX_TORQUE = np.array([330.0, 330.0, 150.0, 56.0, 56.0, 56.0])
+# The UR `base` frame in the world (bpp_arm.layout default cell).
+BASE_POSITION = (0.0, 0.2, 0.87)
+BASE_YAW = 0.0
+# Suction cup face along tool0 z (m): bpp_arm.layout.DEFAULT_TCP_OFFSET.
+TCP_OFFSET = 0.10
+
+
+class UR10Arm:
+    def __init__(self, world: World, base_position: tuple[float, float, float] = BASE_POSITION,
+                 base_yaw: float = BASE_YAW, tcp_offset: float = TCP_OFFSET,
+                 variant: str = 'ur10') -> None:
+        from bpp_arm.urdf import ur10_urdf_path
+        self.world = world
+        self.tcp_offset = tcp_offset
+        self.base_position = np.asarray(base_position, dtype=float)
+        c = world.client
+        # base_link is base turned by pi about z.
+        quat = pb.getQuaternionFromEuler([0.0, 0.0, base_yaw + np.pi])
+        self.body = pb.loadURDF(ur10_urdf_path(variant), list(base_position), quat,
+                                useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE,
+                                physicsClientId=c)
+        names = {}
+        links = {}
+        for j in range(pb.getNumJoints(self.body, physicsClientId=c)):
+            info = pb.getJointInfo(self.body, j, physicsClientId=c)
+            names[info[1].decode()] = j
+            links[info[12].decode()] = j
+        missing = [n for n in JOINT_NAMES if n not in names]
+        if missing:
+            raise RuntimeError(f'the UR10 URDF has no joint(s) {missing}')
+        self.joints = [names[n] for n in JOINT_NAMES]
+        self.tool0 = links['tool0']
+        self._pedestal(c)
+        self.suction_constraint: int | None = None
+        self.held: int | None = None
+
+    def _pedestal(self, c: int) -> None:
+        h = float(self.base_position[2])
+        col = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=0.12, height=h, physicsClientId=c)
+        vis = pb.createVisualShape(pb.GEOM_CYLINDER, radius=0.12, length=h,
+                                   rgbaColor=[0.3, 0.3, 0.32, 1.0], physicsClientId=c)
+        self.pedestal = pb.createMultiBody(0.0, col, vis, basePosition=[
+            self.base_position[0], self.base_position[1], h / 2 - 0.005], physicsClientId=c)
+
+    def reset_joints(self, q: np.ndarray) -> None:
+        for j, v in zip(self.joints, q):
+            pb.resetJointState(self.body, j, float(v), 0.0, physicsClientId=self.world.client)
+        self.set_joint_targets(q)
+
+    def set_joint_targets(self, q: np.ndarray, qd: np.ndarray | None = None) -> None:
+        """Position control toward q (rad), with feed-forward velocities qd if given."""
+        kw = {}
+        if qd is not None:
+            kw['targetVelocities'] = [float(v) for v in qd]
+        pb.setJointMotorControlArray(self.body, self.joints, pb.POSITION_CONTROL,
+                                     targetPositions=[float(v) for v in q],
+                                     forces=MAX_TORQUE.tolist(), positionGains=[0.3] * 6,
+                                     velocityGains=[1.0] * 6,
+                                     physicsClientId=self.world.client, **kw)
+
+    def joint_states(self) -> tuple[list[str], np.ndarray, np.ndarray]:
+        """(names, positions, velocities) in JOINT_NAMES order."""
+        states = pb.getJointStates(self.body, self.joints, physicsClientId=self.world.client)
+        return (list(JOINT_NAMES), np.array([s[0] for s in states]),
+                np.array([s[1] for s in states]))
+
+    def tcp_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """World position of the suction cup face and tool0's rotation matrix."""
+        state = pb.getLinkState(self.body, self.tool0, computeForwardKinematics=True,
+                                physicsClientId=self.world.client)
+        r = rotation_matrices(np.array(state[5]))[0]
+        return np.asarray(state[4]) + self.tcp_offset * r[:, 2], r
+
+    def set_suction(self, on: bool, parcels: list[int], reach: float = 0.02) -> int | None:
+        """Suction on: grasp the parcel whose top face touches the cup (within `reach` m)
+        with a fixed constraint; off: release. Returns the held body (None if none)."""
+        c = self.world.client
+        if not on:
+            if self.suction_constraint is not None:
+                pb.removeConstraint(self.suction_constraint, physicsClientId=c)
+            self.suction_constraint, self.held = None, None
+            return None
+        if self.held is not None:
+            return self.held
+        tcp, _ = self.tcp_pose()
+        state = pb.getLinkState(self.body, self.tool0, computeForwardKinematics=True,
+                                physicsClientId=c)
+        for body in parcels:
+            pos, quat = pb.getBasePositionAndOrientation(body, physicsClientId=c)
+            aabb = pb.getAABB(body, physicsClientId=c)
+            top = np.array([pos[0], pos[1], aabb[1][2]])
+            if np.linalg.norm(top - tcp) <= reach + 0.01 and abs(top[2] - tcp[2]) <= reach:
+                inv_p, inv_q = pb.invertTransform(state[4], state[5])
+                rel_p, rel_q = pb.multiplyTransforms(inv_p, inv_q, pos, quat)
+                self.suction_constraint = pb.createConstraint(
+                    self.body, self.tool0, body, -1, pb.JOINT_FIXED, [0, 0, 0], rel_p, [0, 0, 0],
+                    parentFrameOrientation=rel_q, physicsClientId=c)
+                pb.changeConstraint(self.suction_constraint, maxForce=2000.0,
+                                    physicsClientId=c)
+                self.held = body
+                return body
+        return None
