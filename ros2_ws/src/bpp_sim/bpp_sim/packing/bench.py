@@ -29,8 +29,20 @@ def _policy(name: str, seed: int = 0):
     return make_policy(name, **({'seed': seed} if name == 'random' else {}))
 
 
-def _episodes(config: PackingConfig, sequences, policy_name: str, seed: int = 0) -> dict:
-    """Run sequences; per-step env times, per-decision policy times, utilizations."""
+def pct_position_range(obs: dict, info: dict) -> None:
+    """PCT's heuristics scan x <= L - l and y <= W - w with (l, w) the *unrotated* box for
+    both yaw orientations, so a turned box never goes flush to the far walls when w < l.
+    Masking the same positions reproduces their figures (docs/packing.md)."""
+    cands = info['candidates']
+    length, width = obs['heightmaps'].shape[1:]
+    l, w = int(obs['box'][0]), int(obs['box'][1])
+    info['action_mask'] &= (cands.x <= length - l) & (cands.y <= width - w)
+
+
+def _episodes(config: PackingConfig, sequences, policy_name: str, seed: int = 0,
+              mask_filter=None) -> dict:
+    """Run sequences; per-step env times, per-decision policy times, utilizations.
+    mask_filter(obs, info) may narrow info['action_mask'] in place before each decision."""
     env = StructuredPacking(config.for_sequence(sequences[0]))
     policy = _policy(policy_name, seed)
     steps, decisions, utils, placed = [], [], [], []
@@ -39,8 +51,10 @@ def _episodes(config: PackingConfig, sequences, policy_name: str, seed: int = 0)
         policy.reset(seed + i)
         done = False
         while not done:
+            if mask_filter is not None:
+                mask_filter(obs, info)
             if not info['action_mask'].any():
-                obs, _, done, _, info = env.step(0)
+                env._finish()  # the same end as the env's own: the rest is unplaced
                 break
             t0 = time.perf_counter()
             action, _ = policy.select(obs, info)
@@ -99,6 +113,22 @@ def bench_heuristics(quick: bool) -> dict:
     return out
 
 
+def bench_pct_range(quick: bool) -> dict:
+    n = 40 if quick else 500
+    print(f'-- RS-125 setting 1 as above, restricted to PCT\'s position range '
+          f'(pct_position_range), {n} sequences')
+    print(f'{"policy":10s} {"util %":>7s} {"+-":>5s} {"PCT %":>6s} {"items":>6s}')
+    seqs = [datasets.rs125(100_000 + s) for s in range(n)]
+    cfg = PackingConfig(stability='stack', orientations='yaw', candidates='grid')
+    out = {}
+    for name in ('random', 'dbl', 'hm'):
+        r = _episodes(cfg, seqs, name, mask_filter=pct_position_range)
+        out[name] = r
+        print(f'{name:10s} {100 * r["utilization"]:7.1f} {100 * r["utilization_sem"]:5.1f} '
+              f'{PCT_SETTING1[name]:>6} {r["items"]:6.1f}')
+    return out
+
+
 def bench_aaai(quick: bool) -> dict:
     n = 20 if quick else 300
     print(f'-- AAAI 2021 sets (stack rule, grid candidates), {n} sequences each: '
@@ -140,4 +170,5 @@ def bench_bins(quick: bool) -> dict:
 
 def bench(quick: bool = False) -> dict:
     return {'steps': bench_steps(quick), 'heuristics': bench_heuristics(quick),
-            'aaai': bench_aaai(quick), 'bins': bench_bins(quick)}
+            'pct_range': bench_pct_range(quick), 'aaai': bench_aaai(quick),
+            'bins': bench_bins(quick)}
