@@ -39,10 +39,12 @@ def _layered_cell(n_boxes: int, camera: CameraParams | None = None,
     return cell, rng, n_boxes
 
 
-def placement_rate(n_in: int = 40, n_timed: int = 8, observe: bool = False) -> float:
-    """Placements per second onto a container already holding n_in boxes."""
+def placement_rate(n_in: int = 40, n_timed: int = 8, observe: bool = False
+                   ) -> tuple[float, float]:
+    """Placements per second onto a container already holding n_in boxes: per wall-clock
+    second and per CPU second of this process (the machine may be shared)."""
     cell, rng, n = _layered_cell(n_in)
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     for m in range(n_timed):
         k = n + m
         layer, idx = divmod(k, 24)
@@ -54,27 +56,30 @@ def placement_rate(n_in: int = 40, n_timed: int = 8, observe: bool = False) -> f
         if observe:
             cell.observe(0, (120, 80), 0.01, min_coverage=0.3)
     rate = n_timed / (time.perf_counter() - start)
+    rate_cpu = n_timed / (time.process_time() - cpu)
     cell.close()
-    return rate
+    return rate, rate_cpu
 
 
-def observation_ms(width: int, height: int, repeats: int) -> tuple[float, float]:
-    """Median (render, heightmap) milliseconds for a 40-box container at a resolution."""
+def observation_ms(width: int, height: int, repeats: int) -> tuple[float, float, float]:
+    """Median (render, heightmap, render CPU) milliseconds for a 40-box container."""
     from bpp_sim.physics.heightmap import heightmap_from_depth
     cell, _, _ = _layered_cell(40, CameraParams(width=width, height=height))
-    render, hm = [], []
+    render, hm, cpu = [], [], []
     k = cell.cameras[0].camera_info()['k']
     t = cell.container_from_optical(0)
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         depth, _ = cell.render_depth(0)
         t1 = time.perf_counter()
+        cpu.append(time.process_time() - c0)
         heightmap_from_depth(depth, k, t, (120, 80), 0.01, 0.8, min_coverage=0.3)
         t2 = time.perf_counter()
         render.append(t1 - t0)
         hm.append(t2 - t1)
     cell.close()
-    return 1e3 * float(np.median(render)), 1e3 * float(np.median(hm))
+    return (1e3 * float(np.median(render)), 1e3 * float(np.median(hm)),
+            1e3 * float(np.median(cpu)))
 
 
 def blind_cells(mount_heights: tuple[float, ...]) -> dict[float, int]:
@@ -107,14 +112,14 @@ def compare(dataset: str, rule: str, sequences: list, policy_name: str = 'dbl',
     structured = StructuredPacking(cfg)
     physics = PhysicsPacking(cfg, physics=options)
     su, pu, boxes, bad, moved, accepted, gaps = [], [], 0, 0, 0, 0, []
-    sim_time = 0.0
+    sim_time, sim_cpu = 0.0, 0.0
     for s, seq in enumerate(sequences):
         for env, utils in ((structured, su), (physics, pu)):
             policy = make_policy(policy_name, **policy_kw)
             obs, info = env.reset(seed=s, options={'sequence': seq})
             policy.reset(s)
             done = False
-            start = time.perf_counter()
+            start, cpu = time.perf_counter(), time.process_time()
             while not done:
                 action = policy.select(obs, info)[0] if info['action_mask'].any() else 0
                 obs, _, done, _, info = env.step(action)
@@ -123,6 +128,7 @@ def compare(dataset: str, rule: str, sequences: list, policy_name: str = 'dbl',
             utils.append(env.utilization())
             if env is physics:
                 sim_time += time.perf_counter() - start
+                sim_cpu += time.process_time() - cpu
                 rec = env.episode_record()['physics']
                 boxes += len(rec['boxes'])
                 accepted += len(rec['boxes'])
@@ -137,36 +143,38 @@ def compare(dataset: str, rule: str, sequences: list, policy_name: str = 'dbl',
             'bad_share': bad / max(boxes, 1),
             'false_accept_share': (bad + moved) / max(accepted, 1),
             'gap_cells': float(np.mean(gaps)) if gaps else 0.0,
-            'placements_per_s': boxes / sim_time if sim_time > 0 else 0.0}
+            'placements_per_s': boxes / sim_time if sim_time > 0 else 0.0,
+            'placements_per_cpu_s': boxes / sim_cpu if sim_cpu > 0 else 0.0}
 
 
 def _print_compare(rows: list[dict]) -> None:
     print(f'{"data":10} {"rule":13} {"policy":6} {"seq":>3} {"struct":>7} {"phys":>7} '
           f'{"ratio":>6} {"boxes":>5} {"top+fall":>8} {"moved":>5} {"false-acc":>9} '
-          f'{"gap":>6} {"pl/s":>5}')
+          f'{"gap":>6} {"pl/s":>5} {"/cpu-s":>6}')
     for r in rows:
         print(f'{r["dataset"]:10} {r["rule"]:13} {r["policy"]:6} {r["sequences"]:3d} '
               f'{100 * r["structured"]:6.1f}% {100 * r["physics"]:6.1f}% {r["ratio"]:6.3f} '
               f'{r["boxes"]:5d} {100 * r["bad_share"]:7.1f}% {r["displaced"]:5d} '
               f'{100 * r["false_accept_share"]:8.1f}% {r["gap_cells"]:6.3f} '
-              f'{r["placements_per_s"]:5.1f}')
+              f'{r["placements_per_s"]:5.1f} {r["placements_per_cpu_s"]:6.1f}')
 
 
 def bench(quick: bool = False) -> dict:
     out: dict = {}
     timed = 4 if quick else 12
-    rate = placement_rate(40, timed, observe=False)
-    rate_obs = placement_rate(40, timed, observe=True)
-    print(f'direct mode, 40 boxes in the container: {rate:.1f} placements/s (release + settle),'
-          f' {rate_obs:.1f}/s with the depth observation (target >= 10/s)')
-    out['placements_per_s'] = rate
-    out['placements_per_s_observed'] = rate_obs
+    rate, rate_cpu = placement_rate(40, timed, observe=False)
+    obs, obs_cpu = placement_rate(40, timed, observe=True)
+    print(f'direct mode, 40 boxes in the container (target >= 10/s): release + settle '
+          f'{rate:.1f}/s ({rate_cpu:.1f} per CPU-s); with the depth observation {obs:.1f}/s '
+          f'({obs_cpu:.1f} per CPU-s)')
+    out.update(placements_per_s=rate, placements_per_cpu_s=rate_cpu,
+               placements_per_s_observed=obs, placements_per_cpu_s_observed=obs_cpu)
 
     repeats = 3 if quick else 10
     for w, h in ((320, 240), (640, 480)):
-        r_ms, h_ms = observation_ms(w, h, repeats)
-        print(f'depth {w}x{h}: render {r_ms:.1f} ms + heightmap (120x80) {h_ms:.1f} ms '
-              f'(median of {repeats})')
+        r_ms, h_ms, c_ms = observation_ms(w, h, repeats)
+        print(f'depth {w}x{h}: render {r_ms:.1f} ms ({c_ms:.1f} ms CPU) + heightmap (120x80) '
+              f'{h_ms:.1f} ms (median of {repeats})')
         out[f'render_ms_{w}x{h}'] = r_ms
         out[f'heightmap_ms_{w}x{h}'] = h_ms
 

@@ -29,7 +29,8 @@ class CameraParams:
     fov_deg: float | None = None
     fit_margin: float = 1.1
     near: float = 0.1
-    far: float = 6.0
+    # Far clipping plane (m); None: 1.5 x the mount height (the floor must stay in range).
+    far: float | None = None
     # Gaussian depth noise: sigma = noise_sigma + noise_quadratic * depth^2 (m), as stereo.
     noise_sigma: float = 0.0
     noise_quadratic: float = 0.0
@@ -42,12 +43,19 @@ class CameraParams:
                              f'{self.width}x{self.height}')
         if self.fov_deg is not None and not 1.0 <= self.fov_deg < 170.0:
             raise ValueError(f'camera fov_deg must be in [1, 170), got {self.fov_deg}')
-        if not 0.0 < self.near < self.far:
+        if not 0.0 < self.near < self.far_plane:
             raise ValueError(f'camera needs 0 < near < far, got {self.near}, {self.far}')
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f'camera dropout must be in [0, 1), got {self.dropout}')
         if self.mount_height <= self.near:
             raise ValueError(f'camera mount_height {self.mount_height} m must exceed near')
+        if self.far_plane <= self.mount_height:
+            raise ValueError(f'camera far {self.far} m must exceed mount_height '
+                             f'{self.mount_height} m (the floor would read as no return)')
+
+    @property
+    def far_plane(self) -> float:
+        return 1.5 * self.mount_height if self.far is None else self.far
 
 
 def fit_fov_deg(params: CameraParams, length: float, width: float, wall_height: float) -> float:
@@ -85,7 +93,7 @@ class DepthCamera:
         up = -self.rotation[:, 1]
         self._view = pb.computeViewMatrix(list(self.position), list(self.target), list(up))
         self._proj = pb.computeProjectionMatrixFOV(self.fov_deg, params.width / params.height,
-                                                   params.near, params.far)
+                                                   params.near, params.far_plane)
 
     def pose_world(self) -> np.ndarray:
         """4x4 transform of the optical frame in the world."""
@@ -111,7 +119,7 @@ class DepthCamera:
                                                 renderer=pb.ER_TINY_RENDERER, flags=flags,
                                                 shadow=0, physicsClientId=world.client)
         zbuf = np.asarray(zbuf, dtype=np.float64).reshape(h, w)
-        depth = depth_from_zbuffer(zbuf, self.params.near, self.params.far)
+        depth = depth_from_zbuffer(zbuf, self.params.near, self.params.far_plane)
         depth = self._corrupt(depth, rng)
         image = None
         if rgb:

@@ -24,6 +24,12 @@ BASE_YAW = 0.0
 TCP_OFFSET = 0.10
 
 
+def ready_q() -> np.ndarray:
+    """Where each cycle starts: bpp_arm.layout's ready pose over the pick station."""
+    from bpp_arm.layout import CellLayout
+    return CellLayout().ready_q()
+
+
 class UR10Arm:
     def __init__(self, world: World, base_position: tuple[float, float, float] = BASE_POSITION,
                  base_yaw: float = BASE_YAW, tcp_offset: float = TCP_OFFSET,
@@ -52,6 +58,7 @@ class UR10Arm:
         self._pedestal(c)
         self.suction_constraint: int | None = None
         self.held: int | None = None
+        self.reset_joints(ready_q())
 
     def _pedestal(self, c: int) -> None:
         h = float(self.base_position[2])
