@@ -1,0 +1,371 @@
+"""The arm node: an ExecutePlacement action server that speaks the real UR driver's interfaces.
+
+For each goal it converts the pick and place poses to the UR `base` frame, plans with
+bpp_arm.planning (a failure ends the goal with its reason before anything moves), publishes one
+trajectory_msgs/JointTrajectory, follows /joint_states by joint name against the plan (the
+trajectory clock advances by the driver's speed scaling), switches the suction at the planned
+times, and ends the goal with success, reason, cycle time and the largest tracking error. A
+tracking error, a suction failure or a timeout holds the arm (a trajectory to where it is) and
+fails the goal.
+
+Interfaces (parameters in brackets):
+  action      /execute_placement (bpp_msgs/action/ExecutePlacement) [action_name]
+  publishes   /scaled_joint_trajectory_controller/joint_trajectory [trajectory_topic]
+  subscribes  /joint_states [joint_states_topic],
+              /speed_scaling_state_broadcaster/speed_scaling (std_msgs/Float64, percent)
+              [speed_scaling_topic]
+  suction     [suction_interface] 'set_bool': std_srvs/SetBool on [suction_service]
+              (simulation, default /cell/suction); 'ur_set_io': ur_msgs/SetIO on
+              /io_and_status_controller/set_io, digital out [suction_pin] (the real cell; needs
+              ur_msgs, which the wheel environment lacks); 'none': no suction calls.
+
+Frames: goals may be stamped in `base`, `base_link` (pi about z) or any frame listed in
+[frame_ids] with its pose in base in [frame_poses] (x, y, z, yaw per frame; defaults: the
+default container `container_0` and the cell's `world`, see bpp_arm.layout). The transfer
+clears the walls of the container the place pose is in ([wall_height] above its floor).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import threading
+import time
+
+from bpp_msgs.action import ExecutePlacement
+from builtin_interfaces.msg import Duration
+import numpy as np
+import rclpy
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+from std_srvs.srv import SetBool
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from bpp_arm.execution import ExecutionTracker
+from bpp_arm.kinematics import robot_params, T_BASE_LINK_BASE
+from bpp_arm.layout import CellLayout, pose_matrix
+from bpp_arm.planning import PickPlaceConfig, plan_pick_and_place, PlanningError
+from bpp_arm.timing import SampledTrajectory
+
+DEFAULT_TRAJECTORY_TOPIC = '/scaled_joint_trajectory_controller/joint_trajectory'
+DEFAULT_SPEED_SCALING_TOPIC = '/speed_scaling_state_broadcaster/speed_scaling'
+
+
+def _default_frames() -> tuple[list[str], list[float]]:
+    layout = CellLayout()
+    # bpp_sim's default container 0 floor corner is at world (-0.6, 0.45, 0.02).
+    world_in_base = [layout.container_pose[0] + 0.6, layout.container_pose[1] - 0.45,
+                     layout.container_pose[2] - 0.02, 0.0]
+    return ['container_0', 'world'], list(layout.container_pose) + world_in_base
+
+
+def duration_msg(seconds: float) -> Duration:
+    total = int(round(seconds * 1e9))
+    return Duration(sec=total // 1_000_000_000, nanosec=total % 1_000_000_000)
+
+
+def to_joint_trajectory(trajectory: SampledTrajectory, joint_names: list[str] | None = None
+                        ) -> JointTrajectory:
+    """trajectory_msgs/JointTrajectory with positions, velocities and accelerations for every
+    point; header stamp 0 (the controller starts it on arrival). The t = 0 sample (the current
+    position) is left out: the controller starts from where the arm is, and every
+    time_from_start is then > 0."""
+    msg = JointTrajectory()
+    msg.joint_names = list(joint_names or trajectory.joint_names)
+    points = []
+    first = 1 if len(trajectory.t) > 1 and trajectory.t[0] <= 0.0 else 0
+    for t, p, v, a in zip(trajectory.t[first:], trajectory.positions[first:],
+                          trajectory.velocities[first:], trajectory.accelerations[first:]):
+        points.append(JointTrajectoryPoint(positions=p.tolist(), velocities=v.tolist(),
+                                           accelerations=a.tolist(),
+                                           time_from_start=duration_msg(float(t))))
+    msg.points = points
+    return msg
+
+
+def hold_trajectory(q: np.ndarray, joint_names: list[str], settle: float = 0.2
+                    ) -> JointTrajectory:
+    """A one-point trajectory to the current position at rest: the arm stops where it is."""
+    msg = JointTrajectory()
+    msg.joint_names = list(joint_names)
+    msg.points = [JointTrajectoryPoint(positions=[float(x) for x in q],
+                                       velocities=[0.0] * len(q), accelerations=[0.0] * len(q),
+                                       time_from_start=duration_msg(settle))]
+    return msg
+
+
+def yaw_from_quaternion(x: float, y: float, z: float, w: float) -> float:
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+class ArmNode(Node):
+    """ExecutePlacement action server; keyword arguments override parameters (tests)."""
+
+    def __init__(self, **overrides) -> None:
+        super().__init__('arm_node', parameter_overrides=[
+            Parameter(k, value=v) for k, v in overrides.items()])
+        frame_ids, frame_poses = _default_frames()
+        layout = CellLayout()
+        d = self.declare_parameter
+        d('robot', 'ur10')
+        d('joint_prefix', '')
+        d('action_name', '/execute_placement')
+        d('trajectory_topic', DEFAULT_TRAJECTORY_TOPIC)
+        d('joint_states_topic', '/joint_states')
+        d('speed_scaling_topic', DEFAULT_SPEED_SCALING_TOPIC)
+        d('suction_interface', 'set_bool')
+        d('suction_service', '/cell/suction')
+        d('suction_pin', 0)
+        d('tcp_offset', layout.tcp_offset)
+        d('frame_ids', frame_ids)
+        d('frame_poses', frame_poses)
+        d('wall_height', layout.container_size[2])
+        d('clearance', 0.05)
+        d('approach_height', 0.10)
+        d('acceleration', 5.0)
+        d('jerk', 1000.0)
+        d('velocity_scale', 1.0)
+        d('sample_dt', 0.02)
+        d('tracking_tolerance', 0.15)
+        d('settle_tolerance', 0.02)
+        d('goal_timeout', 0.0)  # 0: twice the planned duration + 5 s
+        d('joint_state_timeout', 2.0)
+        d('service_timeout', 2.0)
+        d('monitor_rate', 50.0)
+        p = self._p
+        self.robot = robot_params(p('robot')).name
+        self.joint_names = robot_params(self.robot).joint_names(p('joint_prefix'))
+        self.frames = self._frames(list(p('frame_ids')), list(p('frame_poses')))
+        self.config = PickPlaceConfig(
+            robot=self.robot, tcp_offset=float(p('tcp_offset')),
+            approach_height=float(p('approach_height')), clearance=float(p('clearance')),
+            acceleration=float(p('acceleration')), jerk=float(p('jerk')),
+            velocity_scale=float(p('velocity_scale')), sample_dt=float(p('sample_dt')))
+        self.config.limits()
+        self.group = ReentrantCallbackGroup()
+        self.lock = threading.Lock()
+        self.joint_positions: dict[str, float] = {}
+        self.joint_stamp = 0.0
+        self.speed_scaling = 1.0
+        self.busy = False
+        self.traj_pub = self.create_publisher(JointTrajectory, p('trajectory_topic'), 10)
+        self.create_subscription(JointState, p('joint_states_topic'), self._on_joints, 20,
+                                 callback_group=self.group)
+        self.create_subscription(Float64, p('speed_scaling_topic'), self._on_scaling, 10,
+                                 callback_group=self.group)
+        self.suction = self._make_suction(p('suction_interface'))
+        self.server = ActionServer(
+            self, ExecutePlacement, p('action_name'), execute_callback=self._execute,
+            goal_callback=self._on_goal, cancel_callback=lambda _: CancelResponse.ACCEPT,
+            callback_group=self.group)
+        self.get_logger().info(f'{self.robot} arm ready: action {p("action_name")}, '
+                               f'trajectories on {p("trajectory_topic")}')
+
+    def _p(self, name: str):
+        return self.get_parameter(name).value
+
+    def _frames(self, ids: list[str], poses: list[float]) -> dict[str, np.ndarray]:
+        if len(poses) != 4 * len(ids):
+            raise ValueError(f'frame_poses needs 4 numbers (x, y, z, yaw) per frame id: '
+                             f'{len(ids)} ids, {len(poses)} numbers')
+        frames = {'base': np.eye(4), 'base_link': np.linalg.inv(T_BASE_LINK_BASE)}
+        for k, name in enumerate(ids):
+            frames[name] = pose_matrix(*poses[4 * k:4 * k + 4])
+        return frames
+
+    # --- suction -------------------------------------------------------------------
+    def _make_suction(self, kind: str):
+        timeout = float(self._p('service_timeout'))
+        if kind == 'none':
+            return None
+        if kind == 'set_bool':
+            client = self.create_client(SetBool, self._p('suction_service'),
+                                        callback_group=self.group)
+            return lambda on: self._call(client, SetBool.Request(data=on), timeout)
+        if kind == 'ur_set_io':
+            try:
+                from ur_msgs.srv import SetIO
+            except ImportError:
+                raise ValueError('suction_interface ur_set_io needs ur_msgs (the UR driver '
+                                 'messages), which is not installed here') from None
+            client = self.create_client(SetIO, '/io_and_status_controller/set_io',
+                                        callback_group=self.group)
+            pin = int(self._p('suction_pin'))
+            return lambda on: self._call(
+                client, SetIO.Request(fun=SetIO.Request.FUN_SET_DIGITAL_OUT, pin=pin,
+                                      state=1.0 if on else 0.0), timeout)
+        raise ValueError(f'unknown suction_interface {kind!r}: set_bool, ur_set_io or none')
+
+    def _call(self, client, request, timeout: float) -> str:
+        """'' on success, else why not."""
+        if not client.wait_for_service(timeout_sec=timeout):
+            return f'suction service {client.srv_name} is not available'
+        future = client.call_async(request)
+        deadline = time.monotonic() + timeout
+        while not future.done() and time.monotonic() < deadline:
+            time.sleep(0.005)
+        if not future.done():
+            return f'suction service {client.srv_name} did not answer in {timeout} s'
+        response = future.result()
+        ok = getattr(response, 'success', True)
+        return '' if ok else (f'suction refused: {getattr(response, "message", "")}'
+                              .strip())
+
+    # --- state ---------------------------------------------------------------------
+    def _on_joints(self, msg) -> None:
+        with self.lock:
+            for name, value in zip(msg.name, msg.position):
+                self.joint_positions[name] = float(value)
+            self.joint_stamp = time.monotonic()
+
+    def _on_scaling(self, msg) -> None:
+        value = float(msg.data) / 100.0
+        if math.isfinite(value) and value >= 0:
+            self.speed_scaling = value
+
+    def current_q(self) -> np.ndarray | None:
+        with self.lock:
+            if not all(n in self.joint_positions for n in self.joint_names):
+                return None
+            return np.array([self.joint_positions[n] for n in self.joint_names])
+
+    # --- goals ---------------------------------------------------------------------
+    def _on_goal(self, _goal) -> GoalResponse:
+        with self.lock:
+            if self.busy:
+                self.get_logger().warning('goal refused: a placement is running')
+                return GoalResponse.REJECT
+            self.busy = True
+        return GoalResponse.ACCEPT
+
+    def _to_base(self, stamped, what: str) -> tuple[np.ndarray, float]:
+        frame = stamped.header.frame_id or 'base'
+        if frame not in self.frames:
+            raise PlanningError(f'{what} is in frame {frame!r}, which the arm does not '
+                                f'know (known: {", ".join(sorted(self.frames))})')
+        t = self.frames[frame]
+        pos, o = stamped.pose.position, stamped.pose.orientation
+        p = t[:3, :3] @ np.array([pos.x, pos.y, pos.z]) + t[:3, 3]
+        yaw = yaw_from_quaternion(o.x, o.y, o.z, o.w) + math.atan2(t[1, 0], t[0, 0])
+        return p, yaw
+
+    def _obstacle_top(self, frame: str) -> float:
+        wall = float(self._p('wall_height'))
+        containers = [f for f in self.frames if f.startswith('container')]
+        chosen = [frame] if frame in containers else containers
+        if not chosen:
+            return -math.inf
+        return max(float(self.frames[f][2, 3]) + wall for f in chosen)
+
+    def _execute(self, handle):
+        started = time.monotonic()
+        try:
+            return self._run(handle, started)
+        finally:
+            with self.lock:
+                self.busy = False
+
+    def _finish(self, handle, success: bool, reason: str, started: float, error: float):
+        result = ExecutePlacement.Result(success=success, reason=reason,
+                                         cycle_time=time.monotonic() - started,
+                                         max_tracking_error=float(error))
+        if success:
+            handle.succeed()
+        elif handle.is_cancel_requested:
+            handle.canceled()
+        else:
+            handle.abort()
+        if not success:
+            self.get_logger().error(f'placement failed: {reason}')
+        return result
+
+    def _feedback(self, handle, phase: str, progress: float) -> None:
+        handle.publish_feedback(ExecutePlacement.Feedback(phase=phase, progress=progress))
+
+    def _hold(self) -> None:
+        q = self.current_q()
+        if q is not None:
+            self.traj_pub.publish(hold_trajectory(q, self.joint_names))
+
+    def _run(self, handle, started: float):
+        goal = handle.request
+        self._feedback(handle, 'planning', 0.0)
+        wait_until = started + float(self._p('joint_state_timeout'))
+        q0 = self.current_q()
+        while q0 is None and time.monotonic() < wait_until:
+            time.sleep(0.01)
+            q0 = self.current_q()
+        if q0 is None:
+            return self._finish(handle, False, f'no joint states for {self.joint_names} on '
+                                f'{self._p("joint_states_topic")}', started, 0.0)
+        try:
+            if not goal.box.size.z > 0:
+                raise PlanningError(f'box {goal.box.id!r} has height {goal.box.size.z}; '
+                                    f'it must be > 0 m')
+            pick, pick_yaw = self._to_base(goal.pick_pose, 'pick_pose')
+            place, place_yaw = self._to_base(goal.place_pose, 'place_pose')
+            plan = plan_pick_and_place(
+                pick, place, place_yaw, pick_yaw=pick_yaw, box_height=goal.box.size.z,
+                obstacle_top_z=self._obstacle_top(goal.place_pose.header.frame_id),
+                q_start=q0, q_end=q0, config=self.config)
+        except PlanningError as exc:
+            return self._finish(handle, False, f'planning failed: {exc}', started, 0.0)
+        timeout = float(self._p('goal_timeout')) or None
+        tracker = ExecutionTracker(plan, float(self._p('tracking_tolerance')),
+                                   float(self._p('settle_tolerance')), timeout)
+        self.traj_pub.publish(to_joint_trajectory(plan.trajectory, self.joint_names))
+        period = 1.0 / float(self._p('monitor_rate'))
+        last = time.monotonic()
+        while True:
+            time.sleep(period)
+            now = time.monotonic()
+            q = self.current_q()
+            stale = now - self.joint_stamp
+            if q is None or stale > float(self._p('joint_state_timeout')):
+                self._hold()
+                return self._finish(handle, False, f'joint states stopped ({stale:.1f} s '
+                                    f'without {self._p("joint_states_topic")})', started,
+                                    tracker.max_error)
+            status = tracker.update(now - last, self.speed_scaling, q)
+            last = now
+            if handle.is_cancel_requested:
+                self._hold()
+                return self._finish(handle, False, 'canceled', started, tracker.max_error)
+            if status.failure:
+                self._hold()
+                return self._finish(handle, False, status.failure, started,
+                                    tracker.max_error)
+            if status.suction is not None and self.suction is not None:
+                problem = self.suction(status.suction)
+                if problem:
+                    self._hold()
+                    return self._finish(handle, False, problem, started,
+                                        tracker.max_error)
+            self._feedback(handle, status.phase, status.progress)
+            if status.done:
+                return self._finish(handle, True, '', started, tracker.max_error)
+
+
+def main(args=None) -> None:
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    rclpy.init(args=args)
+    node = ArmNode()
+    executor = MultiThreadedExecutor(num_threads=4)
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,76 @@
+"""Following a pick-and-place plan as it executes: progress, phase, suction events, failures.
+
+The real driver's scaled_joint_trajectory_controller advances trajectory time by the speed
+scaling (percent); the tracker advances its own trajectory clock the same way from the wall
+clock and the latest published scaling, and compares the measured joints (by name) with the
+plan at that time. No ROS here: the arm node feeds it and acts on what it reports.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+
+from bpp_arm.planning import PickPlacePlan
+
+
+@dataclass
+class TrackerStatus:
+    phase: str
+    progress: float
+    tracking_error: float
+    # Suction command due now: True (on), False (off) or None.
+    suction: bool | None
+    done: bool
+    failure: str
+
+
+class ExecutionTracker:
+    """Feed `update` with the wall-clock step, the speed scaling (fraction) and the measured
+    joint positions in the plan's joint order; it reports what to do."""
+
+    def __init__(self, plan: PickPlacePlan, tracking_tolerance: float = 0.15,
+                 settle_tolerance: float = 0.02, timeout: float | None = None) -> None:
+        if tracking_tolerance <= 0 or settle_tolerance <= 0:
+            raise ValueError('tolerances must be > 0 rad')
+        self.plan = plan
+        self.tracking_tolerance = tracking_tolerance
+        self.settle_tolerance = settle_tolerance
+        # Wall-clock budget: twice the plan at full speed plus 5 s unless given.
+        self.timeout = 2.0 * plan.duration + 5.0 if timeout is None else timeout
+        self.trajectory_time = 0.0
+        self.wall_time = 0.0
+        self.max_error = 0.0
+        self._suction_on_sent = False
+        self._suction_off_sent = False
+
+    def update(self, wall_dt: float, speed_scaling: float, measured: np.ndarray
+               ) -> TrackerStatus:
+        plan = self.plan
+        self.wall_time += max(0.0, wall_dt)
+        scale = speed_scaling if math.isfinite(speed_scaling) else 1.0
+        self.trajectory_time = min(plan.duration,
+                                   self.trajectory_time + max(0.0, wall_dt) * max(0.0, scale))
+        reference, _ = plan.trajectory.state_at(self.trajectory_time)
+        error = float(np.max(np.abs(np.asarray(measured, float) - reference)))
+        self.max_error = max(self.max_error, error)
+        suction = None
+        if not self._suction_on_sent and self.trajectory_time >= plan.suction_on_time:
+            self._suction_on_sent, suction = True, True
+        elif not self._suction_off_sent and self.trajectory_time >= plan.suction_off_time:
+            self._suction_off_sent, suction = True, False
+        finished = self.trajectory_time >= plan.duration
+        failure = ''
+        if error > self.tracking_tolerance:
+            failure = (f'tracking error {error:.3f} rad exceeds {self.tracking_tolerance} rad '
+                       f'in phase {plan.phase_at(self.trajectory_time)} '
+                       f'at t={self.trajectory_time:.2f} s')
+        elif self.wall_time > self.timeout:
+            failure = (f'timeout: {self.wall_time:.1f} s elapsed (budget {self.timeout:.1f} s), '
+                       f'trajectory at {self.trajectory_time:.2f} of {plan.duration:.2f} s')
+        done = finished and error <= self.settle_tolerance and not failure
+        progress = self.trajectory_time / plan.duration if plan.duration > 0 else 1.0
+        return TrackerStatus('done' if done else plan.phase_at(self.trajectory_time),
+                             float(progress), error, suction, done, failure)

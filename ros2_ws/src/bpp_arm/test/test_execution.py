@@ -1,0 +1,66 @@
+"""ExecutionTracker: trajectory clock under speed scaling, suction events, failures."""
+
+import numpy as np
+import pytest
+
+from bpp_arm.execution import ExecutionTracker
+from bpp_arm.layout import CellLayout
+from bpp_arm.planning import PickPlaceConfig, plan_pick_and_place
+
+
+@pytest.fixture(scope='module')
+def plan():
+    layout = CellLayout()
+    return plan_pick_and_place([0.95, 0.0, 0.1], [-0.2, 0.6, -0.6], 0.0, box_height=0.2,
+                               q_start=layout.ready_q(),
+                               config=PickPlaceConfig(tcp_offset=layout.tcp_offset))
+
+
+def follow(tracker, plan, dt, scale, lag=0.0):
+    statuses = []
+    for _ in range(int(3 * plan.duration / dt) + 10):
+        t = min(plan.duration, tracker.trajectory_time + dt * scale - lag)
+        q, _ = plan.trajectory.state_at(max(0.0, t))
+        statuses.append(tracker.update(dt, scale, q))
+        if statuses[-1].done or statuses[-1].failure:
+            break
+    return statuses
+
+
+def test_perfect_tracking_finishes_with_both_suction_events(plan):
+    tracker = ExecutionTracker(plan)
+    statuses = follow(tracker, plan, 0.02, 1.0)
+    assert statuses[-1].done and not statuses[-1].failure
+    assert [s.suction for s in statuses if s.suction is not None] == [True, False]
+    phases = [s.phase for s in statuses]
+    assert phases.index('pick') < phases.index('release') < phases.index('done')
+    assert tracker.max_error < 1e-9
+
+
+def test_speed_scaling_slows_the_clock(plan):
+    tracker = ExecutionTracker(plan)
+    follow(tracker, plan, 0.02, 0.5)
+    assert tracker.wall_time == pytest.approx(2 * plan.duration, abs=0.05)
+
+
+def test_stuck_arm_is_a_tracking_failure(plan):
+    tracker = ExecutionTracker(plan, tracking_tolerance=0.1)
+    q0 = plan.trajectory.positions[0]
+    status = None
+    for _ in range(500):
+        status = tracker.update(0.02, 1.0, q0)
+        if status.failure:
+            break
+    assert 'tracking error' in status.failure and status.phase != 'done'
+
+
+def test_timeout(plan):
+    tracker = ExecutionTracker(plan, timeout=1.0)
+    q0 = plan.trajectory.positions[0]
+    status = None
+    for _ in range(100):
+        status = tracker.update(0.02, 0.0, q0)  # speed scaling 0: the arm is paused
+        if status.failure:
+            break
+    assert status.failure.startswith('timeout')
+    assert np.isclose(tracker.trajectory_time, 0.0)
