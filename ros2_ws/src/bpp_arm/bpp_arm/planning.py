@@ -175,52 +175,53 @@ def _line(name: str, start_tcp: np.ndarray, end_tcp: np.ndarray, yaw: float,
         raise PlanningError(f'{name}: no IK branch reaches both ends of the straight line from '
                             f'{start_tcp.round(3).tolist()} to {end_tcp.round(3).tolist()} m')
     eps = 1e-4
-    scale = 1.0
-    for _ in range(4):
-        t, s, sd, sdd = time_path(length, cfg.linear_velocity * scale,
-                                  cfg.linear_acceleration * scale ** 2,
-                                  cfg.linear_jerk * scale ** 3, cfg.sample_dt)
-        n = len(t)
-        s_all = np.concatenate([s, s - eps, s + eps])
-        poses = np.repeat(start_pose[None], 3 * n, axis=0)
-        poses[:, :3, 3] += s_all[:, None] * direction
-        for branch in candidates:
-            sols, valid = inverse_batch(poses, cfg.robot, wrist_3_default=wrist_3,
-                                        branch=branch)
-            if valid.all():
-                break
-        else:
-            raise PlanningError(f'{name}: the straight line from ({start_tcp.round(3).tolist()})'
-                                f' to ({end_tcp.round(3).tolist()}) m leaves the workspace')
-        candidates = [branch]
-        q_mid, q_lo, q_hi = sols[:, 0].reshape(3, n, 6)
-        # Whole turns: the first sample nearest q_start within the limits, then continuous.
-        first = nearest_within_limits(q_mid[0], q_start, cfg.robot)
-        if first is None:
-            raise PlanningError(f'{name}: the line start is outside the joint limits')
-        q_mid = np.unwrap(q_mid, axis=0)
-        q_mid += first - q_mid[0]
-        q_lo = q_mid + np.angle(np.exp(1j * (q_lo - q_mid)))
-        q_hi = q_mid + np.angle(np.exp(1j * (q_hi - q_mid)))
-        if np.any(q_mid < limits.position_lower) or np.any(q_mid > limits.position_upper):
-            raise PlanningError(f'{name}: the straight line leaves the joint limits')
-        if np.abs(np.diff(q_mid, axis=0)).max(initial=0.0) > 0.5:
-            raise PlanningError(f'{name}: the straight line passes a singularity')
-        dq = (q_hi - q_lo) / (2 * eps)
-        ddq = (q_hi - 2 * q_mid + q_lo) / eps ** 2
-        vel = dq * sd[:, None]
-        acc = ddq * (sd ** 2)[:, None] + dq * sdd[:, None]
-        if exact_start:
-            q_mid[0] = q_start
-        vel[0] = vel[-1] = acc[0] = acc[-1] = 0.0
-        segment = SampledTrajectory(robot_params(cfg.robot).joint_names(), t, q_mid, vel, acc)
+    t, s, sd, sdd = time_path(length, cfg.linear_velocity, cfg.linear_acceleration,
+                              cfg.linear_jerk, cfg.sample_dt)
+    n = len(t)
+    s_all = np.concatenate([s, s - eps, s + eps])
+    poses = np.repeat(start_pose[None], 3 * n, axis=0)
+    poses[:, :3, 3] += s_all[:, None] * direction
+    for branch in candidates:
+        sols, valid = inverse_batch(poses, cfg.robot, wrist_3_default=wrist_3, branch=branch)
+        if valid.all():
+            break
+    else:
+        raise PlanningError(f'{name}: the straight line from ({start_tcp.round(3).tolist()})'
+                            f' to ({end_tcp.round(3).tolist()}) m leaves the workspace')
+    q_mid, q_lo, q_hi = sols[:, 0].reshape(3, n, 6)
+    # Whole turns: the first sample nearest q_start within the limits, then continuous.
+    first = nearest_within_limits(q_mid[0], q_start, cfg.robot)
+    if first is None:
+        raise PlanningError(f'{name}: the line start is outside the joint limits')
+    q_mid = np.unwrap(q_mid, axis=0)
+    q_mid += first - q_mid[0]
+    q_lo = q_mid + np.angle(np.exp(1j * (q_lo - q_mid)))
+    q_hi = q_mid + np.angle(np.exp(1j * (q_hi - q_mid)))
+    if np.any(q_mid < limits.position_lower) or np.any(q_mid > limits.position_upper):
+        raise PlanningError(f'{name}: the straight line leaves the joint limits')
+    if np.abs(np.diff(q_mid, axis=0)).max(initial=0.0) > 0.5:
+        raise PlanningError(f'{name}: the straight line passes a singularity')
+    dq = (q_hi - q_lo) / (2 * eps)
+    ddq = (q_hi - 2 * q_mid + q_lo) / eps ** 2
+    vel = dq * sd[:, None]
+    acc = ddq * (sd ** 2)[:, None] + dq * sdd[:, None]
+    if exact_start:
+        q_mid[0] = q_start
+    vel[0] = vel[-1] = acc[0] = acc[-1] = 0.0
+    names = robot_params(cfg.robot).joint_names()
+    segment = SampledTrajectory(names, t, q_mid, vel, acc)
+    report = check_limits(segment, limits)
+    if report.ok:
+        return segment
+    # Too fast for a joint: slow the whole line by f. Ruckig's profile with limits v f, a f^2,
+    # j f^3 is the same profile in time t / f, so the samples only need re-timing.
+    use = max(report.velocity_use, math.sqrt(report.acceleration_use))
+    if math.isfinite(use) and use > 0:
+        f = 1.0 / (use * 1.001)
+        segment = SampledTrajectory(names, t / f, q_mid, vel * f, acc * f * f)
         report = check_limits(segment, limits)
         if report.ok:
             return segment
-        use = max(report.velocity_use, math.sqrt(report.acceleration_use))
-        if not math.isfinite(use):
-            break
-        scale /= use * 1.05
     raise PlanningError(f'{name}: the straight line cannot be timed within the joint limits '
                         f'({"; ".join(report.violations)})')
 
