@@ -150,6 +150,7 @@ class ArmNode(Node):
         self.group = ReentrantCallbackGroup()
         self.lock = threading.Lock()
         self.joint_positions: dict[str, float] = {}
+        self.joint_velocities: dict[str, float] = {}
         self.joint_stamp = 0.0
         self.speed_scaling = 1.0
         self.busy = False
@@ -221,12 +222,21 @@ class ArmNode(Node):
         with self.lock:
             for name, value in zip(msg.name, msg.position):
                 self.joint_positions[name] = float(value)
+            # velocity is optional in JointState: empty or one per name.
+            for name, value in zip(msg.name, msg.velocity):
+                self.joint_velocities[name] = float(value)
             self.joint_stamp = time.monotonic()
 
     def _on_scaling(self, msg) -> None:
         value = float(msg.data) / 100.0
         if math.isfinite(value) and value >= 0:
             self.speed_scaling = value
+
+    def current_velocity(self) -> np.ndarray | None:
+        with self.lock:
+            if not all(n in self.joint_velocities for n in self.joint_names):
+                return None
+            return np.array([self.joint_velocities[n] for n in self.joint_names])
 
     def current_q(self) -> np.ndarray | None:
         with self.lock:
@@ -317,7 +327,8 @@ class ArmNode(Node):
             return self._finish(handle, False, f'planning failed: {exc}', started, 0.0)
         timeout = float(self._p('goal_timeout')) or None
         tracker = ExecutionTracker(plan, float(self._p('tracking_tolerance')),
-                                   float(self._p('settle_tolerance')), timeout)
+                                   float(self._p('settle_tolerance')), timeout,
+                                   self.config.limits())
         self.traj_pub.publish(to_joint_trajectory(plan.trajectory, self.joint_names))
         period = 1.0 / float(self._p('monitor_rate'))
         last = time.monotonic()
@@ -331,7 +342,8 @@ class ArmNode(Node):
                 return self._finish(handle, False, f'joint states stopped ({stale:.1f} s '
                                     f'without {self._p("joint_states_topic")})', started,
                                     tracker.max_error)
-            status = tracker.update(now - last, self.speed_scaling, q)
+            status = tracker.update(now - last, self.speed_scaling, q,
+                                    self.current_velocity())
             last = now
             if handle.is_cancel_requested:
                 self._hold()

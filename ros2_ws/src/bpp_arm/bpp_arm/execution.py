@@ -14,6 +14,7 @@ import math
 import numpy as np
 
 from bpp_arm.planning import PickPlacePlan
+from bpp_arm.timing import MotionLimits
 
 
 @dataclass
@@ -32,10 +33,14 @@ class ExecutionTracker:
     joint positions in the plan's joint order; it reports what to do."""
 
     def __init__(self, plan: PickPlacePlan, tracking_tolerance: float = 0.15,
-                 settle_tolerance: float = 0.02, timeout: float | None = None) -> None:
+                 settle_tolerance: float = 0.02, timeout: float | None = None,
+                 limits: MotionLimits | None = None, velocity_margin: float = 1.2) -> None:
         if tracking_tolerance <= 0 or settle_tolerance <= 0:
             raise ValueError('tolerances must be > 0 rad')
         self.plan = plan
+        self.limits = limits or MotionLimits.for_robot(plan.robot)
+        # Measured velocities are noisy: a breach is beyond the limit by this factor.
+        self.velocity_margin = velocity_margin
         self.tracking_tolerance = tracking_tolerance
         self.settle_tolerance = settle_tolerance
         # Wall-clock budget: twice the plan at full speed plus 5 s unless given.
@@ -46,8 +51,8 @@ class ExecutionTracker:
         self._suction_on_sent = False
         self._suction_off_sent = False
 
-    def update(self, wall_dt: float, speed_scaling: float, measured: np.ndarray
-               ) -> TrackerStatus:
+    def update(self, wall_dt: float, speed_scaling: float, measured: np.ndarray,
+               measured_velocity: np.ndarray | None = None) -> TrackerStatus:
         plan = self.plan
         self.wall_time += max(0.0, wall_dt)
         scale = speed_scaling if math.isfinite(speed_scaling) else 1.0
@@ -63,7 +68,17 @@ class ExecutionTracker:
             self._suction_off_sent, suction = True, False
         finished = self.trajectory_time >= plan.duration
         failure = ''
-        if error > self.tracking_tolerance:
+        q = np.asarray(measured, float)
+        outside = (q < self.limits.position_lower) | (q > self.limits.position_upper)
+        too_fast = np.zeros(6, bool) if measured_velocity is None else (
+            np.abs(np.asarray(measured_velocity, float))
+            > self.limits.velocity * self.velocity_margin)
+        names = plan.trajectory.joint_names
+        if outside.any() or too_fast.any():
+            which = [names[j] for j in np.flatnonzero(outside | too_fast)]
+            failure = (f'joint limit breached ({"position" if outside.any() else "velocity"}) '
+                       f'by {", ".join(which)} at t={self.trajectory_time:.2f} s')
+        elif error > self.tracking_tolerance:
             failure = (f'tracking error {error:.3f} rad exceeds {self.tracking_tolerance} rad '
                        f'in phase {plan.phase_at(self.trajectory_time)} '
                        f'at t={self.trajectory_time:.2f} s')

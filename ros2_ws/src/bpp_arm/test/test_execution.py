@@ -64,3 +64,13 @@ def test_timeout(plan):
             break
     assert status.failure.startswith('timeout')
     assert np.isclose(tracker.trajectory_time, 0.0)
+
+
+def test_limit_breach_fails(plan):
+    tracker = ExecutionTracker(plan)
+    q = plan.trajectory.positions[0].copy()
+    status = tracker.update(0.02, 1.0, q, measured_velocity=[0, 0, 0, 0, 0, 5.0])
+    assert 'joint limit breached (velocity) by wrist_3_joint' in status.failure
+    q[2] = 3.3  # elbow beyond pi
+    status = ExecutionTracker(plan).update(0.02, 1.0, q)
+    assert 'joint limit breached (position) by elbow_joint' in status.failure
