@@ -184,7 +184,7 @@ def bench(quick: bool = False) -> dict:
           + ', '.join(f'{h:.1f} m: {n}' for h, n in blind.items()))
     out['blind_cells'] = {str(h): n for h, n in blind.items()}
 
-    n_seq = 1 if quick else 8
+    n_seq = 1 if quick else 6
     rows = []
     for dataset in ('rs125', 'metric-cut'):
         seqs = _sequences(dataset, n_seq)

@@ -351,7 +351,7 @@ class Cell:
         return self.cameras[container].render(self.world, rng=rng, rgb=rgb)
 
     def observe(self, container: int, grid_shape: tuple[int, int], cell_size: float,
-                rng: np.random.Generator | None = None, occlusion: str = 'neighbour-max',
+                rng: np.random.Generator | None = None, occlusion: str = 'ray-bound',
                 min_coverage: float = 0.0) -> ObservedHeightmap:
         """Render the container's depth and turn it into a heightmap (metres) on the grid."""
         depth, _ = self.render_depth(container, rng=rng)

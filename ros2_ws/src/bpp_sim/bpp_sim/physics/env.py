@@ -47,7 +47,7 @@ class PhysicsOptions:
     physics: PhysicsParams = field(default_factory=PhysicsParams)
     settle: SettleParams = field(default_factory=SettleParams)
     outcome: OutcomeParams = field(default_factory=OutcomeParams)
-    occlusion: str = 'neighbour-max'
+    occlusion: str = 'ray-bound'
     # A cell's observed height is one that more than this share of it reaches: a box nudged a
     # few mm into a cell does not claim it (the next box released there slides off it).
     min_coverage: float = 0.3

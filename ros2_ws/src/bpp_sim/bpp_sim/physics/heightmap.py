@@ -12,9 +12,10 @@ from functools import lru_cache
 
 import numpy as np
 
-# How blind cells are filled: from their seen neighbours' maximum, or at the container height
-# (nothing may be placed there at all).
-OCCLUSION_MODES = ('neighbour-max', 'full')
+# How blind cells are filled: 'ray-bound' (the height of the sight line grazing the nearest
+# seen cell toward the camera: the tightest value that can still hide), 'neighbour-max' (their
+# seen neighbours' maximum) or 'full' (the container height: nothing may be placed there).
+OCCLUSION_MODES = ('ray-bound', 'neighbour-max', 'full')
 # Points near the walls this close (m) to the wall top are the rim (its corners blur), not a
 # box.
 _RIM_TOLERANCE = 0.05
@@ -52,7 +53,7 @@ def deproject(depth: np.ndarray, k: list[float] | np.ndarray) -> np.ndarray:
 def heightmap_from_depth(depth: np.ndarray, k: list[float] | np.ndarray,
                          container_from_optical: np.ndarray, grid_shape: tuple[int, int],
                          cell_size: float, max_height: float,
-                         occlusion: str = 'neighbour-max', wall_inset: float = 1e-3,
+                         occlusion: str = 'ray-bound', wall_inset: float = 1e-3,
                          max_slope_deg: float | None = 45.0,
                          min_coverage: float = 0.0) -> ObservedHeightmap:
     """The maximum height per container cell seen in one depth image.
@@ -107,7 +108,10 @@ def heightmap_from_depth(depth: np.ndarray, k: list[float] | np.ndarray,
     heights = heights.reshape(n_x, n_y)
     seen = np.isfinite(heights)
     heights = np.clip(np.where(seen, heights, np.nan), 0.0, max_height)
-    filled = _fill_blind(heights, seen, max_height, occlusion)
+    if occlusion == 'ray-bound':
+        filled = _ray_bound(heights, seen, cell_size, t[:3, 3].astype(float), max_height)
+    else:
+        filled = _fill_blind(heights, seen, max_height, occlusion)
     return ObservedHeightmap(filled.astype(np.float32), seen, int((~seen).sum()), int(ok.sum()))
 
 
@@ -166,6 +170,47 @@ def _steep_pixels(points: np.ndarray, max_slope_deg: float) -> np.ndarray:
     forward = steep(p[1:-1, 2:] - centre, p[2:, 1:-1] - centre)
     backward = steep(p[1:-1, :-2] - centre, p[:-2, 1:-1] - centre)
     return forward & backward
+
+
+def _ray_bound(heights: np.ndarray, seen: np.ndarray, cell_size: float, camera: np.ndarray,
+               max_height: float) -> np.ndarray:
+    """Blind cells filled with the highest surface that could hide there: below the sight
+    line from the camera over the edge of the nearest seen cell toward the camera's nadir.
+    (Anything above that line would be in view: the line clears every cell nearer the camera,
+    since the seen cell's own sight line does.) Rounded to be conservative by half a cell
+    diagonal at both ends; cells with no seen cell toward the nadir fall back to
+    neighbour-max."""
+    blind = np.argwhere(~seen)
+    if not len(blind) or not seen.any():
+        return _fill_blind(heights, seen, max_height, 'neighbour-max')
+    n_x, n_y = seen.shape
+    centres = (blind + 0.5) * cell_size
+    nadir = camera[:2]
+    towards = nadir - centres
+    dist = np.linalg.norm(towards, axis=1)
+    unit = towards / np.maximum(dist, 1e-9)[:, None]
+    steps = np.arange(1, int(np.ceil(dist.max() / (0.5 * cell_size))) + 1) * 0.5 * cell_size
+    # Samples along each line toward the nadir (B, S); beyond the nadir they are invalid.
+    px = centres[:, None, 0] + unit[:, None, 0] * steps
+    py = centres[:, None, 1] + unit[:, None, 1] * steps
+    si = np.clip(np.floor(px / cell_size).astype(int), 0, n_x - 1)
+    sj = np.clip(np.floor(py / cell_size).astype(int), 0, n_y - 1)
+    hit = seen[si, sj] & (steps[None, :] <= dist[:, None] + cell_size)
+    has = hit.any(axis=1)
+    first = np.argmax(hit, axis=1)
+    rows = np.arange(len(blind))
+    qi, qj = si[rows, first], sj[rows, first]
+    h_q = heights[qi, qj]
+    half_diag = 0.7072 * cell_size
+    q_centre = (np.stack([qi, qj], axis=1) + 0.5) * cell_size
+    r_q = np.linalg.norm(q_centre - nadir, axis=1) + half_diag
+    r_p = np.maximum(dist - half_diag, 0.0)
+    cam_h = float(camera[2])
+    bound = cam_h - (cam_h - h_q) * r_p / np.maximum(r_q, 1e-9)
+    bound = np.clip(bound, 0.0, h_q)
+    out = _fill_blind(heights, seen, max_height, 'neighbour-max')
+    out[blind[has, 0], blind[has, 1]] = bound[has]
+    return out
 
 
 def _fill_blind(heights: np.ndarray, seen: np.ndarray, max_height: float,
