@@ -107,6 +107,53 @@ def plan_coverage(layout: CellLayout, config: PickPlaceConfig, cell: float = 0.1
     return {'poses': total, 'planned': ok, 'coverage': ok / total if total else 0.0}
 
 
+def fk_accuracy(n: int = 200, seed: int = 0) -> dict:
+    """Largest difference between the DH forward kinematics and PyBullet's FK of the URDF
+    (tool0 in base) over n random configurations, and the IK round-trip error, per variant."""
+    import pybullet as pb
+
+    from bpp_arm.kinematics import forward, inverse_all, JOINT_NAMES, pose_error
+    from bpp_arm.urdf import ur10_urdf_path
+
+    rng = np.random.default_rng(seed)
+    out = {}
+    client = pb.connect(pb.DIRECT)
+    try:
+        for variant in ('ur10', 'ur10e'):
+            body = pb.loadURDF(ur10_urdf_path(variant), useFixedBase=True,
+                               physicsClientId=client)
+            info = [pb.getJointInfo(body, j, physicsClientId=client)
+                    for j in range(pb.getNumJoints(body, physicsClientId=client))]
+            joints = {i[1].decode(): i[0] for i in info}
+            links = {i[12].decode(): i[0] for i in info}
+
+            def link_pose(link: str) -> np.ndarray:
+                state = pb.getLinkState(body, links[link], computeForwardKinematics=True,
+                                        physicsClientId=client)
+                t = np.eye(4)
+                t[:3, :3] = np.reshape(pb.getMatrixFromQuaternion(state[5]), (3, 3))
+                t[:3, 3] = state[4]
+                return t
+
+            fk_dp = fk_dr = ik_dp = ik_dr = 0.0
+            for q in rng.uniform(-math.pi, math.pi, size=(n, 6)):
+                for name, value in zip(JOINT_NAMES, q):
+                    pb.resetJointState(body, joints[name], value, physicsClientId=client)
+                urdf = np.linalg.inv(link_pose('base')) @ link_pose('tool0')
+                dp, dr = pose_error(urdf, forward(q, variant))
+                fk_dp, fk_dr = max(fk_dp, dp), max(fk_dr, dr)
+                for sol in inverse_all(forward(q, variant), variant, wrist_3_default=q[5]):
+                    dp, dr = pose_error(forward(sol, variant), urdf)
+                    ik_dp, ik_dr = max(ik_dp, dp), max(ik_dr, dr)
+            pb.removeBody(body, physicsClientId=client)
+            out[variant] = {'configs': n, 'fk_max_mm': 1e3 * fk_dp,
+                            'fk_max_deg': math.degrees(fk_dr), 'ik_max_mm': 1e3 * ik_dp,
+                            'ik_max_deg': math.degrees(ik_dr)}
+    finally:
+        pb.disconnect(client)
+    return out
+
+
 def bench(quick: bool = False) -> dict:
     layout = CellLayout()
     config = PickPlaceConfig(tcp_offset=layout.tcp_offset)
@@ -120,6 +167,7 @@ def bench(quick: bool = False) -> dict:
                'ik_coverage': ik_coverage(layout, config)}
     if not quick:
         results['plan_coverage'] = plan_coverage(layout, config)
+        results['fk_vs_pybullet'] = fk_accuracy()
     c, p = results['cycles']['cycle_time_s'], results['cycles']['planning_time_ms']
     print(f'arm: {results["cycles"]["planned"]} pick-and-places planned, '
           f'{results["cycles"]["failed"]} failed (default container, ready pose to ready pose)')
@@ -140,5 +188,9 @@ def bench(quick: bool = False) -> dict:
         pc = results['plan_coverage']
         print(f'  plan coverage    {pc["planned"]}/{pc["poses"]} = {100 * pc["coverage"]:.1f}% '
               f'(same grid, yaw 0, 0.1 m box, full plan)')
+    for variant, acc in results.get('fk_vs_pybullet', {}).items():
+        print(f'  {variant} vs URDF  FK max {acc["fk_max_mm"]:.2e} mm {acc["fk_max_deg"]:.2e} '
+              f'deg; every IK solution max {acc["ik_max_mm"]:.2e} mm {acc["ik_max_deg"]:.2e} '
+              f'deg ({acc["configs"]} random configurations, PyBullet FK of the URDF)')
     results['bench_time_s'] = time.perf_counter() - start
     return results

@@ -1,0 +1,29 @@
+"""bench(quick=True): the figures exist and every placement of the sample is planned."""
+
+from bpp_arm.bench import bench, ik_coverage, random_placements
+from bpp_arm.layout import CellLayout
+from bpp_arm.planning import PickPlaceConfig
+
+
+def test_quick_bench_reports_every_figure(capsys):
+    results = bench(quick=True)
+    cycles = results['cycles']
+    assert cycles['planned'] == 20 and cycles['failed'] == 0
+    assert 0 < cycles['cycle_time_s']['min'] <= cycles['cycle_time_s']['max']
+    assert cycles['planning_time_ms']['median'] > 0
+    assert 0.9 < results['ik_coverage']['coverage'] <= 1.0
+    assert 'cycle time s' in capsys.readouterr().out
+
+
+def test_placements_fit_the_container():
+    layout = CellLayout()
+    for centre, h, _yaw, floor in random_placements(layout, 50, seed=3):
+        assert 0 <= floor and floor + h <= layout.container_size[2] + 1e-9
+        assert 0 < centre[0] < layout.container_size[0]
+        assert 0 < centre[1] < layout.container_size[1]
+
+
+def test_coverage_drops_for_a_far_container():
+    far = CellLayout(container_pose=(-0.6, 0.9, -0.85, 0.0))
+    config = PickPlaceConfig(tcp_offset=far.tcp_offset)
+    assert ik_coverage(far, config)['coverage'] < ik_coverage(CellLayout(), config)['coverage']
