@@ -36,10 +36,19 @@ from std_msgs.msg import Float64
 QUEUE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 EVENTS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-# The simulated camera's pose: 2.5 m over the container centre, looking down, image x along +x.
-DEFAULT_CAMERA_POSE = [0.6, 0.4, 2.5, 1.0, 0.0, 0.0, 0.0]
 
 IDLE, EXECUTING, WAIT_OUTCOME = 'idle', 'executing', 'wait_outcome'
+
+
+def sim_camera_poses(container_size: tuple[float, float, float], n_containers: int
+                     ) -> list[float]:
+    """The simulated cell's cameras (bpp_sim.physics defaults): over each container's centre
+    at the mount height, looking straight down, image x along container x; 7 numbers each."""
+    from bpp_sim.physics.camera import CameraParams
+
+    pose = [container_size[0] / 2, container_size[1] / 2, CameraParams().mount_height,
+            1.0, 0.0, 0.0, 0.0]
+    return pose * n_containers
 
 
 def pose_matrix(pose7: list[float]) -> np.ndarray:
@@ -73,9 +82,10 @@ class AgentNode(Node):
         d('n_containers', 1, ParameterDescriptor(
             description='containers, each with its own depth camera topics container_<k>',
             integer_range=[IntegerRange(from_value=1, to_value=8, step=1)]))
-        d('camera_poses', DEFAULT_CAMERA_POSE, ParameterDescriptor(
+        d('camera_poses', [0.0], ParameterDescriptor(
             description='per container, the optical frame in the container frame: '
-                        'x y z qx qy qz qw (7 numbers per container)'))
+                        'x y z qx qy qz qw (7 numbers per container); [0.0]: the simulated '
+                        'cell\'s cameras (a real camera needs its calibrated pose here)'))
         d('rule', 'com', ParameterDescriptor(
             description='stability rule judged on the observed heightmap: flat, com, '
                         'support-ratio, none'))
@@ -94,6 +104,10 @@ class AgentNode(Node):
                         'cells: the gap a real arm needs to set a box beside a wall or another '
                         'box without touching it (half on each side)',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=0.2)]))
+        d('release_height', 0.01, ParameterDescriptor(
+            description='the box is let go this far (m) above where it will rest, so the arm '
+                        'never presses it into what is below',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=0.1)]))
         d('settle_margin', 0.3, ParameterDescriptor(
             description='seconds after the outcome before a depth image counts as fresh',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=10.0)]))
@@ -124,7 +138,7 @@ class AgentNode(Node):
         self.state = IDLE
         self.current: str | None = None
         self.outcome_seen = False  # the cell's outcome for current came before the arm's result
-        self.fresh_after = 0.0     # depth images received after this (monotonic s) are fresh
+        self.fresh_after = 0.0     # depth images stamped after this (ROS time, s) are fresh
         self.create_timer(0.05, self._tick)
         self.get_logger().info(f'policy {self.policy.name}, grid {self.spec.shape} x '
                                f'{self.spec.height}, rule {self.rule}')
@@ -137,6 +151,8 @@ class AgentNode(Node):
         self.spec = ContainerSpec.from_metres(tuple(p('container_size')), self.cell_size)
         self.n_containers = int(p('n_containers'))
         poses = list(p('camera_poses'))
+        if poses == [0.0]:
+            poses = sim_camera_poses(tuple(p('container_size')), self.n_containers)
         if len(poses) != 7 * self.n_containers:
             raise ValueError(f'camera_poses needs 7 numbers per container '
                              f'({7 * self.n_containers}), got {len(poses)}')
@@ -147,6 +163,7 @@ class AgentNode(Node):
         self.max_candidates = int(p('max_candidates')) or None
         self.occlusion, self.settle_margin = p('occlusion'), float(p('settle_margin'))
         self.margin = float(p('placement_margin'))
+        self.release_height = float(p('release_height'))
         kwargs = {'checkpoint': p('checkpoint')} if p('checkpoint') else {}
         self.policy = make_policy(p('policy'), **kwargs)
         self.policy.reset()
@@ -154,7 +171,8 @@ class AgentNode(Node):
     # -- inputs ------------------------------------------------------------------------------
 
     def _on_depth(self, k: int, msg: Image) -> None:
-        self.depth[k] = (time.monotonic(), msg)
+        # Freshness by the image's own stamp: a render may have started before the outcome.
+        self.depth[k] = (msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9, msg)
 
     def _on_info(self, k: int, msg: CameraInfo) -> None:
         self.info[k] = msg
@@ -171,9 +189,12 @@ class AgentNode(Node):
     def _done(self) -> None:
         self.current = None
         self.state = IDLE
-        self.fresh_after = time.monotonic() + self.settle_margin
+        self.fresh_after = self._now() + self.settle_margin
 
     # -- the loop ----------------------------------------------------------------------------
+
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
 
     def _tick(self) -> None:
         if self.state != IDLE or self.queue is None:
@@ -266,7 +287,8 @@ class AgentNode(Node):
 
         goal = ExecutePlacement.Goal(box=box, pick_pose=q.pick_pose)
         goal.place_pose.header.stamp, goal.place_pose.header.frame_id = stamp, frame
-        goal.place_pose.pose = pose_msg((centre[0], centre[1], c['z'] * cs + real_h))
+        goal.place_pose.pose = pose_msg((centre[0], centre[1],
+                                         c['z'] * cs + real_h + self.release_height))
         goal.place_pose.pose.orientation = yaw_quaternion(yaw)
         self.get_logger().info(f'{box.id} -> container {c["container"]} cell ({c["x"]}, '
                                f'{c["y"]}, {c["z"]}) yaw {yaw:.2f} score {score:.3f} '

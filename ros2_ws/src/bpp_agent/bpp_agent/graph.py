@@ -288,7 +288,10 @@ def node_params(cfg: DemoConfig) -> dict[str, dict]:
     container = [float(v) for v in cfg.container_size]
     params = {
         'cell_node': {'container_size': container, 'time_scale': float(cfg.time_scale)},
-        'arm_node': {},
+        # The arm node compares /joint_states with its plan as they arrive; on a loaded 2-core
+        # machine the simulated cell's messages come tens of ms late, which at 3 rad/s reads as
+        # 0.15 rad of error that the arm does not have (the cell logs its true tracking error).
+        'arm_node': {'tracking_tolerance': 0.35},
         'agent_node': {'policy': cfg.policy, 'checkpoint': cfg.checkpoint,
                        'container_size': container, 'cell_size': float(cfg.cell_size)},
         'conveyor_node': {'sequence_file': str(cfg.sequence_file),
@@ -391,7 +394,7 @@ def final_heightmap(log: EpisodeLog, cfg: DemoConfig) -> np.ndarray | None:
     """The observed heightmap (m) of container 0 from the last depth image of the run."""
     if log.last_depth is None or log.last_info is None:
         return None
-    from bpp_agent.agent_node import DEFAULT_CAMERA_POSE, pose_matrix
+    from bpp_agent.agent_node import pose_matrix, sim_camera_poses
     from bpp_sim.packing.container import ContainerSpec
     from bpp_sim.physics.heightmap import heightmap_from_depth
     from bpp_sim.ros_conversions import image_msg_to_depth, intrinsics_from_camera_info
@@ -399,7 +402,8 @@ def final_heightmap(log: EpisodeLog, cfg: DemoConfig) -> np.ndarray | None:
     spec = ContainerSpec.from_metres(tuple(cfg.container_size), cfg.cell_size)
     obs = heightmap_from_depth(image_msg_to_depth(log.last_depth),
                                intrinsics_from_camera_info(log.last_info),
-                               pose_matrix(DEFAULT_CAMERA_POSE), spec.shape, cfg.cell_size,
+                               pose_matrix(sim_camera_poses(cfg.container_size, 1)),
+                               spec.shape, cfg.cell_size,
                                spec.height * cfg.cell_size)
     return obs.heights
 

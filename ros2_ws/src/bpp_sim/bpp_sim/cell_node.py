@@ -99,6 +99,11 @@ class TrajectoryTracker:
         if any(len(p.positions) != len(self.names) for p in msg.points):
             return 'every point needs a position for every joint'
         q = np.array([p.positions for p in msg.points])[:, order]
+        if all(len(p.velocities) == len(self.names) for p in msg.points):
+            qd = np.array([p.velocities for p in msg.points])[:, order]
+        else:
+            qd = np.gradient(q, t, axis=0) if len(t) > 1 else np.zeros_like(q)
+        qd[-1] = 0.0
         start = now
         stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         if stamp > 0:
@@ -107,20 +112,26 @@ class TrajectoryTracker:
         if t[0] > 0:
             t = np.concatenate([[0.0], t])
             q = np.vstack([current, q])
-        self.t, self.q = t + start, q
+            qd = np.vstack([np.zeros(len(self.names)), qd])
+        self.t, self.q, self.qd = t + start, q, qd
         self.max_error, self.warned, self.reported = 0.0, False, False
         return ''
 
     def hold(self, q: np.ndarray, now: float) -> None:
         self.t, self.q = np.array([now]), np.asarray(q, float)[None]
+        self.qd = np.zeros_like(self.q)
         self.max_error, self.warned, self.reported = 0.0, False, False
 
-    def target(self, now: float) -> np.ndarray | None:
+    def target(self, now: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """Joint positions and velocities the trajectory asks for at time now."""
         if self.t is None:
             return None
         if now >= self.t[-1]:
-            return self.q[-1]
-        return np.array([np.interp(now, self.t, self.q[:, j]) for j in range(len(self.names))])
+            return self.q[-1], self.qd[-1]
+        i = int(np.clip(np.searchsorted(self.t, now, side='right') - 1, 0, len(self.t) - 2))
+        a = (now - self.t[i]) / (self.t[i + 1] - self.t[i])
+        q = self.q[i] + a * (self.q[i + 1] - self.q[i])
+        return q, self.qd[i] + a * (self.qd[i + 1] - self.qd[i])
 
 
 class CellNode(Node):
@@ -135,10 +146,10 @@ class CellNode(Node):
         d('time_scale', 1.0, ParameterDescriptor(
             description='simulated seconds per wall second the cell aims for',
             floating_point_range=[FloatingPointRange(from_value=0.05, to_value=20.0)]))
-        d('control_rate', 50.0, ParameterDescriptor(
+        d('control_rate', 100.0, ParameterDescriptor(
             description='Hz of the stepping loop (physics runs at its own 240 Hz inside)',
             floating_point_range=[FloatingPointRange(from_value=5.0, to_value=500.0)]))
-        d('joint_state_rate', 50.0, ParameterDescriptor(
+        d('joint_state_rate', 100.0, ParameterDescriptor(
             description='Hz of /joint_states',
             floating_point_range=[FloatingPointRange(from_value=1.0, to_value=500.0)]))
         d('depth_rate', 5.0, ParameterDescriptor(
@@ -168,7 +179,7 @@ class CellNode(Node):
         self.time_scale = float(self._p('time_scale'))
         self.settle_timeout = float(self._p('settle_timeout'))
         self.container_size = tuple(float(v) for v in self._p('container_size'))
-        self._build_cell()
+        self._build_cell(int(self._p('seed')))
 
         self.joint_pub = self.create_publisher(JointState, '/joint_states', 10)
         self.clock_pub = self.create_publisher(Clock, '/clock', 10)
@@ -203,7 +214,7 @@ class CellNode(Node):
         self.wall0 = time.monotonic()
         self.sim0 = self.cell.world.sim_time
         self.step_cpu = 0.0       # CPU seconds spent stepping (for the headroom figure)
-        self.render_cpu = 0.0
+        self.publish_cpu = 0.0
         self._due = {'joints': 0.0, 'depth': 0.0, 'parcels': 0.0, 'state': 0.0}
         self.create_timer(1.0 / float(self._p('control_rate')), self._tick)
         self.create_timer(10.0, self._report)
@@ -212,7 +223,7 @@ class CellNode(Node):
 
     # -- world -------------------------------------------------------------------------------
 
-    def _build_cell(self) -> None:
+    def _build_cell(self, seed: int) -> None:
         from bpp_sim.physics.camera import CameraParams
         from bpp_sim.physics.cell import Cell, CellConfig
         from bpp_sim.physics.containers import ContainerGeometry
@@ -224,9 +235,10 @@ class CellNode(Node):
                          camera=CameraParams(width=int(self._p('camera_width')),
                                              height=int(self._p('camera_height'))))
         self.cell = Cell(cfg)
-        self.rng = np.random.default_rng(int(self._p('seed')) or None)
         self.arm = SimArm(self.cell, float(self._p('suction_reach')),
                           bool(self._p('arm_collisions')))
+        self.renderer = DepthRenderer(self.cell, self.arm, seed)
+        self.depth_skipped = 0
         self.tracker = TrajectoryTracker(self.arm.joint_names)
         self.tracker.hold(self.arm.ready_q, self.cell.world.sim_time)
         self.arm.reset_to(self.arm.ready_q)
@@ -245,22 +257,24 @@ class CellNode(Node):
     def _tick(self) -> None:
         world = self.cell.world
         dt = world.params.time_step
-        target = self.sim0 + (time.monotonic() - self.wall0) * self.time_scale
-        # At most 0.25 s of simulation per tick (a depth render can take 0.1 s): a slow machine
-        # falls behind real time instead of stalling.
-        n = min(int((target - world.sim_time) / dt), int(0.25 / dt))
+        sim_due = self.sim0 + (time.monotonic() - self.wall0) * self.time_scale
+        # At most 0.25 s of simulation per tick: a slow machine falls behind real time (the
+        # speed scaling says so) instead of stalling.
+        n = min(int((sim_due - world.sim_time) / dt), int(0.25 / dt))
+        target = None
         started = time.process_time()
         for _ in range(max(n, 0)):
-            q = self.tracker.target(world.sim_time)
-            if q is not None:
-                self.arm.command(q)
+            target = self.tracker.target(world.sim_time)
+            if target is not None:
+                self.arm.command(*target)
             world.step(1)
-        if n > 0 and q is not None:
-            self._track_error(q)
+        if target is not None:
+            self._track_error(target[0])
         self.step_cpu += time.process_time() - started
         if n > 0:
             self._check_station()
             self._check_settling()
+        self._collect_depth()
         now = time.monotonic()
         for key, rate in (('joints', 'joint_state_rate'), ('depth', 'depth_rate'),
                           ('parcels', 'parcel_state_rate')):
@@ -296,7 +310,7 @@ class CellNode(Node):
         self.get_logger().info(
             f'sim {sim:.1f} s in {wall:.1f} s wall: real time factor {sim / max(wall, 1e-9):.2f}'
             f'; stepping used {self.step_cpu:.1f} s CPU ({sim / max(self.step_cpu, 1e-9):.1f}x '
-            f'real time capacity), depth rendering {self.render_cpu:.1f} s')
+            f'real time capacity); depth images skipped (renderer busy): {self.depth_skipped}')
 
     # -- publishing --------------------------------------------------------------------------
 
@@ -318,19 +332,28 @@ class CellNode(Node):
         self.clock_pub.publish(clock)
 
     def _publish_depth(self) -> None:
+        """Snapshot the world for the render process (the images follow in _collect_depth)."""
+        if self.renderer.busy():
+            self.depth_skipped += 1
+            return
+        self.renderer.request(self.get_clock().now().to_msg())
+
+    def _collect_depth(self) -> None:
         from bpp_sim.ros_conversions import camera_info_msg, depth_to_image_msg
 
-        stamp = self.get_clock().now().to_msg()
+        done = self.renderer.poll()
+        if done is None:
+            return
+        stamp, images = done
         started = time.process_time()
-        for k in range(len(self.cell.containers)):
-            depth, _ = self.cell.render_depth(k, rng=self.rng)
+        for k, depth in enumerate(images):
             info = self.cell.camera_info(k)
             frame = info['frame_id']
             self.depth_pubs[k].publish(depth_to_image_msg(depth, stamp, frame))
             self.info_pubs[k].publish(camera_info_msg(info['k'], info['width'],
                                                       info['height'], stamp, frame,
                                                       p=info['p']))
-        self.render_cpu += time.process_time() - started
+        self.publish_cpu += time.process_time() - started
 
     def _publish_parcels(self) -> None:
         from bpp_sim.ros_conversions import pose_msg
@@ -506,10 +529,9 @@ class CellNode(Node):
 
     def _on_reset(self, request: ResetCell.Request, response: ResetCell.Response):
         pending = [i for i in self.known if i not in self.done]
+        self.renderer.close()
         self.cell.close()
-        self._build_cell()
-        if request.seed:
-            self.rng = np.random.default_rng(int(request.seed))
+        self._build_cell(int(request.seed) or int(self._p('seed')))
         self.wall0, self.sim0 = time.monotonic(), self.cell.world.sim_time
         self._publish_state()
         response.success = True
@@ -518,16 +540,104 @@ class CellNode(Node):
         self.get_logger().info(response.message)
         return response
 
-    def _on_trajectory(self, msg: JointTrajectory) -> None:
+    def _on_trajectory(self, msg: JointTrajectory, info: dict) -> None:
+        # The real controller starts a trajectory on arrival, a millisecond after it was sent;
+        # this loop may have been busy: start it as of when it was published.
+        delay = max(0.0, time.time() - info['source_timestamp'] * 1e-9) \
+            if info.get('source_timestamp') else 0.0
         q, _ = self.arm.joint_state()
-        why = self.tracker.load(msg, self._sim_now(), q)
+        why = self.tracker.load(msg, self._sim_now() - min(delay, 0.5) * self.time_scale, q)
         if why:
             self.get_logger().error(f'trajectory refused: {why}')
 
     def destroy_node(self) -> None:
         self._report()
+        self.renderer.close()
         self.cell.close()
         super().destroy_node()
+
+
+def _render_worker(conn, cell_config, urdf: str, arm_base: list[float], seed: int) -> None:
+    """The depth cameras in a process of their own: a mirror of the cell's world (containers,
+    parcels, the arm) posed from each snapshot, so a render never stalls the control loop."""
+    import pybullet as pb
+
+    from bpp_sim.physics.cell import Cell
+    from bpp_sim.physics.parcels import ParcelSpec, spawn_parcel
+
+    cell = Cell(cell_config)
+    c = cell.world.client
+    arm = pb.loadURDF(urdf, arm_base, [0, 0, 1, 0], useFixedBase=True, physicsClientId=c)
+    joints = {pb.getJointInfo(arm, j, physicsClientId=c)[1].decode(): j
+              for j in range(pb.getNumJoints(arm, physicsClientId=c))}
+    rng = np.random.default_rng(seed or None)
+    bodies: dict[str, int] = {}
+    while True:
+        request = conn.recv()
+        if request is None:
+            break
+        parcels, arm_q = request
+        for box_id in set(bodies) - set(parcels):
+            pb.removeBody(bodies.pop(box_id), physicsClientId=c)
+        for box_id, (size, pos, quat) in parcels.items():
+            if box_id not in bodies:
+                spec = ParcelSpec.from_size(box_id, size, 1.0)
+                bodies[box_id] = spawn_parcel(cell.world, spec, pos, quat)
+            pb.resetBasePositionAndOrientation(bodies[box_id], pos, quat, physicsClientId=c)
+        for name, q in arm_q.items():
+            pb.resetJointState(arm, joints[name], q, physicsClientId=c)
+        images = [cell.render_depth(k, rng=rng)[0] for k in range(len(cell.containers))]
+        conn.send(images)
+    cell.close()
+
+
+class DepthRenderer:
+    """Asks the render process for the depth images of a snapshot; picks them up when ready."""
+
+    def __init__(self, cell, arm: 'SimArm', seed: int) -> None:
+        import multiprocessing as mp
+
+        self.cell, self.arm = cell, arm
+        ctx = mp.get_context('spawn')  # no fork of a process that runs DDS threads
+        self.conn, child = ctx.Pipe()
+        self.process = ctx.Process(
+            target=_render_worker, daemon=True,
+            args=(child, cell.config, arm.urdf, [float(v) for v in arm.base_world], seed))
+        self.process.start()
+        self.pending = None   # stamp of the snapshot being rendered
+
+    def busy(self) -> bool:
+        return self.pending is not None
+
+    def request(self, stamp) -> None:
+        ids, pos, quat = self.cell.box_poses()
+        parcels = {i: (tuple(self.cell.parcels[i].spec.size), pos[n].tolist(),
+                       quat[n].tolist()) for n, i in enumerate(ids)}
+        q, _ = self.arm.joint_state()
+        self.conn.send((parcels, dict(zip(self.arm.joint_names, q.tolist()))))
+        self.pending = stamp
+
+    def poll(self):
+        """(stamp, [depth per container]) once the pending render is done, else None."""
+        if self.pending is None:
+            return None
+        if not self.process.is_alive():
+            raise RuntimeError(f'the depth render process died (exit code '
+                               f'{self.process.exitcode})')
+        if not self.conn.poll():
+            return None
+        images, stamp = self.conn.recv(), self.pending
+        self.pending = None
+        return stamp, images
+
+    def close(self) -> None:
+        try:
+            self.conn.send(None)
+        except (BrokenPipeError, OSError):
+            pass
+        self.process.join(timeout=3.0)
+        if self.process.is_alive():
+            self.process.terminate()
 
 
 def _render_light_urdf(path: str) -> str:
@@ -569,8 +679,8 @@ class SimArm:
         base_in_world = geom.origin_array - np.asarray(self.layout.container_pose[:3])
         self.base_world = base_in_world
         # base_link is the DH base turned by pi about z.
-        self.body = pb.loadURDF(_render_light_urdf(ur10_urdf_path()), list(base_in_world),
-                                [0, 0, 1, 0],
+        self.urdf = _render_light_urdf(ur10_urdf_path())
+        self.body = pb.loadURDF(self.urdf, list(base_in_world), [0, 0, 1, 0],
                                 useFixedBase=True, physicsClientId=c)
         names = {pb.getJointInfo(self.body, j, physicsClientId=c)[1].decode(): j
                  for j in range(pb.getNumJoints(self.body, physicsClientId=c))}
@@ -613,10 +723,15 @@ class SimArm:
                                     physicsClientId=self.cell.world.client)
         self.command(q)
 
-    def command(self, q: np.ndarray) -> None:
+    def command(self, q: np.ndarray, qd: np.ndarray | None = None) -> None:
+        """Joint position control with velocity feed-forward (the UR's own joint servos are
+        stiff: a lagging simulated arm would fail the arm node's tracking check)."""
+        qd = np.zeros(len(self.joints)) if qd is None else qd
         self.pb.setJointMotorControlArray(self.body, self.joints, self.pb.POSITION_CONTROL,
                                           targetPositions=[float(v) for v in q],
-                                          forces=self.forces, positionGains=[0.3] * 6,
+                                          targetVelocities=[float(v) for v in qd],
+                                          forces=self.forces, positionGains=[0.6] * 6,
+                                          velocityGains=[1.0] * 6,
                                           physicsClientId=self.cell.world.client)
 
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
