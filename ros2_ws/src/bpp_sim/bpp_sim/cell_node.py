@@ -167,7 +167,7 @@ class CellNode(Node):
         d('settle_timeout', 3.0, ParameterDescriptor(
             description='simulated seconds a released box may take to come to rest',
             floating_point_range=[FloatingPointRange(from_value=0.2, to_value=30.0)]))
-        d('suction_reach', 0.03, ParameterDescriptor(
+        d('suction_reach', 0.04, ParameterDescriptor(
             description='how far (m) the cup face may be from a box top to grip it',
             floating_point_range=[FloatingPointRange(from_value=0.001, to_value=0.2)]))
         d('arm_collisions', False, ParameterDescriptor(
@@ -693,6 +693,11 @@ class SimArm:
             for link in range(-1, pb.getNumJoints(self.body, physicsClientId=c)):
                 pb.setCollisionFilterGroupMask(self.body, link, 0, 0, physicsClientId=c)
         self.forces = [330.0, 330.0, 150.0, 54.0, 54.0, 54.0]
+        from bpp_arm.kinematics import VELOCITY_LIMITS
+
+        # The joint servos never exceed the UR10's speed limits (a PD catching up would).
+        for j, limit in zip(self.joints, VELOCITY_LIMITS):
+            pb.changeDynamics(self.body, j, maxJointVelocity=float(limit), physicsClientId=c)
         self.ready_q = self.layout.ready_q()
         station = base_in_world + np.asarray(self.layout.pick_station)
         self.station_top = station
@@ -776,7 +781,7 @@ class SimArm:
             size = self.cell.parcels[box_id].spec.size
             top = pos[i] + np.array([0.0, 0.0, size[2] / 2])
             if abs(top[2] - cup[2]) <= self.reach and \
-                    np.hypot(*(top[:2] - cup[:2])) <= min(size[:2]) / 2:
+                    np.all(np.abs(top[:2] - cup[:2]) <= np.asarray(size[:2]) / 2):
                 self._attach(box_id, pos[i], quat[i])
                 return box_id
         return None
