@@ -108,6 +108,10 @@ class AgentNode(Node):
             description='the box is let go this far (m) above where it will rest, so the arm '
                         'never presses it into what is below',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=0.1)]))
+        d('wait_for_outcome', True, ParameterDescriptor(
+            description='after the arm is done, wait for the cell\'s PlacementOutcome of the '
+                        'box (the simulated cell); false for a lab cell without an outcome '
+                        'publisher: go on once the arm is done'))
         d('settle_margin', 0.3, ParameterDescriptor(
             description='seconds after the outcome before a depth image counts as fresh',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=10.0)]))
@@ -164,6 +168,7 @@ class AgentNode(Node):
         self.occlusion, self.settle_margin = p('occlusion'), float(p('settle_margin'))
         self.margin = float(p('placement_margin'))
         self.release_height = float(p('release_height'))
+        self.wait_for_outcome = bool(p('wait_for_outcome'))
         kwargs = {'checkpoint': p('checkpoint')} if p('checkpoint') else {}
         self.policy = make_policy(p('policy'), **kwargs)
         self.policy.reset()
@@ -312,7 +317,7 @@ class AgentNode(Node):
             self._arm_failed(result.reason if result is not None else 'no result')
             return
         self.get_logger().info(f'{self.current}: arm done in {result.cycle_time:.2f} s')
-        if self.outcome_seen:
+        if self.outcome_seen or not self.wait_for_outcome:
             self._done()
         else:
             self.state = WAIT_OUTCOME
@@ -329,7 +334,7 @@ class AgentNode(Node):
         self.rejected_pub.publish(msg)
         self.current = box_id
         self.state = WAIT_OUTCOME
-        if self.outcome_seen:
+        if self.outcome_seen or not self.wait_for_outcome:
             self._done()
 
 

@@ -50,20 +50,34 @@ def default_sequence(out: Path) -> Path:
     return path
 
 
-def choose_policy(requested: str | None, checkpoint: str) -> str:
-    if requested:
-        return requested
-    if checkpoint:
-        return 'dqn'
+def dqn_grid_problem(checkpoint: str, grid: tuple[int, int]) -> str:
+    """Why the DQN checkpoint cannot drive this container ('' when it can): the Q-network's
+    input is the heightmap, so its grid must be the container's."""
     try:
-        from bpp_agent.dqn.checkpoint import default_checkpoint
-        path = default_checkpoint()
-        if path and Path(path).exists():
-            return 'dqn'
-    except Exception as exc:  # no torch, no shipped checkpoint, ...
-        print(f'demo: no DQN checkpoint ({exc}); using the dbl heuristic')
-        return 'dbl'
-    print('demo: no DQN checkpoint is shipped yet; using the dbl heuristic')
+        from bpp_agent.dqn.checkpoint import default_checkpoint, load_policy
+        path = checkpoint or default_checkpoint()
+        _, config, _ = load_policy(path)
+    except Exception as exc:  # no torch, no shipped checkpoint, unreadable file
+        return f'no usable DQN checkpoint ({exc})'
+    trained = tuple(int(g) for g in config.env.grid)
+    if trained != tuple(grid):
+        return (f'the DQN checkpoint {path} was trained on a {trained[0]}x{trained[1]} grid; '
+                f'this container is {grid[0]}x{grid[1]} cells')
+    return ''
+
+
+def choose_policy(requested: str | None, checkpoint: str, grid: tuple[int, int]) -> str:
+    """The policy to run: as asked; by default dqn when its checkpoint fits, else dbl."""
+    from bpp_agent.cli import CommandError
+
+    if requested and requested != 'dqn':
+        return requested
+    problem = dqn_grid_problem(checkpoint, grid)
+    if not problem:
+        return 'dqn'
+    if requested == 'dqn':
+        raise CommandError(problem)
+    print(f'demo: {problem}; using the dbl heuristic instead')
     return 'dbl'
 
 
@@ -90,7 +104,10 @@ def run(args: argparse.Namespace) -> int:
     else:
         path = default_sequence(out)
         container = seqio.load(path).container
-    policy = choose_policy(args.policy, args.checkpoint)
+    from bpp_sim.packing.container import ContainerSpec
+
+    grid = ContainerSpec.from_metres(tuple(float(c) for c in container), 0.01).shape
+    policy = choose_policy(args.policy, args.checkpoint, grid)
     cfg = DemoConfig(out_dir=out, sequence_file=path.resolve(), policy=policy,
                      checkpoint=args.checkpoint, domain_id=args.domain_id,
                      timeout_s=args.timeout, record_bag=not args.no_bag,
