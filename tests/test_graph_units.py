@@ -1,0 +1,146 @@
+"""The node graph's plain pieces, without a ROS graph: box checks, trajectory tracking, the
+conveyor's feed, the supervisor's figures."""
+
+from __future__ import annotations
+
+import json
+import math
+
+from builtin_interfaces.msg import Duration
+from hypothesis import given, settings, strategies as st
+import numpy as np
+import pytest
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from bpp_agent.agent_node import pose_matrix
+from bpp_agent.graph import EpisodeLog, height_errors_mm, placements_record, DemoConfig
+from bpp_sim.cell_node import check_box, TrajectoryTracker
+from bpp_sim.conveyor_node import box_msg, load_feed
+
+CONTAINER = (1.2, 0.8, 0.8)
+NAMES = ['a', 'b']
+
+
+@pytest.mark.parametrize('size, mass, words', [
+    ((0.2, 0.0, 0.2), 0.0, 'positive'),
+    ((0.2, -0.1, 0.2), 0.0, 'positive'),
+    ((0.2, math.nan, 0.2), 0.0, 'not finite'),
+    ((1.3, 0.9, 0.2), 0.0, 'larger than every container'),
+    ((0.3, 0.3, 0.9), 0.0, 'larger than every container'),
+    ((0.3, 0.3, 0.3), -1.0, 'mass'),
+])
+def test_check_box_names_what_is_wrong(size, mass, words):
+    assert words in check_box('x', size, mass, CONTAINER, set())
+
+
+def test_check_box_accepts_a_turned_box_and_refuses_a_known_id():
+    assert check_box('x', (0.7, 1.1, 0.3), 1.0, CONTAINER, set()) == ''
+    assert 'already' in check_box('x', (0.3, 0.3, 0.3), 1.0, CONTAINER, {'x'})
+    assert 'empty id' in check_box('', (0.3, 0.3, 0.3), 1.0, CONTAINER, set())
+
+
+def _trajectory(names, times, positions, velocities=None) -> JointTrajectory:
+    msg = JointTrajectory(joint_names=list(names))
+    for i, t in enumerate(times):
+        point = JointTrajectoryPoint(positions=list(positions[i]))
+        if velocities is not None:
+            point.velocities = list(velocities[i])
+        point.time_from_start = Duration(sec=int(t), nanosec=int(round((t - int(t)) * 1e9)))
+        msg.points.append(point)
+    return msg
+
+
+def test_tracker_follows_by_joint_name_from_the_current_position():
+    tracker = TrajectoryTracker(NAMES)
+    # Names in the other order: b first.
+    msg = _trajectory(['b', 'a'], [1.0, 2.0], [[10.0, 1.0], [20.0, 2.0]])
+    assert tracker.load(msg, now=5.0, current=np.array([0.0, 0.0])) == ''
+    q, _ = tracker.target(5.0)
+    assert q == pytest.approx([0.0, 0.0])
+    q, _ = tracker.target(5.5)   # halfway from the current position to the first point
+    assert q == pytest.approx([0.5, 5.0])
+    q, qd = tracker.target(9.0)  # held at the end, at rest
+    assert q == pytest.approx([2.0, 20.0]) and qd == pytest.approx([0.0, 0.0])
+
+
+@pytest.mark.parametrize('names, times, positions, words', [
+    (['a'], [1.0], [[1.0]], 'joint_names'),
+    (['a', 'b'], [1.0, 1.0], [[1.0, 1.0], [2.0, 2.0]], 'increase'),
+    (['a', 'b'], [1.0], [[1.0]], 'position for every joint'),
+    (['a', 'b'], [], [], 'no points'),
+])
+def test_tracker_refuses_what_the_ur_controller_refuses(names, times, positions, words):
+    assert words in TrajectoryTracker(NAMES).load(_trajectory(names, times, positions), 0.0,
+                                                  np.zeros(2))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.floats(-3, 3), min_size=3, max_size=3),
+       st.floats(0.0, 3.0))
+def test_tracker_targets_stay_between_the_points(values, now):
+    tracker = TrajectoryTracker(['a'])
+    msg = _trajectory(['a'], [0.5, 1.5, 2.5], [[v] for v in values])
+    tracker.load(msg, 0.0, np.array([values[0]]))
+    q, _ = tracker.target(now)
+    assert min(values) - 1e-9 <= q[0] <= max(values) + 1e-9
+
+
+def test_feed_keeps_bad_boxes_for_the_cell_to_reject(tmp_path):
+    path = tmp_path / 'seq.json'
+    path.write_text(json.dumps({'container': {'size': [1.2, 0.8, 0.8]}, 'unit': 'm', 'boxes': [
+        {'id': 'ok', 'size': [0.2, 0.3, 0.4]},
+        {'id': 'neg', 'size': [0.2, -0.3, 0.4]},
+        {'id': 'text', 'size': ['x', 0.3, 0.4]},
+        {'size': [0.2, 0.3]},
+    ]}))
+    feed = load_feed(str(path), 'metric-cut', 0, 0.01)
+    assert [f['id'] for f in feed] == ['ok', 'neg', 'text', 'b3']
+    assert math.isnan(feed[2]['size'][0])
+    msg = box_msg(feed[3])
+    assert math.isnan(msg.size.z)  # a missing side reaches the cell as NaN, and is rejected
+
+
+def test_feed_converts_cells_to_metres(tmp_path):
+    path = tmp_path / 'seq.json'
+    path.write_text(json.dumps({'container': {'size': [10, 10, 10]},
+                                'boxes': [{'id': 'a', 'size': [2, 3, 4]}]}))
+    assert load_feed(str(path), '', 0, 0.05)[0]['size'] == pytest.approx([0.1, 0.15, 0.2])
+
+
+def test_generated_feed_is_repeatable():
+    a = load_feed(None, 'metric-cut', 3, 0.01)
+    assert a == load_feed(None, 'metric-cut', 3, 0.01) and len(a) > 10
+
+
+def test_height_error_pairs_each_belief_with_the_next_observation():
+    observed = [np.zeros((2, 2)), np.full((2, 2), 0.1)]
+    believed = [np.full((2, 2), 0.102), np.full((2, 2), 0.2)]
+    errors = height_errors_mm(believed, observed, final=np.full((2, 2), 0.19))
+    assert errors == pytest.approx([2.0, 10.0])
+
+
+def test_camera_pose_matrix_of_the_simulated_camera():
+    t = pose_matrix([0.6, 0.4, 4.0, 1.0, 0.0, 0.0, 0.0])
+    assert t[:3, :3] @ [0, 0, 1] == pytest.approx([0, 0, -1])   # optical z looks down
+    assert t[:3, 3] == pytest.approx([0.6, 0.4, 4.0])
+    with pytest.raises(ValueError, match='zero'):
+        pose_matrix([0, 0, 0, 0, 0, 0, 0])
+
+
+def test_placements_record_lists_every_outcome(tmp_path):
+    log = EpisodeLog()
+    pose = [0.2, 0.15, 0.1, 0, 0, 0, 1]
+    log.outcomes = [
+        {'id': 'a', 'container': 0, 'status': 'placed', 'reason': '', 'settled_pose': pose},
+        {'id': 'b', 'container': 0, 'status': 'toppled', 'reason': 'x', 'settled_pose': pose},
+        {'id': 'c', 'container': 0, 'status': 'rejected_invalid', 'reason': 'y',
+         'settled_pose': pose},
+        {'id': 'd', 'container': 0, 'status': 'arm_failed', 'reason': 'z', 'settled_pose': pose},
+    ]
+    log.placements = {'a': {'extents': [0.4, 0.3, 0.2], 'container': 0}}
+    cfg = DemoConfig(out_dir=tmp_path, sequence_file=tmp_path / 's.json')
+    rec = placements_record(log, cfg, {'utilization': 0.1})
+    assert rec['placements'] == [{'id': 'a', 'container': 0, 'position': [0.0, 0.0, 0.0],
+                                  'size': [0.4, 0.3, 0.2]}]
+    assert [t['id'] for t in rec['toppled']] == ['b'] and rec['unplaced'] == ['c']
+    assert rec['arm_failed'] == [{'id': 'd', 'reason': 'z'}]
