@@ -131,7 +131,8 @@ class ArmNode(Node):
         d('jerk', 1000.0)
         d('velocity_scale', 1.0)
         d('sample_dt', 0.02)
-        d('tracking_tolerance', 0.15)
+        d('tracking_tolerance', 0.2)
+        d('lag_window', 0.2)
         d('settle_tolerance', 0.02)
         d('goal_timeout', 0.0)  # 0: twice the planned duration + 5 s
         d('joint_state_timeout', 2.0)
@@ -328,7 +329,7 @@ class ArmNode(Node):
         timeout = float(self._p('goal_timeout')) or None
         tracker = ExecutionTracker(plan, float(self._p('tracking_tolerance')),
                                    float(self._p('settle_tolerance')), timeout,
-                                   self.config.limits())
+                                   self.config.limits(), lag_window=float(self._p('lag_window')))
         self.traj_pub.publish(to_joint_trajectory(plan.trajectory, self.joint_names))
         period = 1.0 / float(self._p('monitor_rate'))
         last = time.monotonic()

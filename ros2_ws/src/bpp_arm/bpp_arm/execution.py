@@ -32,15 +32,19 @@ class ExecutionTracker:
     """Feed `update` with the wall-clock step, the speed scaling (fraction) and the measured
     joint positions in the plan's joint order; it reports what to do."""
 
-    def __init__(self, plan: PickPlacePlan, tracking_tolerance: float = 0.15,
+    def __init__(self, plan: PickPlacePlan, tracking_tolerance: float = 0.2,
                  settle_tolerance: float = 0.02, timeout: float | None = None,
-                 limits: MotionLimits | None = None, velocity_margin: float = 1.2) -> None:
+                 limits: MotionLimits | None = None, velocity_margin: float = 1.2,
+                 lag_window: float = 0.2) -> None:
         if tracking_tolerance <= 0 or settle_tolerance <= 0:
             raise ValueError('tolerances must be > 0 rad')
         self.plan = plan
         self.limits = limits or MotionLimits.for_robot(plan.robot)
         # Measured velocities are noisy: a breach is beyond the limit by this factor.
         self.velocity_margin = velocity_margin
+        # Joint states arrive late (transport, executor, controller lag): the error is taken
+        # against the nearest plan point within this much trajectory time before now (s).
+        self.lag_window = max(0.0, lag_window)
         self.tracking_tolerance = tracking_tolerance
         self.settle_tolerance = settle_tolerance
         # Wall-clock budget: twice the plan at full speed plus 5 s unless given.
@@ -51,6 +55,13 @@ class ExecutionTracker:
         self._suction_on_sent = False
         self._suction_off_sent = False
 
+    def _error(self, measured: np.ndarray) -> float:
+        """Largest joint error to the plan, at the best-matching time in the lag window."""
+        now = self.trajectory_time
+        times = np.linspace(max(0.0, now - self.lag_window), now, 6)
+        refs = np.array([self.plan.trajectory.state_at(float(t))[0] for t in times])
+        return float(np.min(np.max(np.abs(refs - measured), axis=1)))
+
     def update(self, wall_dt: float, speed_scaling: float, measured: np.ndarray,
                measured_velocity: np.ndarray | None = None) -> TrackerStatus:
         plan = self.plan
@@ -58,8 +69,7 @@ class ExecutionTracker:
         scale = speed_scaling if math.isfinite(speed_scaling) else 1.0
         self.trajectory_time = min(plan.duration,
                                    self.trajectory_time + max(0.0, wall_dt) * max(0.0, scale))
-        reference, _ = plan.trajectory.state_at(self.trajectory_time)
-        error = float(np.max(np.abs(np.asarray(measured, float) - reference)))
+        error = self._error(np.asarray(measured, float))
         self.max_error = max(self.max_error, error)
         suction = None
         if not self._suction_on_sent and self.trajectory_time >= plan.suction_on_time:

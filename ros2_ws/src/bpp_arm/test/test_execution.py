@@ -74,3 +74,15 @@ def test_limit_breach_fails(plan):
     q[2] = 3.3  # elbow beyond pi
     status = ExecutionTracker(plan).update(0.02, 1.0, q)
     assert 'joint limit breached (position) by elbow_joint' in status.failure
+
+
+def test_late_joint_states_within_the_lag_window_are_not_errors(plan):
+    # The arm reported 60 ms late: inside the 0.2 s window the error is ~0, without it large.
+    late = ExecutionTracker(plan, tracking_tolerance=0.05)
+    strict = ExecutionTracker(plan, tracking_tolerance=10.0, lag_window=0.0)
+    for tracker in (late, strict):
+        for _ in range(int(plan.duration / 0.02)):
+            tracker.update(0.02, 1.0, plan.trajectory.state_at(
+                max(0.0, tracker.trajectory_time + 0.02 - 0.06))[0])
+    assert late.max_error < 0.01
+    assert strict.max_error > 0.05
