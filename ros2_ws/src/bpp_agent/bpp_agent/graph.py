@@ -242,6 +242,17 @@ class Observer:
         elif topic.endswith('/depth/camera_info'):
             log.last_info = msg
 
+    def wait_for_publishers(self, topics: tuple[str, ...], timeout_s: float,
+                            give_up=lambda: False) -> bool:
+        """Wait until every topic has a publisher (False after timeout_s or give_up())."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and not give_up():
+            if all(self.node.count_publishers(t) > 0 for t in topics):
+                time.sleep(0.5)  # discovery done; let the endpoints match
+                return True
+            time.sleep(0.2)
+        return False
+
     def snapshot(self) -> EpisodeLog:
         with self.lock:
             return self.log
@@ -331,8 +342,15 @@ def run_graph(cfg: DemoConfig, progress=print) -> dict:
     start = time.monotonic()
     failure = None
     try:
-        for p in procs:
+        for p in procs[:-1]:
             p.start(env)
+        # The feed starts once the observer has found the others, so the bag and the record
+        # miss nothing of the first box.
+        observer.wait_for_publishers(('/agent/placement', '/cell/placement_outcome',
+                                      '/joint_states'), timeout_s=60.0,
+                                     give_up=lambda: any(p.returncode() is not None
+                                                         for p in procs[:-1]))
+        procs[-1].start(env)
         progress(f'demo: started {", ".join(p.name for p in procs)} '
                  f'(ROS_DOMAIN_ID={domain}, logs in {out / "logs"})')
         failure = _wait_episode(procs, observer, cfg.timeout_s, start, progress)
@@ -456,14 +474,37 @@ def summarise(log: EpisodeLog, cfg: DemoConfig, wall_s: float, domain: int) -> d
     }
 
 
-def placements_record(log: EpisodeLog, cfg: DemoConfig, summary: dict) -> dict:
+def box_sizes(sequence_file: Path) -> dict[str, list[float]]:
+    """id -> size (m) of the boxes in a sequence file (bad entries left out)."""
+    from bpp_sim.conveyor_node import load_feed
+
+    try:
+        return {b['id']: b['size'] for b in load_feed(str(sequence_file), '', 0, 0.01)}
+    except Exception:  # the summary must not be lost over the record
+        return {}
+
+
+def settled_extents(size: list[float], quat_xyzw: list[float]) -> list[float]:
+    """Axis-aligned extents of a box of `size` at an orientation."""
+    from bpp_sim.physics.transforms import world_extents
+
+    return world_extents(np.asarray([size], float), np.asarray([quat_xyzw], float))[0].tolist()
+
+
+def placements_record(log: EpisodeLog, cfg: DemoConfig, summary: dict,
+                      sizes: dict[str, list[float]] | None = None) -> dict:
     """The episode in the pack format (metres): placements with min corner and extents for
-    boxes that settled upright inside; fallen / toppled with their pose; unplaced ids."""
+    boxes that settled upright inside; fallen / toppled with their pose; unplaced ids.
+    Extents come from the box sizes and the settled orientation (else the agent's Placement)."""
+    sizes = box_sizes(cfg.sequence_file) if sizes is None else sizes
     placements, lists = [], {'unplaced': [], 'fallen': [], 'toppled': [], 'arm_failed': []}
     for o in log.outcomes:
         pose = o['settled_pose']
         if o['status'] == 'placed':
-            ext = log.placements.get(o['id'], {}).get('extents', [0.0, 0.0, 0.0])
+            if o['id'] in sizes and len(sizes[o['id']]) == 3:
+                ext = settled_extents(sizes[o['id']], pose[3:])
+            else:
+                ext = log.placements.get(o['id'], {}).get('extents', [0.0, 0.0, 0.0])
             placements.append({'id': o['id'], 'container': o['container'],
                                'position': [round(pose[i] - ext[i] / 2, 6) for i in range(3)],
                                'size': [round(e, 6) for e in ext]})

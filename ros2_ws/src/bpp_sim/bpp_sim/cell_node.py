@@ -152,7 +152,7 @@ class CellNode(Node):
         d('joint_state_rate', 100.0, ParameterDescriptor(
             description='Hz of /joint_states',
             floating_point_range=[FloatingPointRange(from_value=1.0, to_value=500.0)]))
-        d('depth_rate', 5.0, ParameterDescriptor(
+        d('depth_rate', 6.0, ParameterDescriptor(
             description='Hz of each container\'s depth image and camera_info',
             floating_point_range=[FloatingPointRange(from_value=0.1, to_value=60.0)]))
         d('parcel_state_rate', 10.0, ParameterDescriptor(

@@ -141,11 +141,14 @@ class ConveyorNode(Node):
             return
         req = SpawnBox.Request(box=box_msg(self.feed[self.next_index]))
         self.pending = self.spawn_client.call_async(req)
-        self.pending.add_done_callback(self._on_spawned)
+        index = self.next_index
+        self.pending.add_done_callback(lambda f: self._on_spawned(f, index))
 
-    def _on_spawned(self, future) -> None:
+    def _on_spawned(self, future, index: int) -> None:
         self.pending = None
-        box_id = self.feed[self.next_index]['id']
+        if index != self.next_index:
+            return  # its outcome (a rejection) arrived before the response: already moved on
+        box_id = self.feed[index]['id']
         resp = future.result()
         if resp is None:
             self.retry_at = self._now() + self.retry_period
