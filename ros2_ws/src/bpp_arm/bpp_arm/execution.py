@@ -58,8 +58,10 @@ class ExecutionTracker:
     def _error(self, measured: np.ndarray) -> float:
         """Largest joint error to the plan, at the best-matching time in the lag window."""
         now = self.trajectory_time
-        times = np.linspace(max(0.0, now - self.lag_window), now, 6)
-        refs = np.array([self.plan.trajectory.state_at(float(t))[0] for t in times])
+        # Every 5 ms of the window: a lag between samples adds at most v * 2.5 ms.
+        n = max(2, int(math.ceil(self.lag_window / 0.005)) + 1)
+        refs = self.plan.trajectory.positions_at(
+            np.linspace(max(0.0, now - self.lag_window), now, n))
         return float(np.min(np.max(np.abs(refs - measured), axis=1)))
 
     def update(self, wall_dt: float, speed_scaling: float, measured: np.ndarray,

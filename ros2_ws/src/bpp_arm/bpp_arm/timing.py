@@ -83,6 +83,14 @@ class SampledTrajectory:
         vel = (1 - w) * self.velocities[i - 1] + w * self.velocities[i]
         return pos, vel
 
+    def positions_at(self, times: np.ndarray) -> np.ndarray:
+        """Positions (len(times), 6) at many times, linear between samples, clamped."""
+        times = np.clip(np.asarray(times, float), self.t[0], self.t[-1])
+        i = np.clip(np.searchsorted(self.t, times), 1, len(self.t) - 1)
+        t0, t1 = self.t[i - 1], self.t[i]
+        w = np.clip((times - t0) / (t1 - t0), 0.0, 1.0)[:, None]
+        return (1 - w) * self.positions[i - 1] + w * self.positions[i]
+
     def to_points(self) -> list[dict]:
         """[{'t', 'positions', 'velocities', 'accelerations'}] as plain floats (JSON)."""
         return [{'t': float(t), 'positions': p.tolist(), 'velocities': v.tolist(),
