@@ -194,3 +194,18 @@ def bench(quick: bool = False) -> dict:
               f'deg ({acc["configs"]} random configurations, PyBullet FK of the URDF)')
     results['bench_time_s'] = time.perf_counter() - start
     return results
+
+
+def node_bench(speed_percent: float = 100.0) -> list[dict]:
+    """The arm node's ExecutePlacement goals against the fake UR driver, in this process."""
+    from bpp_arm.fake_driver import measure_node_cycles
+
+    places = [(0.6, 0.4, 0.2), (0.2, 0.6, 0.5), (1.0, 0.2, 0.3), (0.3, 0.2, 0.6)]
+    runs = measure_node_cycles(places, speed_percent)
+    print(f'arm node vs fake driver ({speed_percent:.0f}% speed scaling, box tops in '
+          f'container_0, 0.3 x 0.2 x 0.2 m box)')
+    for r in runs:
+        print(f'  place {tuple(r["place"])}: success {r["success"]}, cycle '
+              f'{r["cycle_time_s"]:.2f} s, max tracking error {r["max_tracking_error_rad"]:.3f} '
+              f'rad {r["reason"]}')
+    return runs

@@ -44,6 +44,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     bench = sub.add_parser('bench', help='cycle time, planning time and IK coverage')
     bench.add_argument('--quick', action='store_true', help='fewer placements (smoke run)')
     bench.add_argument('--json', metavar='FILE', help='also write the figures to FILE')
+    bench.add_argument('--node', action='store_true',
+                       help='also run the arm node against the fake UR driver in this process '
+                       '(ROS; 100%% speed scaling, four placements, about 30 s)')
 
 
 def _plan(args: argparse.Namespace) -> int:
@@ -101,8 +104,10 @@ def run(args: argparse.Namespace) -> int:
     if args.arm_command == 'plan':
         return _plan(args)
     if args.arm_command == 'bench':
-        from bpp_arm.bench import bench
+        from bpp_arm.bench import bench, node_bench
         results = bench(quick=args.quick)
+        if args.node:
+            results['node'] = node_bench()
         if args.json:
             with open(args.json, 'w', encoding='utf-8') as f:
                 json.dump(results, f, indent=2, default=float)

@@ -1,0 +1,161 @@
+"""A stand-in for the UR driver and the cell's suction, for tests and the node benchmark.
+
+`FakeDriver` plays each JointTrajectory it receives on the driver's topic at its speed scaling
+(linear between points, from where the arm is), publishes /joint_states (joints by name, in
+reversed order, plus a foreign joint, as a reminder that consumers index by name), publishes the
+speed scaling in percent and serves the std_srvs/SetBool suction service. `freeze_at` stops the
+arm at a trajectory time (a stuck arm). `measure_node_cycles` runs the arm node against it in
+one process and returns what each ExecutePlacement goal reported.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import threading
+import time
+
+from bpp_msgs.action import ExecutePlacement
+import numpy as np
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+from std_srvs.srv import SetBool
+from trajectory_msgs.msg import JointTrajectory
+
+from bpp_arm.kinematics import JOINT_NAMES
+from bpp_arm.layout import CellLayout
+
+
+class FakeDriver(Node):
+    def __init__(self, speed_percent: float = 100.0, q0: np.ndarray | None = None,
+                 suction_service: str = '/cell/suction') -> None:
+        super().__init__('fake_driver')
+        self.speed_percent = speed_percent
+        self.q = CellLayout().ready_q() if q0 is None else np.asarray(q0, float)
+        self.lock = threading.Lock()
+        self.trajectories: list[JointTrajectory] = []
+        self.suction_calls: list[bool] = []
+        self.freeze_at: float | None = None
+        self._active = None
+        self.pub = self.create_publisher(JointState, '/joint_states', 10)
+        self.scaling_pub = self.create_publisher(
+            Float64, '/speed_scaling_state_broadcaster/speed_scaling', 10)
+        self.create_subscription(JointTrajectory,
+                                 '/scaled_joint_trajectory_controller/joint_trajectory',
+                                 self._on_trajectory, 10)
+        self.create_service(SetBool, suction_service, self._on_suction)
+        self.create_timer(0.005, self._tick)
+        self.create_timer(0.1, lambda: self.scaling_pub.publish(
+            Float64(data=float(self.speed_percent))))
+
+    def _on_trajectory(self, msg: JointTrajectory) -> None:
+        with self.lock:
+            self.trajectories.append(msg)
+            order = [msg.joint_names.index(n) for n in JOINT_NAMES]
+            t = [0.0] + [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec
+                         for p in msg.points]
+            q = [self.q.copy()] + [np.array(p.positions)[order] for p in msg.points]
+            self._active = (time.monotonic(), np.array(t), np.array(q))
+
+    def _on_suction(self, request, response):
+        self.suction_calls.append(bool(request.data))
+        response.success = True
+        return response
+
+    def _tick(self) -> None:
+        with self.lock:
+            if self._active is not None:
+                start, t, q = self._active
+                tau = (time.monotonic() - start) * self.speed_percent / 100.0
+                if self.freeze_at is not None:
+                    tau = min(tau, self.freeze_at)
+                self.q = np.array([np.interp(tau, t, q[:, j]) for j in range(6)])
+            q = self.q.copy()
+        msg = JointState()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.name = list(reversed(JOINT_NAMES)) + ['conveyor_belt_joint']
+        msg.position = [float(v) for v in q[::-1]] + [0.0]
+        self.pub.publish(msg)
+
+
+def placement_goal(place: tuple[float, float, float], place_frame: str = 'container_0',
+                   yaw: float = math.pi / 2, box_height: float = 0.2) -> ExecutePlacement.Goal:
+    """A goal for a 0.3 x 0.2 x h box waiting at the default pick station (world frame)."""
+    layout = CellLayout()
+    goal = ExecutePlacement.Goal()
+    goal.box.id = 'b1'
+    goal.box.size.x, goal.box.size.y, goal.box.size.z = 0.3, 0.2, box_height
+    # The default world is container_0's floor corner at (-0.6, 0.45, 0.02) (bpp_sim).
+    world_in_base = np.asarray(layout.container_pose[:3]) - np.array([-0.6, 0.45, 0.02])
+    top = layout.pick_tcp(box_height) - world_in_base
+    goal.pick_pose.header.frame_id = 'world'
+    goal.pick_pose.pose.position.x, goal.pick_pose.pose.position.y = top[0], top[1]
+    goal.pick_pose.pose.position.z = top[2]
+    goal.pick_pose.pose.orientation.w = 1.0
+    goal.place_pose.header.frame_id = place_frame
+    p = goal.place_pose.pose
+    p.position.x, p.position.y, p.position.z = place
+    p.orientation.z, p.orientation.w = math.sin(yaw / 2), math.cos(yaw / 2)
+    return goal
+
+
+def run_goal(client, goal, timeout: float = 60.0):
+    """Send a goal and wait: (result, [(phase, progress), ...])."""
+    feedback = []
+    sent = client.send_goal_async(goal, feedback_callback=lambda f: feedback.append(
+        (f.feedback.phase, f.feedback.progress)))
+    deadline = time.monotonic() + timeout
+    while not sent.done():
+        if time.monotonic() > deadline:
+            raise TimeoutError('the goal was not answered')
+        time.sleep(0.01)
+    handle = sent.result()
+    if not handle.accepted:
+        raise RuntimeError('the goal was rejected')
+    result = handle.get_result_async()
+    while not result.done():
+        if time.monotonic() > deadline:
+            raise TimeoutError('no result in time')
+        time.sleep(0.02)
+    return result.result().result, feedback
+
+
+def measure_node_cycles(places: list[tuple[float, float, float]],
+                        speed_percent: float = 100.0) -> list[dict]:
+    """Run the arm node against a FakeDriver in this process (own ROS domain, loopback) and
+    execute one goal per place (container_0 frame, box top); what each goal returned."""
+    os.environ.setdefault('ROS_DOMAIN_ID', str(120 + os.getpid() % 90))
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    import rclpy
+    from rclpy.action import ActionClient
+    from rclpy.executors import MultiThreadedExecutor
+
+    from bpp_arm.arm_node import ArmNode
+
+    rclpy.init()
+    driver, arm, client_node = FakeDriver(speed_percent), ArmNode(), Node('arm_bench_client')
+    client = ActionClient(client_node, ExecutePlacement, '/execute_placement')
+    executor = MultiThreadedExecutor(num_threads=6)
+    for n in (driver, arm, client_node):
+        executor.add_node(n)
+    thread = threading.Thread(target=executor.spin, daemon=True)
+    thread.start()
+    out = []
+    try:
+        if not client.wait_for_server(timeout_sec=10.0):
+            raise RuntimeError('the arm node action server did not come up')
+        for place in places:
+            result, feedback = run_goal(client, placement_goal(place))
+            out.append({'place': list(place), 'success': bool(result.success),
+                        'reason': result.reason, 'cycle_time_s': result.cycle_time,
+                        'max_tracking_error_rad': result.max_tracking_error,
+                        'feedback_messages': len(feedback)})
+    finally:
+        executor.shutdown(timeout_sec=5.0)
+        thread.join(timeout=5.0)
+        client.destroy()
+        for n in (driver, arm, client_node):
+            n.destroy_node()
+        rclpy.shutdown()
+    return out
