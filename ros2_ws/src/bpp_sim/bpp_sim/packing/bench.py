@@ -8,6 +8,7 @@
 3. Utilization of each heuristic on RS-125 setting 1 (stack, yaw, full grid, 150 items, episode
    ends at the first unplaceable item; PCT: DBL 61.4, HM 56.5, random 37.4) and on the AAAI
    sets (RS, CUT-1, CUT-2) without and with z-rotation, under the `stack` rule.
+Times are CPU time of the running thread (time.thread_time), not wall time.
 """
 
 from __future__ import annotations
@@ -18,6 +19,10 @@ import numpy as np
 
 from bpp_sim.packing import datasets
 from bpp_sim.packing.env import PackingConfig, StructuredPacking
+
+# CPU time of this thread: the machines running the bench are shared, and wall time would
+# count the time other jobs hold the cores.
+_clock = time.thread_time
 
 PCT_SETTING1 = {'dbl': 61.4, 'hm': 56.5, 'random': 37.4}
 HEURISTICS = ('random', 'first-fit', 'dbl', 'hm', 'best-fit')
@@ -56,11 +61,11 @@ def _episodes(config: PackingConfig, sequences, policy_name: str, seed: int = 0,
             if not info['action_mask'].any():
                 env._finish()  # the same end as the env's own: the rest is unplaced
                 break
-            t0 = time.perf_counter()
+            t0 = _clock()
             action, _ = policy.select(obs, info)
-            t1 = time.perf_counter()
+            t1 = _clock()
             obs, _, done, _, info = env.step(action)
-            t2 = time.perf_counter()
+            t2 = _clock()
             decisions.append(t1 - t0)
             steps.append(t2 - t1)
         utils.append(env.utilization())

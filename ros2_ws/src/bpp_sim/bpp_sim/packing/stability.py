@@ -172,12 +172,13 @@ class StackStructure:
     def __init__(self, shape: tuple[int, int]) -> None:
         self.owner = np.full(shape, -1, dtype=np.int32)  # box whose top is the surface, -1 floor
         self.top = np.zeros(shape, dtype=np.int32)
-        self.centre: list[np.ndarray] = []
+        self.centre: list[tuple[float, float, float]] = []
         self.half: list[tuple[float, float]] = []  # half extents of each footprint
         self.mass: list[float] = []
         self.supports: list[list[tuple[int, tuple[int, int, int, int]]]] = []
         self.polygon: list[list | None] = []
-        self.loads: list[dict[int, tuple[np.ndarray, float]]] = []
+        # loads[s][upper] = ((x, y, z), mass): the share of upper's stack that s carries
+        self.loads: list[dict[int, tuple[tuple[float, float, float], float]]] = []
         self.all_stable = True  # every committed box passed: unchanged stacks need no recheck
 
     def _contacts(self, x: int, y: int, z: int, dx: int, dy: int):
@@ -201,53 +202,58 @@ class StackStructure:
             corners += [(r[0], r[1]), (r[0], r[3]), (r[2], r[1]), (r[2], r[3])]
         return support_polygon(corners)
 
-    def _stack_of(self, s: int, pending: dict) -> tuple[np.ndarray, float]:
+    def _stack_of(self, s: int, pending: dict) -> tuple[tuple[float, float, float], float]:
+        """Centre of mass and mass of box s with everything it carries (pending included).
+        Plain floats: these are 3-vectors, where numpy's per-call cost dominates."""
         loads = self.loads[s]
         extra = pending.get(s)
         if extra:
             loads = {**loads, **extra}
-        moment = self.centre[s] * self.mass[s]
         mass = self.mass[s]
-        for c, m in loads.values():
-            moment = moment + c * m
+        cx, cy, cz = self.centre[s]
+        mx, my, mz = cx * mass, cy * mass, cz * mass
+        for (lx, ly, lz), m in loads.values():
+            mx += lx * m
+            my += ly * m
+            mz += lz * m
             mass += m
         if not mass > 0:
-            return moment, mass
-        return moment / mass, mass
+            return (mx, my, mz), mass
+        return (mx / mass, my / mass, mz / mass), mass
 
     @staticmethod
-    def _distribute(centre: np.ndarray, mass: float, supports) -> list:
-        """Share of (centre, mass) each support carries, as PCT passes it down."""
+    def _distribute(centre: tuple[float, float, float], mass: float, supports) -> list:
+        """Share ((x, y, z), mass) each support carries, as PCT passes it down."""
         if len(supports) == 1:
             return [(centre, mass)]
-        cx, cy = centre[0], centre[1]
+        cx, cy, cz = centre
         for i, (_, r) in enumerate(supports):
             if r[0] < cx < r[2] and r[1] < cy < r[3]:
                 return [(centre, mass if j == i else 0.0) for j in range(len(supports))]
-        mids = np.array([((r[0] + r[2]) / 2, (r[1] + r[3]) / 2) for _, r in supports])
-        com = centre[:2]
+        mids = [((r[0] + r[2]) / 2, (r[1] + r[3]) / 2) for _, r in supports]
         if len(supports) == 2:
-            base = mids[0] - mids[1]
-            base = base / float(base @ base)
-            ratios = [abs(float((com - mids[1]) @ base)), abs(float((com - mids[0]) @ base))]
+            (ax, ay), (bx, by) = mids
+            ux, uy = ax - bx, ay - by
+            norm = ux * ux + uy * uy
+            ux, uy = ux / norm, uy / norm
+            ratios = [abs((cx - bx) * ux + (cy - by) * uy), abs((cx - ax) * ux + (cy - ay) * uy)]
         else:
             n = len(supports)
             rows = []
             for i in range(n - 1):
                 for j in range(i + 1, n):
                     row = np.zeros(n)
-                    line = mids[i] - mids[j]
-                    num = float((com - mids[i]) @ line)
+                    lx, ly = mids[i][0] - mids[j][0], mids[i][1] - mids[j][1]
+                    num = (cx - mids[i][0]) * lx + (cy - mids[i][1]) * ly
                     if num != 0:
                         row[i] = 1.0
-                        row[j] = -abs(float((com - mids[j]) @ line)) / num
+                        row[j] = -abs((cx - mids[j][0]) * lx + (cy - mids[j][1]) * ly) / num
                     rows.append(row)
             rows.append(np.ones(n))
             value = np.zeros(len(rows))
             value[-1] = 1.0
             ratios = np.linalg.lstsq(np.array(rows), value, rcond=None)[0].tolist()
-        return [(np.array([mids[i][0], mids[i][1], centre[2]]), mass * ratios[i])
-                for i in range(len(supports))]
+        return [((mx, my, cz), mass * k) for (mx, my), k in zip(mids, ratios)]
 
     def _passes(self, upper: int, supports, polygon, centre, mass, pending: dict,
                 own_checked: bool = False) -> bool:
@@ -279,7 +285,7 @@ class StackStructure:
         supports = self._contacts(x, y, z, dx, dy)
         if not supports:
             return True
-        centre = np.array([x + dx / 2, y + dy / 2, z + dz / 2])
+        centre = (x + dx / 2, y + dy / 2, z + dz / 2)
         polygon = None if own_checked else self._polygon_of(supports)
         return self._passes(len(self.mass), supports, polygon, centre, mass,
                             {} if pending is None else pending, own_checked)
@@ -291,7 +297,7 @@ class StackStructure:
         stable = self.check(x, y, z, dx, dy, dz, mass, pending)
         for s, shares in pending.items():
             self.loads[s].update(shares)
-        self.centre.append(np.array([x + dx / 2, y + dy / 2, z + dz / 2]))
+        self.centre.append((x + dx / 2, y + dy / 2, z + dz / 2))
         self.half.append((dx / 2, dy / 2))
         self.mass.append(float(mass))
         self.supports.append(supports)
