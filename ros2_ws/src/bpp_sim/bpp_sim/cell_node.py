@@ -420,6 +420,9 @@ class CellNode(Node):
 
     def _on_spawn(self, request: SpawnBox.Request, response: SpawnBox.Response):
         box = request.box
+        if box.id and box.id == self.station_box:
+            response.success = True  # a repeated request (its first answer was lost)
+            return response
         size = (box.size.x, box.size.y, box.size.z)
         reason = check_box(box.id, size, box.mass, self.container_size, self.known)
         if reason:

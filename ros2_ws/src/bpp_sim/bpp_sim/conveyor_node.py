@@ -122,6 +122,7 @@ class ConveyorNode(Node):
         self.next_index = 0        # index of the box at (or on its way to) the pick station
         self.spawned = False       # the cell accepted feed[next_index]
         self.pending = None        # spawn future
+        self.pending_since = 0.0
         self.retry_at = 0.0
         self.finished = False
         self.at_station = False
@@ -132,6 +133,12 @@ class ConveyorNode(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _tick(self) -> None:
+        if self.pending is not None and self._now() - self.pending_since > self.retry_period * 5:
+            # A service response can be lost while DDS is still matching the endpoints: ask
+            # again (the cell answers a repeated request for the box it holds with success).
+            self.get_logger().warning(f'no answer from /cell/spawn_box for '
+                                      f'{self.feed[self.next_index]["id"]}; asking again')
+            self.pending = None
         if self.finished or self.pending is not None or self.spawned:
             return
         if self.next_index >= len(self.feed):
@@ -141,12 +148,14 @@ class ConveyorNode(Node):
             return
         req = SpawnBox.Request(box=box_msg(self.feed[self.next_index]))
         self.pending = self.spawn_client.call_async(req)
+        self.pending_since = self._now()
         index = self.next_index
         self.pending.add_done_callback(lambda f: self._on_spawned(f, index))
 
     def _on_spawned(self, future, index: int) -> None:
-        self.pending = None
-        if index != self.next_index:
+        if future is self.pending:
+            self.pending = None
+        if index != self.next_index or self.spawned:
             return  # its outcome (a rejection) arrived before the response: already moved on
         box_id = self.feed[index]['id']
         resp = future.result()
