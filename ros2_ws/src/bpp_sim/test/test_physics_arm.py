@@ -64,3 +64,22 @@ def test_arm_calls_need_an_arm():
     with pytest.raises(RuntimeError, match='with_arm'):
         c.set_suction(True)
     c.close()
+
+
+def test_fed_parcels_arrive_one_per_interval_and_queue():
+    c = Cell(CellConfig(with_arm=True))
+    params = c.conveyor.params
+    c.feed_conveyor([ParcelSpec.from_size(f'q{i}', (0.3, 0.3, 0.2)) for i in range(3)])
+    c.step(0.5)
+    assert list(c.on_conveyor) == ['q0']
+    c.step(params.interval)
+    assert list(c.on_conveyor) == ['q0', 'q1']
+    c.step(params.length / params.speed + 2 * params.interval)
+    assert len(c.on_conveyor) == 3
+    assert c.conveyor.at_station() == c.on_conveyor['q0'][1]
+    pos, _ = c.world.poses([c.on_conveyor[i][1] for i in ('q0', 'q1', 'q2')])
+    # Queued behind one another with the gap, never overlapping.
+    assert (np.diff(pos[:, 0]) >= 0.3 + params.gap - 1e-6).all()
+    with pytest.raises(ValueError, match='already'):
+        c.feed_conveyor([ParcelSpec.from_size('q1', (0.2, 0.2, 0.2))])
+    c.close()

@@ -104,9 +104,14 @@ class Cell:
         self.world.close()
 
     def step(self, dt: float) -> None:
-        """Advance the simulation by dt seconds (whole physics steps)."""
+        """Advance the simulation (and the belt, in arm mode) by dt seconds, in whole steps."""
         n = max(1, int(round(dt / self.world.params.time_step)))
-        self.world.step(n)
+        if self.conveyor is None:
+            self.world.step(n)
+            return
+        for _ in range(n):
+            self._advance_conveyor(self.world.params.time_step)
+            self.world.step(1)
 
     # -- parcels -----------------------------------------------------------------------------
 
@@ -256,6 +261,20 @@ class Cell:
         self.on_conveyor[spec.id] = (spec, body)
         return body
 
+    def feed_conveyor(self, specs: list[ParcelSpec]) -> None:
+        """Parcels that arrive on the belt one per conveyor interval as the cell steps."""
+        self._need_arm()
+        for spec in specs:
+            if spec.id in self.parcels or spec.id in self.on_conveyor or \
+                    any(p.id == spec.id for p in self.conveyor.pending):
+                raise ValueError(f'parcel id {spec.id!r} is already in the cell')
+        self.conveyor.feed(list(specs))
+
+    def _advance_conveyor(self, dt: float) -> None:
+        for body in self.conveyor.advance(dt):
+            spec = next(s for b, s in self.conveyor.queue if b == body)
+            self.on_conveyor[spec.id] = (spec, body)
+
     def joint_states(self) -> tuple[list[str], np.ndarray, np.ndarray]:
         self._need_arm()
         return self.arm.joint_states()
@@ -298,7 +317,7 @@ class Cell:
             if suction_off_time is not None and t >= suction_off_time:
                 self.set_suction(False)
                 suction_off_time = None
-            self.conveyor.advance(dt)
+            self._advance_conveyor(dt)
             self.world.step(1)
             _, measured, _ = self.arm.joint_states()
             worst = max(worst, float(np.abs(measured - np.asarray(q)[order]).max()))

@@ -50,6 +50,13 @@ class Conveyor:
                            physicsClientId=c)
         self.station = station
         self.queue: list[tuple[int, ParcelSpec]] = []  # on the belt, first = nearest station
+        self.pending: list[ParcelSpec] = []  # fed, not on the belt yet (one per interval)
+        self.clock = 0.0
+        self._next_arrival = 0.0
+
+    def feed(self, specs: list[ParcelSpec]) -> None:
+        """Parcels to put on the belt's start, one every `interval` seconds of belt time."""
+        self.pending.extend(specs)
 
     def spawn(self, spec: ParcelSpec) -> int:
         """Put a parcel on the belt's start; it travels to the station."""
@@ -65,10 +72,18 @@ class Conveyor:
         self.queue.insert(0, (body, spec))
         return body
 
-    def advance(self, dt: float) -> None:
+    def advance(self, dt: float) -> list[int]:
         """Move queued parcels toward the station by speed * dt (kinematic belt): the first
-        stops with its centre over the station, the others queue behind it with a gap."""
+        stops with its centre over the station, the others queue behind it with a gap. A fed
+        parcel enters at the belt's start when its interval is up and the start is clear;
+        returns the bodies that entered."""
         c = self.world.client
+        self.clock += dt
+        entered = []
+        if self.pending and self.clock >= self._next_arrival and self._start_clear(
+                self.pending[0]):
+            entered.append(self.spawn(self.pending.pop(0)))
+            self._next_arrival = self.clock + self.params.interval
         stop = self.station[0]  # where the next parcel's centre may come to at most
         for n, (body, spec) in enumerate(self.queue):
             pos, quat = pb.getBasePositionAndOrientation(body, physicsClientId=c)
@@ -79,6 +94,15 @@ class Conveyor:
                                                physicsClientId=c)
             pb.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0], physicsClientId=c)
             stop = x + spec.size[0] / 2 + self.params.gap
+        return entered
+
+    def _start_clear(self, spec: ParcelSpec) -> bool:
+        if not self.queue:
+            return True
+        body, last = self.queue[-1]
+        pos, _ = pb.getBasePositionAndOrientation(body, physicsClientId=self.world.client)
+        start = self.station[0] + self.params.length
+        return pos[0] + last.size[0] / 2 + self.params.gap <= start - spec.size[0] / 2
 
     def at_station(self) -> int | None:
         """The body waiting at the pick station, if one has arrived."""
