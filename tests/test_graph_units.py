@@ -144,3 +144,54 @@ def test_placements_record_lists_every_outcome(tmp_path):
                                   'size': [0.4, 0.3, 0.2]}]
     assert [t['id'] for t in rec['toppled']] == ['b'] and rec['unplaced'] == ['c']
     assert rec['arm_failed'] == [{'id': 'd', 'reason': 'z'}]
+
+
+@pytest.fixture()
+def cell_node():
+    """A cell node in this process (no spin): its services are called directly."""
+    import os
+
+    import rclpy
+
+    os.environ['ROS_DOMAIN_ID'] = str(150 + os.getpid() % 50)
+    rclpy.init()
+    from bpp_sim.cell_node import CellNode
+
+    node = CellNode()
+    outcomes = []
+    node.outcome_pub.publish = outcomes.append
+    yield node, outcomes
+    node.destroy_node()
+    rclpy.try_shutdown()
+
+
+def _spawn(node, box_id, size):
+    from bpp_msgs.srv import SpawnBox
+
+    req = SpawnBox.Request()
+    req.box.id = box_id
+    req.box.size.x, req.box.size.y, req.box.size.z = size
+    return node._on_spawn(req, SpawnBox.Response())
+
+
+def test_cell_accounts_for_invalid_and_rejected_boxes_and_reset_clears(cell_node):
+    from bpp_msgs.msg import PlacementOutcome
+    from bpp_msgs.srv import ResetCell
+
+    node, outcomes = cell_node
+    assert not _spawn(node, 'nan', (0.2, math.nan, 0.2)).success
+    assert _spawn(node, 'a', (0.3, 0.2, 0.2)).success
+    assert _spawn(node, 'a', (0.3, 0.2, 0.2)).success          # a repeated request
+    busy = _spawn(node, 'b', (0.3, 0.2, 0.2))
+    assert not busy.success and 'busy' in busy.reason          # no outcome: the feed retries
+    # The agent finds no place for a: the cell takes it off the station and accounts for it.
+    node._on_rejected(PlacementOutcome(box_id='a', status=PlacementOutcome.REJECTED_NO_FIT,
+                                       reason='no fit'))
+    assert [(o.box_id, o.status) for o in outcomes] == [
+        ('nan', PlacementOutcome.REJECTED_INVALID), ('a', PlacementOutcome.REJECTED_NO_FIT)]
+    assert node.arrived == 2 and node.station_box is None and 'a' not in node.cell.parcels
+    assert _spawn(node, 'b', (0.3, 0.2, 0.2)).success
+    reply = node._on_reset(ResetCell.Request(seed=0), ResetCell.Response())
+    assert reply.success and 'b' in reply.message              # cleared without an outcome
+    assert node.arrived == 0 and not any(node.counts.values())
+    assert not node.cell.parcels and node.station_box is None
