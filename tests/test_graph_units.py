@@ -195,3 +195,40 @@ def test_cell_accounts_for_invalid_and_rejected_boxes_and_reset_clears(cell_node
     assert reply.success and 'b' in reply.message              # cleared without an outcome
     assert node.arrived == 0 and not any(node.counts.values())
     assert not node.cell.parcels and node.station_box is None
+
+
+def test_agent_reads_both_rep118_encodings_alike():
+    """The lab swap: a RealSense sends 16UC1 millimetres, the simulated cell 32FC1 metres."""
+    import os
+
+    import rclpy
+
+    from bpp_sim.physics.cell import Cell, CellConfig
+    from bpp_sim.physics.parcels import ParcelSpec
+    from bpp_sim.ros_conversions import camera_info_msg, depth_to_image_msg
+
+    cell = Cell(CellConfig())
+    cell.place_direct(ParcelSpec.from_size('x', (0.4, 0.3, 0.25)), 0,
+                      np.array([0.3, 0.2, 0.125]), 0.0, np.random.default_rng(0))
+    cell.settle()
+    depth, _ = cell.render_depth(0)
+    info = cell.camera_info(0)
+    os.environ['ROS_DOMAIN_ID'] = str(150 + os.getpid() % 50)
+    rclpy.init()
+    try:
+        from bpp_agent.agent_node import AgentNode
+
+        node = AgentNode()
+        node.info = [camera_info_msg(info['k'], info['width'], info['height'], p=info['p'])]
+        maps = {}
+        for encoding in ('32FC1', '16UC1'):
+            node.depth = [(0.0, depth_to_image_msg(depth, encoding=encoding))]
+            maps[encoding] = node.observed_heightmaps()[0]
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+        cell.close()
+    assert np.abs(maps['32FC1'] - maps['16UC1']).max() < 0.002   # 1 mm quantisation
+    box = maps['32FC1'][12:48, 7:33]                              # under the box, off its edges
+    assert np.median(box) == pytest.approx(0.25, abs=0.01)
+    assert np.median(maps['32FC1'][70:, 50:]) == pytest.approx(0.0, abs=0.01)
