@@ -371,18 +371,14 @@ class Cell:
 
     def observe(self, container: int, grid_shape: tuple[int, int], cell_size: float,
                 rng: np.random.Generator | None = None, occlusion: str = 'ray-bound',
-                min_coverage: float = 0.0) -> ObservedHeightmap:
+                min_coverage: float = 0.3) -> ObservedHeightmap:
         """Render the container's depth and turn it into a heightmap (metres) on the grid."""
         depth, _ = self.render_depth(container, rng=rng)
         cam, geom = self.cameras[container], self.containers[container]
-        # The rasteriser bleeds the wall rim up to a pixel or two inwards: drop that band (less
-        # than a cell; a border cell left with no pixels is blind and filled conservatively).
-        rim_pixel = (cam.params.mount_height - geom.height) / cam.fx
-        inset = min(0.9 * cell_size, max(1e-3, 2.0 * rim_pixel))
         return heightmap_from_depth(depth, cam.camera_info()['k'],
                                     self.container_from_optical(container), grid_shape,
                                     cell_size, geom.height, occlusion=occlusion,
-                                    wall_inset=inset, min_coverage=min_coverage)
+                                    min_coverage=min_coverage)
 
     def render_view(self, width: int = 640, height: int = 480,
                     distance: float | None = None) -> np.ndarray:

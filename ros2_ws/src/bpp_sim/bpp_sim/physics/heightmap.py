@@ -53,22 +53,23 @@ def deproject(depth: np.ndarray, k: list[float] | np.ndarray) -> np.ndarray:
 def heightmap_from_depth(depth: np.ndarray, k: list[float] | np.ndarray,
                          container_from_optical: np.ndarray, grid_shape: tuple[int, int],
                          cell_size: float, max_height: float,
-                         occlusion: str = 'ray-bound', wall_inset: float = 1e-3,
+                         occlusion: str = 'ray-bound', wall_inset: float | None = None,
                          max_slope_deg: float | None = 45.0,
-                         min_coverage: float = 0.0) -> ObservedHeightmap:
+                         min_coverage: float = 0.3) -> ObservedHeightmap:
     """The maximum height per container cell seen in one depth image.
 
     container_from_optical: 4x4 transform of the camera's optical frame in the container frame.
     Cell (i, j) spans x in [i, i+1) * cell_size and y in [j, j+1) * cell_size. Points within
     `wall_inset` of the grid's outer edges that read as high as the walls are dropped: they
     are the rim, drawn a pixel or two too far inwards, and would read as wall-high boxes in the
-    border cells. Pixels on surfaces
+    border cells (None: two pixels at the rim's depth, less than a cell). Pixels on surfaces
     steeper than `max_slope_deg` (box sides, mixed pixels across an edge) are dropped too: a side
     lying on a cell boundary would otherwise spill its lower heights into the next cell.
 
     min_coverage: a cell reads the highest height that more than this share of its pixels reach
-    (0: the plain maximum). A sliver of a neighbouring box a few millimetres into the cell (a
-    placement error) then does not make the whole cell that box's height.
+    (0: the plain maximum; 0.3 is what PhysicsPacking plans on). A sliver of a neighbouring box
+    a few millimetres into the cell (a placement error) then does not make the whole cell that
+    box's height.
     """
     if not 0.0 <= min_coverage < 1.0:
         raise ValueError(f'min_coverage must be in [0, 1), got {min_coverage}')
@@ -78,6 +79,9 @@ def heightmap_from_depth(depth: np.ndarray, k: list[float] | np.ndarray,
         raise ValueError(f'depth must be a 2-D image, got shape {depth.shape}')
     n_x, n_y = grid_shape
     t = np.asarray(container_from_optical, dtype=np.float32)
+    if wall_inset is None:
+        rim_pixel = max(float(t[2, 3]) - max_height, 0.0) / float(np.asarray(k).ravel()[0])
+        wall_inset = min(0.9 * cell_size, max(1e-3, 2.0 * rim_pixel))
     pts = deproject(depth, k) @ t[:3, :3].T + t[:3, 3]
     if max_slope_deg is not None:
         if abs(t[2, 2]) > 0.999:  # looking straight down: slopes from depth differences
