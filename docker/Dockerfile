@@ -15,7 +15,7 @@ ENV PIP_BREAK_SYSTEM_PACKAGES=1 \
     RMW_IMPLEMENTATION=rmw_fastrtps_cpp
 
 RUN apt-get update \
- && apt-get install -y --no-install-recommends python3-pip python3-colcon-common-extensions \
+ && apt-get install -y --no-install-recommends build-essential python3-pip python3-colcon-common-extensions \
         python3-rosdep ros-jazzy-rmw-fastrtps-cpp ros-jazzy-ament-flake8 \
  && rm -rf /var/lib/apt/lists/*
 
