@@ -20,9 +20,9 @@ from dataclasses import dataclass
 from typing import Callable, Sequence as Seq
 
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
 
-from bpp_sim.packing.stability import HEIGHTMAP_RULES, check_rule, heightmap_stable
+from bpp_sim.packing.stability import (HEIGHTMAP_RULES, check_rule, heightmap_stable,
+                                       window_reduce)
 
 ORIENTATIONS: dict[str, tuple[tuple[int, int, int], ...]] = {
     'none': ((0, 1, 2),),
@@ -92,8 +92,7 @@ class Candidates:
 
 def drop_heights(heightmap: np.ndarray, dx: int, dy: int) -> np.ndarray:
     """z at which a (dx, dy) footprint comes to rest, for every position: (L-dx+1, W-dy+1)."""
-    rows = sliding_window_view(heightmap, dx, axis=0).max(axis=-1)
-    return sliding_window_view(rows, dy, axis=1).max(axis=-1)
+    return window_reduce(heightmap, dx, dy)
 
 
 def extreme_positions(zmap: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -24,6 +24,26 @@ RULES = ('flat', 'com', 'stack', 'support-ratio', 'none')
 HEIGHTMAP_RULES = ('flat', 'com', 'support-ratio', 'none')
 HULL_SHRINK = 0.1
 _EPS = 1e-9
+_MATERIALISE_CELLS = 4000  # contact cells below which the com prefilter is not worth it
+_VECTOR_MIN = 6  # filled contacts below which the scalar hull test is cheaper
+
+
+def window_reduce(a: np.ndarray, dx: int, dy: int, op=np.maximum) -> np.ndarray:
+    """op (np.maximum or np.minimum) over every (dx, dy) window of a 2-D array:
+    (L-dx+1, W-dy+1). By doubling: log2 of the window's size numpy calls per axis, where a
+    reduce over a strided window view walks every cell of every window."""
+    return _reduce_axis0(_reduce_axis0(a, dx, op).T, dy, op).T
+
+
+def _reduce_axis0(a: np.ndarray, w: int, op) -> np.ndarray:
+    n = a.shape[0] - w + 1
+    out, span = a, 1
+    while 2 * span <= w:
+        out = op(out[:-span], out[span:])  # windows of 2 * span
+        span *= 2
+    if span < w:
+        out = op(out[:n], out[w - span:w - span + n])
+    return out[:n]
 
 
 def check_rule(rule: str) -> str:
@@ -135,33 +155,80 @@ def heightmap_stable(rule: str, heightmap: np.ndarray, xs: np.ndarray, ys: np.nd
         raise ValueError(f'rule {rule!r} needs the box structure, not only a heightmap')
     xs, ys, zs = np.asarray(xs), np.asarray(ys), np.asarray(zs)
     out = zs == 0  # on the floor
-    # Level under the whole footprint (min == drop height): a separable sliding min.
-    rows = sliding_window_view(heightmap, dx, axis=0).min(axis=-1)
-    level = sliding_window_view(rows, dy, axis=1).min(axis=-1)[xs, ys] == zs
+    # Level under the whole footprint (min == drop height).
+    level = window_reduce(heightmap, dx, dy, np.minimum)[xs, ys] == zs
     out |= level
     if rule == 'flat':
         return out
     raised = np.flatnonzero(~out)
     if len(raised) == 0:
         return out
-    rx, ry = xs[raised], ys[raised]
-    contact = sliding_window_view(heightmap, (dx, dy))[rx, ry] == zs[raised][:, None, None]
+    rx, ry, rz = xs[raised], ys[raised], zs[raised]
+    windows = sliding_window_view(heightmap, (dx, dy))
     if rule == 'support-ratio':
+        contact = windows[rx, ry] == rz[:, None, None]
         out[raised] = contact.sum(axis=(1, 2)) >= support_ratio * dx * dy - _EPS
         return out
     # com (a level footprint holds its centre). The shrunk hull lies inside the contact's
     # bounding box: a centre not strictly inside that box fails without building the hull.
+    # For a drop height (z = the window's max) "some contact cell before / after the centre
+    # line" is "that part of the window reaches z": four window maxima over all positions,
+    # so only the candidates left need their contact cells materialised.
+    maybe = np.ones(len(raised), dtype=bool)
+    # (Below a few thousand cells materialising costs less than the ten numpy calls.)
+    at_max = window_reduce(heightmap, dx, dy)[rx, ry] == rz if \
+        len(raised) * dx * dy > _MATERIALISE_CELLS else np.zeros(len(raised), dtype=bool)
+    for size, along in ((dx, 0), (dy, 1)) if at_max.any() else ():
+        first, second = (size + 1) // 2, size // 2  # cells before / from the centre line
+        part = (first, dy) if along == 0 else (dx, first)
+        maybe &= ~at_max | (window_reduce(heightmap, *part)[rx, ry] == rz)
+        part = (size - second, dy) if along == 0 else (dx, size - second)
+        ox, oy = (second, 0) if along == 0 else (0, second)
+        maybe &= ~at_max | (window_reduce(heightmap, *part)[rx + ox, ry + oy] == rz)
+    maybe = np.flatnonzero(maybe)  # the rest stay False
+    if len(maybe) == 0:
+        return out
+    rx, ry, rz, raised = rx[maybe], ry[maybe], rz[maybe], raised[maybe]
+    contact = windows[rx, ry] == rz[:, None, None]
     rows_any, cols_any = contact.any(axis=2), contact.any(axis=1)
     lo_x, hi_x = rows_any.argmax(axis=1), dx - rows_any[:, ::-1].argmax(axis=1)
     lo_y, hi_y = cols_any.argmax(axis=1), dy - cols_any[:, ::-1].argmax(axis=1)
     in_x = (lo_x < dx / 2) & (dx / 2 < hi_x)
-    maybe = np.flatnonzero(in_x & (lo_y < dy / 2) & (dy / 2 < hi_y))
-    if len(maybe):
-        tx, ty = rx[maybe], ry[maybe]
-        for i, x0, y0, pts in zip(raised[maybe].tolist(), tx.tolist(), ty.tolist(),
-                                  contact_hull_points(contact[maybe], tx, ty)):
+    inside = in_x & (lo_y < dy / 2) & (dy / 2 < hi_y)
+    # A contact that fills its bounding box (one box top under the window, the usual case)
+    # has that box as its hull: the same float test as strictly_inside(support_polygon),
+    # vectorised. Only the other shapes need a hull each.
+    filled = inside & (contact.sum(axis=(1, 2)) == (hi_x - lo_x) * (hi_y - lo_y))
+    if filled.sum() > _VECTOR_MIN:
+        f = np.flatnonzero(filled)
+        out[raised[f]] = _inside_shrunk_box(rx[f] + dx / 2, ry[f] + dy / 2, rx[f] + lo_x[f],
+                                            ry[f] + lo_y[f], rx[f] + hi_x[f], ry[f] + hi_y[f])
+    else:
+        filled[:] = False
+    inside = np.flatnonzero(inside & ~filled)
+    if len(inside):
+        tx, ty = rx[inside], ry[inside]
+        for i, x0, y0, pts in zip(raised[inside].tolist(), tx.tolist(), ty.tolist(),
+                                  contact_hull_points(contact[inside], tx, ty)):
             out[i] = strictly_inside((x0 + dx / 2, y0 + dy / 2), support_polygon(pts))
     return out
+
+
+def _inside_shrunk_box(px: np.ndarray, py: np.ndarray, x1: np.ndarray, y1: np.ndarray,
+                       x2: np.ndarray, y2: np.ndarray) -> np.ndarray:
+    """strictly_inside((px, py), support_polygon(corners of [x1, x2] x [y1, y2])) for arrays
+    of integer boxes, with the same float operations in the same order as the scalar path
+    (so the same answer for a point on an edge)."""
+    k = 1.0 - HULL_SHRINK
+    mx, my = (x1 + x2 + x2 + x1) / 4, (y1 + y1 + y2 + y2) / 4  # the hull vertices' mean
+    sx1, sx2 = mx + (x1 - mx) * k, mx + (x2 - mx) * k
+    sy1, sy2 = my + (y1 - my) * k, my + (y2 - my) * k
+    ok = np.ones(len(px), dtype=bool)
+    # _hull_list's order, CCW from the lowest corner; edge a -> b from the last vertex on.
+    ring = ((sx1, sy1), (sx2, sy1), (sx2, sy2), (sx1, sy2))
+    for (ax, ay), (bx, by) in zip(ring[-1:] + ring[:-1], ring):
+        ok &= (bx - ax) * (py - ay) - (by - ay) * (px - ax) > _EPS
+    return ok
 
 
 class StackStructure:
@@ -180,6 +247,10 @@ class StackStructure:
         # loads[s][upper] = ((x, y, z), mass): the share of upper's stack that s carries
         self.loads: list[dict[int, tuple[tuple[float, float, float], float]]] = []
         self.all_stable = True  # every committed box passed: unchanged stacks need no recheck
+        # Cells whose surface box rests on other boxes, as an integral image (nested lists:
+        # a scalar lookup per corner): a window without one has only floor-standing supports.
+        self._raised = np.zeros(shape, dtype=bool)
+        self._raised_sum = np.zeros((shape[0] + 1, shape[1] + 1), dtype=np.int64).tolist()
 
     def _contacts(self, x: int, y: int, z: int, dx: int, dy: int):
         """Supports of a footprint at height z and their contact rectangles (x1, y1, x2, y2)."""
@@ -282,6 +353,10 @@ class StackStructure:
         """Would a box placed here (its bottom at z) and every box under it stay stable?
         own_checked: the box's own support test already passed (the heightmap `com` test
         is the same test), so only the load passed down remains."""
+        if own_checked:
+            acc = self._raised_sum
+            if acc[x + dx][y + dy] - acc[x][y + dy] - acc[x + dx][y] + acc[x][y] == 0:
+                return True  # every support stands on the floor: stable whatever it carries
         supports = self._contacts(x, y, z, dx, dy)
         if not supports:
             return True
@@ -305,5 +380,9 @@ class StackStructure:
         self.loads.append({})
         self.owner[x:x + dx, y:y + dy] = len(self.mass) - 1
         self.top[x:x + dx, y:y + dy] = z + dz
+        self._raised[x:x + dx, y:y + dy] = bool(supports)
+        acc = np.zeros((self._raised.shape[0] + 1, self._raised.shape[1] + 1), dtype=np.int64)
+        np.cumsum(np.cumsum(self._raised, axis=0), axis=1, out=acc[1:, 1:])
+        self._raised_sum = acc.tolist()
         self.all_stable = self.all_stable and stable
         return stable
