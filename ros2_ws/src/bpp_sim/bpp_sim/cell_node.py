@@ -1,10 +1,11 @@
 """The cell node: the PyBullet packing cell in `arm` mode, speaking the real cell's interfaces.
 
-It steps the simulation against the wall clock (time_scale simulated seconds per second),
-tracks JointTrajectory messages on the UR driver's topic with the simulated joint position
-controllers, and is the one place that accounts for every box: each box that arrives through
-the spawn service gets exactly one PlacementOutcome (placed, rejected invalid / no fit, fell,
-toppled, arm failed), and PackingState carries the counts.
+It steps bpp_sim.physics' Cell (arm mode: the UR10, its suction cup, the conveyor) against the
+wall clock (time_scale simulated seconds per second), tracks JointTrajectory messages on the UR
+driver's topic with the arm's joint servos, and is the one place that accounts for every box:
+each box that arrives through the spawn service gets exactly one PlacementOutcome (placed,
+rejected invalid / no fit, fell, toppled, arm failed), and PackingState carries the counts.
+A spawned box rides the belt (conveyor_length m) to the pick station.
 
 Topics (all remappable):
   publishes   /joint_states (sensor_msgs/JointState, reliable like the UR driver's broadcaster),
@@ -23,15 +24,13 @@ from __future__ import annotations
 
 from dataclasses import replace
 import math
-import os
 import time
 
 from bpp_msgs.msg import (PackingState, ParcelState, ParcelStates, Placement,
                           PlacementOutcome)
 from bpp_msgs.srv import ResetCell, SpawnBox
+from bpp_arm.ros_main import spin_node
 import numpy as np
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.qos import (DurabilityPolicy, qos_profile_sensor_data, QoSProfile,
@@ -170,6 +169,12 @@ class CellNode(Node):
         d('suction_reach', 0.04, ParameterDescriptor(
             description='how far (m) the cup face may be from a box top to grip it',
             floating_point_range=[FloatingPointRange(from_value=0.001, to_value=0.2)]))
+        d('conveyor_length', 0.6, ParameterDescriptor(
+            description='metres of belt a spawned box rides to the pick station',
+            floating_point_range=[FloatingPointRange(from_value=0.05, to_value=10.0)]))
+        d('conveyor_speed', 0.3, ParameterDescriptor(
+            description='belt speed (m/s)',
+            floating_point_range=[FloatingPointRange(from_value=0.01, to_value=5.0)]))
         d('arm_collisions', False, ParameterDescriptor(
             description='let the UR10\'s links collide with the containers and parcels; off '
                         'by default because the arm planner has no collision model of the '
@@ -227,23 +232,25 @@ class CellNode(Node):
         from bpp_sim.physics.camera import CameraParams
         from bpp_sim.physics.cell import Cell, CellConfig
         from bpp_sim.physics.containers import ContainerGeometry
+        from bpp_sim.physics.conveyor import ConveyorParams
+        from bpp_sim.physics.robot import ready_q
 
         length, width, height = self.container_size
         cfg = CellConfig(n_containers=int(self._p('n_containers')),
                          container=ContainerGeometry(length=length, width=width,
                                                      height=height),
                          camera=CameraParams(width=int(self._p('camera_width')),
-                                             height=int(self._p('camera_height'))))
+                                             height=int(self._p('camera_height'))),
+                         with_arm=True, arm_collisions=bool(self._p('arm_collisions')),
+                         suction_reach=float(self._p('suction_reach')),
+                         conveyor=ConveyorParams(length=float(self._p('conveyor_length')),
+                                                 speed=float(self._p('conveyor_speed'))))
         self.cell = Cell(cfg)
-        self.arm = SimArm(self.cell, float(self._p('suction_reach')),
-                          bool(self._p('arm_collisions')))
-        self.renderer = DepthRenderer(self.cell, self.arm, seed)
+        self.renderer = DepthRenderer(self.cell, seed)
         self.depth_skipped = 0
-        self.tracker = TrajectoryTracker(self.arm.joint_names)
-        self.tracker.hold(self.arm.ready_q, self.cell.world.sim_time)
-        self.arm.reset_to(self.arm.ready_q)
+        self.tracker = TrajectoryTracker(self.cell.arm_joint_names)
+        self.tracker.hold(ready_q(), self.cell.world.sim_time)
         self.station_box: str | None = None   # at (or on its way to) the pick station
-        self.station_since = 0.0
         self.settling: dict[str, float] = {}  # released box -> sim time of release
         self.planned: dict[str, Placement] = {}
         self.done: set[str] = set()
@@ -266,8 +273,8 @@ class CellNode(Node):
         for _ in range(max(n, 0)):
             target = self.tracker.target(world.sim_time)
             if target is not None:
-                self.arm.command(*target)
-            world.step(1)
+                self.cell.set_joint_targets(*target)
+            self.cell.step(dt)
         if target is not None:
             self._track_error(target[0])
         self.step_cpu += time.process_time() - started
@@ -288,7 +295,7 @@ class CellNode(Node):
 
     def _track_error(self, target: np.ndarray) -> None:
         """Largest joint error of the trajectory in progress, logged when it ends."""
-        actual, _ = self.arm.joint_state()
+        _, actual, _ = self.cell.joint_states()
         err = float(np.abs(actual - target).max())
         tracker = self.tracker
         tracker.max_error = max(tracker.max_error, err)
@@ -297,12 +304,18 @@ class CellNode(Node):
             self.get_logger().warning(
                 f'arm lags its trajectory by {err:.2f} rad (joints '
                 f'{np.round(actual, 2).tolist()}, target {np.round(target, 2).tolist()}); '
-                f'contacts: {self.arm.contacts()}')
+                f'contacts: {self._arm_contacts()}')
         if tracker.t is not None and len(tracker.t) > 1 and self._sim_now() > tracker.t[-1] \
                 and not tracker.reported:
             tracker.reported = True
             self.get_logger().info(f'trajectory done: largest tracking error '
                                    f'{tracker.max_error:.3f} rad')
+
+    def _arm_contacts(self) -> list[str]:
+        names = {r.body: i for i, r in self.cell.parcels.items()}
+        names.update({b: i for i, (_, b) in self.cell.on_conveyor.items()})
+        names.update({b: 'container' for b in self.cell.container_bodies})
+        return self.cell.arm.contacts(names)
 
     def _report(self) -> None:
         wall = time.monotonic() - self.wall0
@@ -315,9 +328,11 @@ class CellNode(Node):
     # -- publishing --------------------------------------------------------------------------
 
     def _publish_joints(self) -> None:
-        msg = JointState(name=list(self.arm.joint_names))
+        names, q, qd = self.cell.joint_states()
+        msg = JointState(name=names)
+        # Stamped with the ROS clock (wall time, as the trajectories' start): the arm node
+        # compares each state with its plan at this stamp.
         msg.header.stamp = self.get_clock().now().to_msg()
-        q, qd = self.arm.joint_state()
         msg.position, msg.velocity = [float(v) for v in q], [float(v) for v in qd]
         self.joint_pub.publish(msg)
         clock = Clock()
@@ -361,7 +376,7 @@ class CellNode(Node):
         msg = ParcelStates()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.header.frame_id = 'world'
-        ids, pos, quat = self.cell.box_poses()
+        ids, pos, quat = self.cell.box_poses(conveyor=True)
         for i, box_id in enumerate(ids):
             state = ParcelState(box_id=box_id, state=self._parcel_state(box_id))
             state.pose = pose_msg(pos[i], quat[i])
@@ -369,11 +384,11 @@ class CellNode(Node):
         self.parcels_pub.publish(msg)
 
     def _parcel_state(self, box_id: str) -> int:
-        if self.arm.held == box_id:
+        if self.cell.held == box_id:
             return ParcelState.GRASPED
-        if box_id == self.station_box:
-            ready = self._sim_now() - self.station_since > 0.3
-            return ParcelState.AT_PICK_STATION if ready else ParcelState.ON_CONVEYOR
+        if box_id in self.cell.on_conveyor:
+            return ParcelState.AT_PICK_STATION if self.cell.at_pick_station() == box_id \
+                else ParcelState.ON_CONVEYOR
         rec = self.cell.parcels[box_id]
         return ParcelState.FALLEN if rec.container < 0 else ParcelState.IN_CONTAINER
 
@@ -436,11 +451,13 @@ class CellNode(Node):
             response.success = False
             response.reason = f'station busy: {self.station_box} waits to be picked'
             return response
+        from bpp_sim.physics.parcels import ParcelSpec
+
         self.known.add(box.id)
         self.arrived += 1
-        self.arm.spawn_at_station(box.id, size, box.mass)
+        self.cell.spawn_at_pick(ParcelSpec.from_size(box.id, size, box.mass or None),
+                                ride=True)
         self.station_box = box.id
-        self.station_since = self._sim_now()
         response.success = True
         return response
 
@@ -449,10 +466,9 @@ class CellNode(Node):
 
     def _on_rejected(self, msg: PlacementOutcome) -> None:
         """The agent will not place this box: take it out of the cell and account for it."""
-        if msg.box_id in self.done or msg.box_id not in self.cell.parcels:
+        if msg.box_id in self.done or not (msg.box_id in self.cell.parcels
+                                           or msg.box_id in self.cell.on_conveyor):
             return
-        if self.arm.held == msg.box_id:
-            self.arm.suction(False)
         self.settling.pop(msg.box_id, None)
         self.cell.remove_parcel(msg.box_id)
         if self.station_box == msg.box_id:
@@ -462,19 +478,19 @@ class CellNode(Node):
 
     def _check_station(self) -> None:
         box = self.station_box
-        if box is not None and self.arm.held == box:
+        if box is not None and self.cell.held == box:
             self.station_box = None
 
     def _on_suction(self, request: SetBool.Request, response: SetBool.Response):
-        cup, _ = self.arm.tcp_world()
+        cup, _ = self.cell.arm.tcp_pose()
         self.get_logger().info(f'suction {"on" if request.data else "off"} with the cup at '
                                f'{np.round(cup, 3).tolist()} (world)')
         if request.data:
-            box_id = self.arm.suction(True)
+            box_id = self.cell.set_suction(True)
             response.success = box_id is not None
             response.message = f'holding {box_id}' if box_id else 'no box top at the cup'
             return response
-        released = self.arm.suction(False)
+        released = self.cell.set_suction(False)
         if released is not None:
             self._released(released)
         response.success, response.message = True, f'released {released or "nothing"}'
@@ -484,18 +500,22 @@ class CellNode(Node):
         """A box let go: it belongs to its planned container (or where it is) and settles."""
         from bpp_sim.ros_conversions import pose_to_arrays
 
-        rec = self.cell.parcels[box_id]
         plan = self.planned.get(box_id)
         _, pos, quat = self.cell.box_poses([box_id])
-        if plan is not None:
-            rec.container = int(plan.container_id)
-            rec.planned_centre, rec.planned_quat = pose_to_arrays(plan.pose)
+        if plan is not None and 0 <= plan.container_id < len(self.cell.containers):
+            container = int(plan.container_id)
+            centre, planned_quat = pose_to_arrays(plan.pose)
         else:
-            rec.container = self._container_under(pos[0])
-            rec.planned_centre = self.cell.containers[rec.container].to_container(pos[0])
-            rec.planned_quat = quat[0]
-        rec.released_centre = self.cell.containers[rec.container].to_container(pos[0])
-        rec.released_quat = quat[0]
+            container = self._container_under(pos[0])
+            centre = self.cell.containers[container].to_container(pos[0])
+            planned_quat = quat[0]
+        if box_id in self.cell.on_conveyor:
+            self.cell.file_parcel(box_id, container, centre, planned_quat)
+        else:  # picked again from where it lay: it belongs where it is let go now
+            rec = self.cell.parcels[box_id]
+            rec.container, rec.planned_centre, rec.planned_quat = container, centre, planned_quat
+            rec.released_centre = self.cell.containers[container].to_container(pos[0])
+            rec.released_quat = quat[0]
         self.settling[box_id] = self._sim_now()
 
     def _container_under(self, point_world: np.ndarray) -> int:
@@ -509,12 +529,11 @@ class CellNode(Node):
             return
         now = self._sim_now()
         ids = list(self.settling)
-        bodies = [self.cell.parcels[i].body for i in ids]
-        lin, ang = self.cell.world.velocities(bodies)
+        at_rest = self.cell.resting(ids)
         outcomes = None
         for n, box_id in enumerate(ids):
             age = now - self.settling[box_id]
-            resting = (np.linalg.norm(lin[n]) < 0.01 and np.linalg.norm(ang[n]) < 0.05)
+            resting = bool(at_rest[n])
             if not (age > 0.15 and resting) and age < self.settle_timeout:
                 continue
             outcomes = outcomes or self.cell.outcomes()
@@ -548,7 +567,7 @@ class CellNode(Node):
         # this loop may have been busy: start it as of when it was published.
         delay = max(0.0, time.time() - info['source_timestamp'] * 1e-9) \
             if info.get('source_timestamp') else 0.0
-        q, _ = self.arm.joint_state()
+        _, q, _ = self.cell.joint_states()
         why = self.tracker.load(msg, self._sim_now() - min(delay, 0.5) * self.time_scale, q)
         if why:
             self.get_logger().error(f'trajectory refused: {why}')
@@ -560,7 +579,8 @@ class CellNode(Node):
         super().destroy_node()
 
 
-def _render_worker(conn, cell_config, urdf: str, arm_base: list[float], seed: int) -> None:
+def _render_worker(conn, cell_config, urdf: str, arm_base: tuple[list, list],
+                   seed: int) -> None:
     """The depth cameras in a process of their own: a mirror of the cell's world (containers,
     parcels, the arm) posed from each snapshot, so a render never stalls the control loop."""
     import pybullet as pb
@@ -568,9 +588,11 @@ def _render_worker(conn, cell_config, urdf: str, arm_base: list[float], seed: in
     from bpp_sim.physics.cell import Cell
     from bpp_sim.physics.parcels import ParcelSpec, spawn_parcel
 
-    cell = Cell(cell_config)
+    # Containers and cameras only: the arm is drawn from its collision meshes (see
+    # robot.collision_visual_urdf), the conveyor is out of the cameras' view.
+    cell = Cell(replace(cell_config, with_arm=False))
     c = cell.world.client
-    arm = pb.loadURDF(urdf, arm_base, [0, 0, 1, 0], useFixedBase=True, physicsClientId=c)
+    arm = pb.loadURDF(urdf, *arm_base, useFixedBase=True, physicsClientId=c)
     joints = {pb.getJointInfo(arm, j, physicsClientId=c)[1].decode(): j
               for j in range(pb.getNumJoints(arm, physicsClientId=c))}
     rng = np.random.default_rng(seed or None)
@@ -597,15 +619,19 @@ def _render_worker(conn, cell_config, urdf: str, arm_base: list[float], seed: in
 class DepthRenderer:
     """Asks the render process for the depth images of a snapshot; picks them up when ready."""
 
-    def __init__(self, cell, arm: 'SimArm', seed: int) -> None:
+    def __init__(self, cell, seed: int) -> None:
         import multiprocessing as mp
 
-        self.cell, self.arm = cell, arm
+        from bpp_sim.physics.robot import collision_visual_urdf
+
+        self.cell = cell
+        arm = cell.arm
         ctx = mp.get_context('spawn')  # no fork of a process that runs DDS threads
         self.conn, child = ctx.Pipe()
+        base = ([float(v) for v in arm.base_position], [float(v) for v in arm.base_quat])
         self.process = ctx.Process(
             target=_render_worker, daemon=True,
-            args=(child, cell.config, arm.urdf, [float(v) for v in arm.base_world], seed))
+            args=(child, cell.config, collision_visual_urdf(arm.urdf_path), base, seed))
         self.process.start()
         self.pending = None   # stamp of the snapshot being rendered
 
@@ -613,11 +639,11 @@ class DepthRenderer:
         return self.pending is not None
 
     def request(self, stamp) -> None:
-        ids, pos, quat = self.cell.box_poses()
-        parcels = {i: (tuple(self.cell.parcels[i].spec.size), pos[n].tolist(),
-                       quat[n].tolist()) for n, i in enumerate(ids)}
-        q, _ = self.arm.joint_state()
-        self.conn.send((parcels, dict(zip(self.arm.joint_names, q.tolist()))))
+        ids, pos, quat = self.cell.box_poses(conveyor=True)
+        parcels = {i: (tuple(self.cell.spec(i).size), pos[n].tolist(), quat[n].tolist())
+                   for n, i in enumerate(ids)}
+        names, q, _ = self.cell.joint_states()
+        self.conn.send((parcels, dict(zip(names, q.tolist()))))
         self.pending = stamp
 
     def poll(self):
@@ -643,178 +669,8 @@ class DepthRenderer:
             self.process.terminate()
 
 
-def _render_light_urdf(path: str) -> str:
-    """The URDF without its visual meshes: PyBullet then draws the collision meshes, which
-    halves the depth camera's render time and still shows the arm to the camera."""
-    import re
-    from pathlib import Path
-
-    out = Path(path).with_name(Path(path).stem + '_collision_visual.urdf')
-    if not out.exists():
-        text = re.sub(r'<visual>.*?</visual>', '', Path(path).read_text(), flags=re.S)
-        tmp = out.with_suffix(f'.{os.getpid()}.tmp')
-        tmp.write_text(text)
-        tmp.replace(out)
-    return str(out)
-
-
-class SimArm:
-    """The UR10 with its suction cup and the pick station, in the cell's PyBullet world.
-
-    Adapter until bpp_sim.physics provides the arm (Cell(with_arm=True)): the UR10 from
-    bpp_arm.urdf at bpp_arm.layout's default pose, joint position control, the suction cup as
-    a fixed constraint to the box whose top face is at the cup, and a table as the pick station.
-    """
-
-    def __init__(self, cell, suction_reach: float, collisions: bool = False) -> None:
-        import pybullet as pb
-
-        from bpp_arm.kinematics import robot_params
-        from bpp_arm.layout import CellLayout
-        from bpp_arm.urdf import ur10_urdf_path
-
-        self.pb, self.cell, self.reach = pb, cell, suction_reach
-        c = cell.world.client
-        geom = cell.containers[0]
-        # layout: container frame in base -> base in the world (axes parallel, no turn).
-        self.layout = replace(CellLayout(), container_size=(geom.length, geom.width,
-                                                            geom.height))
-        base_in_world = geom.origin_array - np.asarray(self.layout.container_pose[:3])
-        self.base_world = base_in_world
-        # base_link is the DH base turned by pi about z.
-        self.urdf = _render_light_urdf(ur10_urdf_path())
-        self.body = pb.loadURDF(self.urdf, list(base_in_world), [0, 0, 1, 0],
-                                useFixedBase=True, physicsClientId=c)
-        names = {pb.getJointInfo(self.body, j, physicsClientId=c)[1].decode(): j
-                 for j in range(pb.getNumJoints(self.body, physicsClientId=c))}
-        self.joint_names = robot_params('ur10').joint_names()
-        self.joints = [names[n] for n in self.joint_names]
-        links = {pb.getJointInfo(self.body, j, physicsClientId=c)[12].decode(): j
-                 for j in range(pb.getNumJoints(self.body, physicsClientId=c))}
-        self.tool0 = links['tool0']
-        if not collisions:
-            for link in range(-1, pb.getNumJoints(self.body, physicsClientId=c)):
-                pb.setCollisionFilterGroupMask(self.body, link, 0, 0, physicsClientId=c)
-        self.forces = [330.0, 330.0, 150.0, 54.0, 54.0, 54.0]
-        from bpp_arm.kinematics import VELOCITY_LIMITS
-
-        # The joint servos never exceed the UR10's speed limits (a PD catching up would).
-        for j, limit in zip(self.joints, VELOCITY_LIMITS):
-            pb.changeDynamics(self.body, j, maxJointVelocity=float(limit), physicsClientId=c)
-        self.ready_q = self.layout.ready_q()
-        station = base_in_world + np.asarray(self.layout.pick_station)
-        self.station_top = station
-        half = [0.25, 0.25, station[2] / 2]
-        col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=c)
-        vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=half,
-                                   rgbaColor=[0.3, 0.3, 0.3, 1], physicsClientId=c)
-        self.table = pb.createMultiBody(0.0, col, vis, [station[0], station[1], half[2]],
-                                        physicsClientId=c)
-        pb.changeDynamics(self.table, -1, lateralFriction=0.8, physicsClientId=c)
-        self.held: str | None = None
-        self.constraint = None
-
-    def contacts(self) -> list[str]:
-        """What the arm touches now: 'link->body' names, for diagnostics."""
-        pb, c = self.pb, self.cell.world.client
-        names = {r.body: i for i, r in self.cell.parcels.items()}
-        out = set()
-        for pt in pb.getContactPoints(bodyA=self.body, physicsClientId=c):
-            other = names.get(pt[2], 'container' if pt[2] in self.cell.container_bodies
-                              else f'body {pt[2]}')
-            out.add(f'link {pt[3]}->{other}')
-        return sorted(out)
-
-    def reset_to(self, q: np.ndarray) -> None:
-        for j, v in zip(self.joints, q):
-            self.pb.resetJointState(self.body, j, float(v), 0.0,
-                                    physicsClientId=self.cell.world.client)
-        self.command(q)
-
-    def command(self, q: np.ndarray, qd: np.ndarray | None = None) -> None:
-        """Joint position control with velocity feed-forward (the UR's own joint servos are
-        stiff: a lagging simulated arm would fail the arm node's tracking check)."""
-        qd = np.zeros(len(self.joints)) if qd is None else qd
-        self.pb.setJointMotorControlArray(self.body, self.joints, self.pb.POSITION_CONTROL,
-                                          targetPositions=[float(v) for v in q],
-                                          targetVelocities=[float(v) for v in qd],
-                                          forces=self.forces, positionGains=[0.6] * 6,
-                                          velocityGains=[1.0] * 6,
-                                          physicsClientId=self.cell.world.client)
-
-    def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
-        states = self.pb.getJointStates(self.body, self.joints,
-                                        physicsClientId=self.cell.world.client)
-        return np.array([s[0] for s in states]), np.array([s[1] for s in states])
-
-    def tcp_world(self) -> tuple[np.ndarray, np.ndarray]:
-        """Cup face position and tool0's orientation matrix in the world."""
-        state = self.pb.getLinkState(self.body, self.tool0, computeForwardKinematics=True,
-                                     physicsClientId=self.cell.world.client)
-        rot = np.array(self.pb.getMatrixFromQuaternion(state[5])).reshape(3, 3)
-        return np.asarray(state[4]) + self.layout.tcp_offset * rot[:, 2], rot
-
-    def spawn_at_station(self, box_id: str, size: tuple, mass: float) -> None:
-        from bpp_sim.physics.cell import ParcelRecord
-        from bpp_sim.physics.parcels import ParcelSpec, spawn_parcel
-
-        spec = ParcelSpec.from_size(box_id, size, mass or None)
-        centre = self.station_top + np.array([0.0, 0.0, size[2] / 2 + 0.002])
-        body = spawn_parcel(self.cell.world, spec, centre)
-        upright = np.array([0.0, 0.0, 0.0, 1.0])
-        self.cell.parcels[box_id] = ParcelRecord(
-            spec=spec, body=body, container=-1, planned_centre=np.zeros(3),
-            planned_quat=upright, released_centre=np.zeros(3), released_quat=upright)
-
-    def suction(self, on: bool) -> str | None:
-        """On: grip the box whose top face is at the cup (its id, or None). Off: release (the
-        id of the box let go, or None)."""
-        pb, c = self.pb, self.cell.world.client
-        if not on:
-            released = self.held
-            if self.constraint is not None:
-                pb.removeConstraint(self.constraint, physicsClientId=c)
-            self.constraint, self.held = None, None
-            return released
-        if self.held is not None:
-            return self.held
-        cup, _ = self.tcp_world()
-        ids, pos, quat = self.cell.box_poses()
-        for i, box_id in enumerate(ids):
-            size = self.cell.parcels[box_id].spec.size
-            top = pos[i] + np.array([0.0, 0.0, size[2] / 2])
-            if abs(top[2] - cup[2]) <= self.reach and \
-                    np.all(np.abs(top[:2] - cup[:2]) <= np.asarray(size[:2]) / 2):
-                self._attach(box_id, pos[i], quat[i])
-                return box_id
-        return None
-
-    def _attach(self, box_id: str, pos: np.ndarray, quat: np.ndarray) -> None:
-        pb, c = self.pb, self.cell.world.client
-        state = pb.getLinkState(self.body, self.tool0, computeForwardKinematics=True,
-                                physicsClientId=c)
-        inv_pos, inv_quat = pb.invertTransform(state[4], state[5])
-        rel_pos, rel_quat = pb.multiplyTransforms(inv_pos, inv_quat, list(pos), list(quat))
-        body = self.cell.parcels[box_id].body
-        self.constraint = pb.createConstraint(
-            self.body, self.tool0, body, -1, pb.JOINT_FIXED, [0, 0, 0], rel_pos, [0, 0, 0],
-            parentFrameOrientation=rel_quat, physicsClientId=c)
-        pb.changeConstraint(self.constraint, maxForce=2000.0, physicsClientId=c)
-        self.held = box_id
-
-
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = CellNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    spin_node(CellNode, args)
 
 
 if __name__ == '__main__':

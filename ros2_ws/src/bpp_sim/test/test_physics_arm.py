@@ -83,3 +83,87 @@ def test_fed_parcels_arrive_one_per_interval_and_queue():
     with pytest.raises(ValueError, match='already'):
         c.feed_conveyor([ParcelSpec.from_size('q1', (0.2, 0.2, 0.2))])
     c.close()
+
+
+@pytest.fixture(scope='module')
+def ghost_cell():
+    c = Cell(CellConfig(with_arm=True, arm_collisions=False))
+    yield c
+    c.close()
+
+
+def _box_around_the_wrist(cell, box_id):
+    """A parcel spawned around tool0 (overlapping the wrist links), then one collision pass."""
+    import pybullet as pb
+    cell.arm.reset_joints(layout_mod.CellLayout().ready_q())
+    tcp, _ = cell.arm.tcp_pose()
+    cell.spawn_at_pick(ParcelSpec.from_size(box_id, (0.3, 0.3, 0.3)))
+    body = cell.on_conveyor[box_id][1]
+    cell.world.set_pose(body, tcp + [0.0, 0.0, 0.1], [0, 0, 0, 1])
+    pb.performCollisionDetection(physicsClientId=cell.world.client)
+    contacts = cell.arm.contacts({body: box_id})
+    cell.remove_parcel(box_id)
+    return contacts
+
+
+def test_arm_links_can_be_ghosts(cell, ghost_cell):
+    assert any(c.endswith('->w0') for c in _box_around_the_wrist(cell, 'w0'))
+    assert _box_around_the_wrist(ghost_cell, 'w1') == []
+
+
+def test_suction_grips_anywhere_over_the_top_face_within_reach(ghost_cell):
+    c = ghost_cell
+    c.arm.reset_joints(layout_mod.CellLayout().ready_q(height=0.25))
+    size = (0.3, 0.2, 0.2)
+    c.spawn_at_pick(ParcelSpec.from_size('s0', size))
+    assert c.at_pick_station() == 's0'
+    body = c.on_conveyor['s0'][1]
+    tcp, _ = c.arm.tcp_pose()
+
+    def grip_at(dx, dy, gap):
+        c.world.set_pose(body, tcp - [dx, dy, size[2] / 2 + gap], [0, 0, 0, 1])
+        held = c.set_suction(True)
+        if held is not None:
+            assert c.held == held
+            assert c.set_suction(False) == held
+        return held
+
+    reach = c.config.suction_reach
+    assert grip_at(0.0, 0.0, 0.0) == 's0'
+    assert grip_at(0.14, -0.09, 0.9 * reach) == 's0'   # near a corner of the 0.3 x 0.2 top
+    assert grip_at(0.16, 0.0, 0.0) is None             # the cup is past the top's edge
+    assert grip_at(0.0, 0.11, 0.0) is None
+    assert grip_at(0.0, 0.0, 1.5 * reach) is None      # the top is too far below the cup
+    c.remove_parcel('s0')
+    assert 's0' not in c.on_conveyor and c.conveyor.queue == []
+
+
+def test_the_servos_keep_the_joint_speed_limits(ghost_cell):
+    from bpp_arm.kinematics import VELOCITY_LIMITS
+    c = ghost_cell
+    q0 = layout_mod.CellLayout().ready_q()
+    c.arm.reset_joints(q0)
+    c.set_joint_targets(q0 + np.array([0.0, 0.0, 0.0, 1.5, 1.5, 3.0]))
+    fastest = np.zeros(6)
+    for _ in range(60):
+        c.step(c.world.params.time_step)
+        fastest = np.maximum(fastest, np.abs(c.joint_states()[2]))
+    assert fastest[5] > 0.5 * VELOCITY_LIMITS[5]  # it did move fast
+    assert (fastest <= VELOCITY_LIMITS * 1.02).all(), fastest
+
+
+def test_a_picked_parcel_is_filed_in_its_container_and_rests(ghost_cell):
+    c = ghost_cell
+    c.spawn_at_pick(ParcelSpec.from_size('f0', (0.2, 0.2, 0.2)))
+    body = c.on_conveyor['f0'][1]
+    c.world.set_pose(body, c.containers[0].to_world([0.3, 0.3, 0.1]), [0, 0, 0, 1])
+    rec = c.file_parcel('f0', 0, np.array([0.3, 0.3, 0.1]), np.array([0, 0, 0, 1.0]))
+    assert 'f0' in c.parcels and 'f0' not in c.on_conveyor and rec.container == 0
+    np.testing.assert_allclose(rec.released_centre, [0.3, 0.3, 0.1], atol=1e-6)
+    assert c.box_poses()[0] == ['f0']
+    with pytest.raises(ValueError, match='already'):
+        c.spawn_at_pick(ParcelSpec.from_size('f0', (0.2, 0.2, 0.2)))
+    c.settle()
+    assert c.resting(['f0']).tolist() == [True]
+    assert c.outcomes()['f0']['status'] == 'placed'
+    c.remove_parcel('f0')

@@ -14,6 +14,7 @@ import pybullet as pb
 
 from bpp_sim.physics.camera import CameraParams, DepthCamera, fit_fov_deg
 from bpp_sim.physics.containers import ContainerGeometry, spawn_container
+from bpp_sim.physics.conveyor import ConveyorParams
 from bpp_sim.physics.heightmap import ObservedHeightmap, heightmap_from_depth
 from bpp_sim.physics.parcels import ParcelSpec, spawn_parcel
 from bpp_sim.physics.placement import PlacementErrorModel
@@ -40,12 +41,20 @@ class CellConfig:
     placement_error: PlacementErrorModel = field(default_factory=PlacementErrorModel)
     # Arm mode: the UR10 on its pedestal and the conveyor (not needed for direct mode).
     with_arm: bool = False
+    conveyor: ConveyorParams = field(default_factory=ConveyorParams)
+    # False: the arm's links collide with nothing (a planner without an arm collision model
+    # decides where boxes go); the held parcel always collides.
+    arm_collisions: bool = True
+    # How far (m) the box top may be from the suction cup face for the cup to grip it.
+    suction_reach: float = 0.02
     # Draw the floor (for pictures; it slows the depth camera's TinyRenderer down).
     floor_visual: bool = False
 
     def __post_init__(self) -> None:
         if self.n_containers < 1:
             raise ValueError(f'n_containers must be >= 1, got {self.n_containers}')
+        if not self.suction_reach > 0:
+            raise ValueError(f'suction_reach must be > 0 m, got {self.suction_reach}')
 
     def container_geometry(self, index: int) -> ContainerGeometry:
         o = np.asarray(self.first_container_origin, dtype=float)
@@ -90,8 +99,8 @@ class Cell:
         if self.config.with_arm:
             from bpp_sim.physics.robot import UR10Arm
             from bpp_sim.physics.conveyor import Conveyor
-            self.arm = UR10Arm(self.world)
-            self.conveyor = Conveyor(self.world)
+            self.arm = UR10Arm(self.world, collisions=self.config.arm_collisions)
+            self.conveyor = Conveyor(self.world, self.config.conveyor)
 
     def reset(self) -> None:
         """Empty the cell: every parcel removed, the arm at home."""
@@ -192,8 +201,25 @@ class Cell:
         return centre
 
     def remove_parcel(self, box_id: str) -> None:
-        rec = self.parcels.pop(box_id)
-        self.world.remove(rec.body)
+        """Take a parcel out of the cell: from a container, the conveyor or the cup."""
+        if box_id in self.on_conveyor:
+            _, body = self.on_conveyor.pop(box_id)
+            self.conveyor.take(body)
+        else:
+            body = self.parcels.pop(box_id).body
+        if self.arm is not None and self.arm.held == body:
+            self.arm.set_suction(False, [])
+        self.world.remove(body)
+
+    def resting(self, ids: list[str]) -> np.ndarray:
+        """Which of these parcels are at rest now (the settle velocity tolerances), (N,) bool:
+        for a caller that steps the world itself instead of `settle()`."""
+        if not ids:
+            return np.zeros(0, dtype=bool)
+        lin, ang = self.world.velocities([self.parcels[i].body for i in ids])
+        params = self.config.settle
+        return ((np.linalg.norm(lin, axis=1) < params.linear_tolerance)
+                & (np.linalg.norm(ang, axis=1) < params.angular_tolerance))
 
     def settle(self, release_height: float | None = None) -> SettleReport:
         """Step until every parcel rests (or the settle timeout)."""
@@ -206,11 +232,25 @@ class Cell:
             params = replace(params, min_time=fall)
         return settle(self.world, [r.body for r in self.parcels.values()], params)
 
-    def box_poses(self, ids: list[str] | None = None) -> tuple[list[str], np.ndarray, np.ndarray]:
-        """(ids, world centres (N, 3), quaternions xyzw (N, 4)) of the parcels."""
-        ids = list(self.parcels) if ids is None else ids
-        pos, quat = self.world.poses([self.parcels[i].body for i in ids])
+    def box_poses(self, ids: list[str] | None = None, conveyor: bool = False
+                  ) -> tuple[list[str], np.ndarray, np.ndarray]:
+        """(ids, world centres (N, 3), quaternions xyzw (N, 4)) of the parcels filed in the
+        cell; with `conveyor`, those on the conveyor (or in the cup, not filed yet) too."""
+        if ids is None:
+            ids = list(self.parcels) + (list(self.on_conveyor) if conveyor else [])
+        pos, quat = self.world.poses([self._body(i) for i in ids])
         return ids, pos, quat
+
+    def _body(self, box_id: str) -> int:
+        if box_id in self.parcels:
+            return self.parcels[box_id].body
+        return self.on_conveyor[box_id][1]
+
+    def spec(self, box_id: str) -> ParcelSpec:
+        """The spec of a parcel filed in the cell or on the conveyor."""
+        if box_id in self.parcels:
+            return self.parcels[box_id].spec
+        return self.on_conveyor[box_id][0]
 
     def outcomes(self) -> dict[str, dict]:
         """What every parcel is now: status, displaced flag, tilt, displacement and poses.
@@ -284,17 +324,48 @@ class Cell:
         self.arm.set_joint_targets(q, qd)
 
     def set_suction(self, on: bool) -> str | None:
-        """Suction on grasps the parcel under the cup (returns its id), off releases."""
+        """Suction on grasps the parcel under the cup (returns its id), off releases (returns
+        the id let go); None when there is none."""
         self._need_arm()
         bodies = {b: i for i, (_, b) in self.on_conveyor.items()}
         bodies.update({r.body: i for i, r in self.parcels.items()})
-        held = self.arm.set_suction(on, list(bodies))
+        held = self.arm.set_suction(on, list(bodies), reach=self.config.suction_reach)
         if held is None:
             return None
         box_id = bodies[held]
-        if box_id in self.on_conveyor:
+        if on and box_id in self.on_conveyor:
             self.conveyor.take(held)
         return box_id
+
+    @property
+    def held(self) -> str | None:
+        """The id of the parcel in the suction cup, if any."""
+        if self.arm is None or self.arm.held is None:
+            return None
+        return next((i for i, (_, b) in self.on_conveyor.items() if b == self.arm.held),
+                    next((i for i, r in self.parcels.items() if r.body == self.arm.held), None))
+
+    def at_pick_station(self) -> str | None:
+        """The id of the parcel waiting at the pick station (arrived, not picked), if any."""
+        self._need_arm()
+        body = self.conveyor.at_station()
+        return next((i for i, (_, b) in self.on_conveyor.items() if b == body), None)
+
+    def file_parcel(self, box_id: str, container: int, planned_centre: np.ndarray,
+                    planned_quat: np.ndarray) -> ParcelRecord:
+        """A parcel off the conveyor (picked and let go) now belongs to `container` with its
+        planned pose (container frame); its release pose is where it is now."""
+        self._need_arm()
+        spec, body = self.on_conveyor[box_id]
+        self._check_new(spec, container)
+        del self.on_conveyor[box_id]
+        self.conveyor.take(body)
+        pos, quat = self.world.poses([body])
+        rec = ParcelRecord(spec, body, container, np.asarray(planned_centre, dtype=float),
+                           np.asarray(planned_quat, dtype=float),
+                           self.containers[container].to_container(pos[0]), quat[0])
+        self.parcels[box_id] = rec
+        return rec
 
     def follow(self, trajectory, suction_on_time: float | None = None,
                suction_off_time: float | None = None) -> dict:
@@ -331,19 +402,13 @@ class Cell:
         if box_id not in self.on_conveyor:
             raise ValueError(f'parcel {box_id!r} is not on the conveyor')
         self._check_new(self.on_conveyor[box_id][0], container)
-        spec, body = self.on_conveyor[box_id]
         report = self.follow(plan.trajectory, plan.suction_on_time, plan.suction_off_time)
         self.set_suction(False)
         planned = np.asarray(orientation, dtype=float)
         if planned.ndim == 0:
             planned = rotation_matrices(quat_from_yaw(float(planned)))[0]
         if report['grasped'] == box_id:
-            del self.on_conveyor[box_id]
-            pos, quat = self.world.poses([body])
-            self.parcels[box_id] = ParcelRecord(
-                spec, body, container, np.asarray(centre, dtype=float),
-                quat_from_matrix(planned), self.containers[container].to_container(pos[0]),
-                quat[0])
+            self.file_parcel(box_id, container, centre, quat_from_matrix(planned))
         report['settle'] = self.settle(release_height=0.0)
         return report
 

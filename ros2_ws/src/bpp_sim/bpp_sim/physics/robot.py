@@ -3,6 +3,10 @@
 Loaded from bpp_arm's URDF (example-robot-data's UR10, meshes resolved). Where it stands is
 bpp_arm.layout's default cell: the UR `base` frame at world (0, 0.2, 0.87), yaw 0, so
 `base_link` (the URDF's root) is turned by pi. Joints are addressed by name, never by index.
+The servos are held to the UR10's torque and speed limits and take velocity feed-forward (the
+UR's own joint servos are stiff; a lagging simulated arm would fail a tracking check). The
+links may be made ghosts (`collisions=False`): a planner without a collision model of the arm
+then decides where boxes go, not the arm brushing a stack; a held parcel always collides.
 """
 
 from __future__ import annotations
@@ -22,6 +26,9 @@ BASE_POSITION = (0.0, 0.2, 0.87)
 BASE_YAW = 0.0
 # Suction cup face along tool0 z (m): bpp_arm.layout.DEFAULT_TCP_OFFSET.
 TCP_OFFSET = 0.10
+# Position and velocity gains of PyBullet's joint servos (stiff, like the UR's).
+POSITION_GAIN = 0.6
+VELOCITY_GAIN = 1.0
 
 
 def ready_q() -> np.ndarray:
@@ -33,15 +40,18 @@ def ready_q() -> np.ndarray:
 class UR10Arm:
     def __init__(self, world: World, base_position: tuple[float, float, float] = BASE_POSITION,
                  base_yaw: float = BASE_YAW, tcp_offset: float = TCP_OFFSET,
-                 variant: str = 'ur10') -> None:
+                 variant: str = 'ur10', collisions: bool = True) -> None:
+        from bpp_arm.kinematics import robot_params
         from bpp_arm.urdf import ur10_urdf_path
         self.world = world
         self.tcp_offset = tcp_offset
         self.base_position = np.asarray(base_position, dtype=float)
         c = world.client
-        # base_link is base turned by pi about z.
-        quat = pb.getQuaternionFromEuler([0.0, 0.0, base_yaw + np.pi])
-        self.body = pb.loadURDF(ur10_urdf_path(variant), list(base_position), quat,
+        # base_link is base turned by pi about z. Where the URDF's root stands, for a mirror
+        # of this arm (e.g. a depth-render process): urdf_path at base_position, base_quat.
+        self.base_quat = np.asarray(pb.getQuaternionFromEuler([0.0, 0.0, base_yaw + np.pi]))
+        self.urdf_path = ur10_urdf_path(variant)
+        self.body = pb.loadURDF(self.urdf_path, list(base_position), self.base_quat.tolist(),
                                 useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE,
                                 physicsClientId=c)
         names = {}
@@ -55,6 +65,13 @@ class UR10Arm:
             raise RuntimeError(f'the UR10 URDF has no joint(s) {missing}')
         self.joints = [names[n] for n in JOINT_NAMES]
         self.tool0 = links['tool0']
+        # The servos never exceed the joint speed limits (a PD catching up would).
+        for j, limit in zip(self.joints, robot_params(variant).velocity_limits):
+            pb.changeDynamics(self.body, j, maxJointVelocity=float(limit), physicsClientId=c)
+        self.collisions = collisions
+        if not collisions:
+            for link in range(-1, pb.getNumJoints(self.body, physicsClientId=c)):
+                pb.setCollisionFilterGroupMask(self.body, link, 0, 0, physicsClientId=c)
         self._pedestal(c)
         self.suction_constraint: int | None = None
         self.held: int | None = None
@@ -74,15 +91,16 @@ class UR10Arm:
         self.set_joint_targets(q)
 
     def set_joint_targets(self, q: np.ndarray, qd: np.ndarray | None = None) -> None:
-        """Position control toward q (rad), with feed-forward velocities qd if given."""
-        kw = {}
-        if qd is not None:
-            kw['targetVelocities'] = [float(v) for v in qd]
+        """Position control toward q (rad), with feed-forward velocities qd (rad/s; none: hold
+        still there)."""
+        qd = np.zeros(len(self.joints)) if qd is None else qd
         pb.setJointMotorControlArray(self.body, self.joints, pb.POSITION_CONTROL,
                                      targetPositions=[float(v) for v in q],
-                                     forces=MAX_TORQUE.tolist(), positionGains=[0.3] * 6,
-                                     velocityGains=[1.0] * 6,
-                                     physicsClientId=self.world.client, **kw)
+                                     targetVelocities=[float(v) for v in qd],
+                                     forces=MAX_TORQUE.tolist(),
+                                     positionGains=[POSITION_GAIN] * 6,
+                                     velocityGains=[VELOCITY_GAIN] * 6,
+                                     physicsClientId=self.world.client)
 
     def joint_states(self) -> tuple[list[str], np.ndarray, np.ndarray]:
         """(names, positions, velocities) in JOINT_NAMES order."""
@@ -97,15 +115,25 @@ class UR10Arm:
         r = rotation_matrices(np.array(state[5]))[0]
         return np.asarray(state[4]) + self.tcp_offset * r[:, 2], r
 
+    def contacts(self, names: dict[int, str] | None = None) -> list[str]:
+        """What the arm's links touch now, as 'link k->name' (names: body -> name), for
+        diagnostics."""
+        names = names or {}
+        return sorted({f'link {pt[3]}->{names.get(pt[2], f"body {pt[2]}")}'
+                       for pt in pb.getContactPoints(bodyA=self.body,
+                                                     physicsClientId=self.world.client)})
+
     def set_suction(self, on: bool, parcels: list[int], reach: float = 0.02) -> int | None:
-        """Suction on: grasp the parcel whose top face touches the cup (within `reach` m)
-        with a fixed constraint; off: release. Returns the held body (None if none)."""
+        """Suction on: grasp the parcel whose top face is under the cup (the cup's axis within
+        the face, the face within `reach` m of the cup along z) with a fixed constraint; off:
+        release. Returns the held body (on) or the body let go (off), None if none."""
         c = self.world.client
         if not on:
+            released = self.held
             if self.suction_constraint is not None:
                 pb.removeConstraint(self.suction_constraint, physicsClientId=c)
             self.suction_constraint, self.held = None, None
-            return None
+            return released
         if self.held is not None:
             return self.held
         tcp, _ = self.tcp_pose()
@@ -113,9 +141,10 @@ class UR10Arm:
                                 physicsClientId=c)
         for body in parcels:
             pos, quat = pb.getBasePositionAndOrientation(body, physicsClientId=c)
-            aabb = pb.getAABB(body, physicsClientId=c)
-            top = np.array([pos[0], pos[1], aabb[1][2]])
-            if np.linalg.norm(top - tcp) <= reach + 0.01 and abs(top[2] - tcp[2]) <= reach:
+            half = np.asarray(pb.getCollisionShapeData(body, -1, physicsClientId=c)[0][3]) / 2
+            # The cup in the parcel's own frame: over its top face, at the face's height.
+            cup = rotation_matrices(np.asarray(quat))[0].T @ (tcp - np.asarray(pos))
+            if np.all(np.abs(cup[:2]) <= half[:2]) and abs(cup[2] - half[2]) <= reach:
                 inv_p, inv_q = pb.invertTransform(state[4], state[5])
                 rel_p, rel_q = pb.multiplyTransforms(inv_p, inv_q, pos, quat)
                 self.suction_constraint = pb.createConstraint(
@@ -126,3 +155,19 @@ class UR10Arm:
                 self.held = body
                 return body
         return None
+
+
+def collision_visual_urdf(path: str) -> str:
+    """The URDF without its visual meshes, written beside it: PyBullet then draws the collision
+    meshes, which halves a depth camera's render time and still shows the arm to the camera."""
+    import os
+    import re
+    from pathlib import Path
+
+    out = Path(path).with_name(Path(path).stem + '_collision_visual.urdf')
+    if not out.exists():
+        text = re.sub(r'<visual>.*?</visual>', '', Path(path).read_text(), flags=re.S)
+        tmp = out.with_suffix(f'.{os.getpid()}.tmp')
+        tmp.write_text(text)
+        tmp.replace(out)
+    return str(out)
