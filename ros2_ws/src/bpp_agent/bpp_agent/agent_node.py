@@ -20,12 +20,11 @@ from __future__ import annotations
 import math
 import time
 
+from bpp_arm.ros_main import spin_node
 from bpp_msgs.action import ExecutePlacement
 from bpp_msgs.msg import BoxQueue, Placement, PlacementOutcome
 import numpy as np
-import rclpy
 from rclpy.action import ActionClient
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.qos import (DurabilityPolicy, qos_profile_sensor_data, QoSProfile,
@@ -339,17 +338,7 @@ class AgentNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = AgentNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    spin_node(AgentNode, args)
 
 
 if __name__ == '__main__':

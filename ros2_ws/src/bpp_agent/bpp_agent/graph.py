@@ -299,10 +299,9 @@ def node_params(cfg: DemoConfig) -> dict[str, dict]:
     container = [float(v) for v in cfg.container_size]
     params = {
         'cell_node': {'container_size': container, 'time_scale': float(cfg.time_scale)},
-        # The arm node compares /joint_states with its plan as they arrive; on a loaded 2-core
-        # machine the simulated cell's messages come tens of ms late, which at 3 rad/s reads as
-        # 0.15 rad of error that the arm does not have (the cell logs its true tracking error).
-        'arm_node': {'tracking_tolerance': 0.35},
+        # The arm node's own defaults: it compares each joint state with its plan at the
+        # state's stamp, so late messages on a loaded machine are not tracking errors.
+        'arm_node': {},
         'agent_node': {'policy': cfg.policy, 'checkpoint': cfg.checkpoint,
                        'container_size': container, 'cell_size': float(cfg.cell_size)},
         'conveyor_node': {'sequence_file': str(cfg.sequence_file),

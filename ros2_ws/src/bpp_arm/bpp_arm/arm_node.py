@@ -3,7 +3,9 @@
 For each goal it converts the pick and place poses to the UR `base` frame, plans with
 bpp_arm.planning (a failure ends the goal with its reason before anything moves), publishes one
 trajectory_msgs/JointTrajectory, follows /joint_states by joint name against the plan (the
-trajectory clock advances by the driver's speed scaling), switches the suction at the planned
+trajectory clock advances by the driver's speed scaling; each state is compared with the plan
+at its header stamp, so a late message is not an error: the driver and the simulated cell stamp
+with the ROS clock, as this node reads it), switches the suction at the planned
 times, and ends the goal with success, reason, cycle time and the largest tracking error. A
 tracking error, a suction failure or a timeout holds the arm (a trajectory to where it is) and
 fails the goal.
@@ -35,10 +37,8 @@ import time
 from bpp_msgs.action import ExecutePlacement
 from builtin_interfaces.msg import Duration
 import numpy as np
-import rclpy
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -50,6 +50,7 @@ from bpp_arm.execution import ExecutionTracker
 from bpp_arm.kinematics import robot_params, T_BASE_LINK_BASE
 from bpp_arm.layout import CellLayout, pose_matrix
 from bpp_arm.planning import PickPlaceConfig, plan_pick_and_place, PlanningError
+from bpp_arm.ros_main import spin_node
 from bpp_arm.timing import SampledTrajectory
 
 DEFAULT_TRAJECTORY_TOPIC = '/scaled_joint_trajectory_controller/joint_trajectory'
@@ -152,7 +153,8 @@ class ArmNode(Node):
         self.lock = threading.Lock()
         self.joint_positions: dict[str, float] = {}
         self.joint_velocities: dict[str, float] = {}
-        self.joint_stamp = 0.0
+        self.joint_stamp = 0.0          # monotonic time the latest state arrived
+        self.joint_measured = 0.0       # its header stamp (ROS clock, s; 0: unstamped)
         self.speed_scaling = 1.0
         self.busy = False
         self.traj_pub = self.create_publisher(JointTrajectory, p('trajectory_topic'), 10)
@@ -227,6 +229,15 @@ class ArmNode(Node):
             for name, value in zip(msg.name, msg.velocity):
                 self.joint_velocities[name] = float(value)
             self.joint_stamp = time.monotonic()
+            self.joint_measured = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+    def measurement_age(self) -> float | None:
+        """Seconds since the latest joint state was measured (its stamp), None if unstamped."""
+        with self.lock:
+            stamp = self.joint_measured
+        if stamp <= 0:
+            return None
+        return self.get_clock().now().nanoseconds * 1e-9 - stamp
 
     def _on_scaling(self, msg) -> None:
         value = float(msg.data) / 100.0
@@ -293,6 +304,9 @@ class ArmNode(Node):
             handle.abort()
         if not success:
             self.get_logger().error(f'placement failed: {reason}')
+        else:
+            self.get_logger().info(f'placement done in {result.cycle_time:.2f} s; largest '
+                                   f'tracking error {error:.3f} rad (at the states\' stamps)')
         return result
 
     def _feedback(self, handle, phase: str, progress: float) -> None:
@@ -344,7 +358,7 @@ class ArmNode(Node):
                                     f'without {self._p("joint_states_topic")})', started,
                                     tracker.max_error)
             status = tracker.update(now - last, self.speed_scaling, q,
-                                    self.current_velocity())
+                                    self.current_velocity(), self.measurement_age())
             last = now
             if handle.is_cancel_requested:
                 self._hold()
@@ -366,18 +380,8 @@ class ArmNode(Node):
 
 def main(args=None) -> None:
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    rclpy.init(args=args)
-    node = ArmNode()
-    executor = MultiThreadedExecutor(num_threads=4)
-    executor.add_node(node)
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+    # Threads: the goal loop blocks on suction service calls while joint states keep coming.
+    spin_node(ArmNode, args, threads=4)
 
 
 if __name__ == '__main__':

@@ -3,7 +3,9 @@
 The real driver's scaled_joint_trajectory_controller advances trajectory time by the speed
 scaling (percent); the tracker advances its own trajectory clock the same way from the wall
 clock and the latest published scaling, and compares the measured joints (by name) with the
-plan at that time. No ROS here: the arm node feeds it and acts on what it reports.
+plan at the time they were measured: a joint state that arrives late (transport, a busy
+executor) is compared with where the plan was at its stamp, not where it is on arrival. No ROS
+here: the arm node feeds it and acts on what it reports.
 """
 
 from __future__ import annotations
@@ -28,9 +30,15 @@ class TrackerStatus:
     failure: str
 
 
+# Joint states older than this (s), or stamped this far in the future, are on another clock
+# (e.g. simulated time against wall time): their age is not used.
+MAX_MEASUREMENT_AGE = 1.0
+
+
 class ExecutionTracker:
-    """Feed `update` with the wall-clock step, the speed scaling (fraction) and the measured
-    joint positions in the plan's joint order; it reports what to do."""
+    """Feed `update` with the wall-clock step, the speed scaling (fraction), the measured joint
+    positions in the plan's joint order and how long ago they were measured (now minus the
+    message's stamp); it reports what to do."""
 
     def __init__(self, plan: PickPlacePlan, tracking_tolerance: float = 0.2,
                  settle_tolerance: float = 0.02, timeout: float | None = None,
@@ -42,8 +50,8 @@ class ExecutionTracker:
         self.limits = limits or MotionLimits.for_robot(plan.robot)
         # Measured velocities are noisy: a breach is beyond the limit by this factor.
         self.velocity_margin = velocity_margin
-        # Joint states arrive late (transport, executor, controller lag): the error is taken
-        # against the nearest plan point within this much trajectory time before now (s).
+        # Without a measurement age (no stamp) the error is taken against the nearest plan
+        # point within this much trajectory time before now (s): joint states arrive late.
         self.lag_window = max(0.0, lag_window)
         self.tracking_tolerance = tracking_tolerance
         self.settle_tolerance = settle_tolerance
@@ -54,9 +62,21 @@ class ExecutionTracker:
         self.max_error = 0.0
         self._suction_on_sent = False
         self._suction_off_sent = False
+        # (wall time, trajectory time) of the recent updates: the trajectory time at a stamp.
+        self._history_wall = [0.0]
+        self._history_trajectory = [0.0]
 
-    def _error(self, measured: np.ndarray) -> float:
-        """Largest joint error to the plan, at the best-matching time in the lag window."""
+    def trajectory_time_at(self, age: float) -> float:
+        """Trajectory time `age` seconds (wall clock) before the latest update."""
+        return float(np.interp(self.wall_time - age, self._history_wall,
+                               self._history_trajectory))
+
+    def _error(self, measured: np.ndarray, age: float | None) -> float:
+        """Largest joint error to the plan: at the measurement's time when its age is known,
+        else at the best-matching time in the lag window."""
+        if age is not None:
+            ref = self.plan.trajectory.positions_at(np.array([self.trajectory_time_at(age)]))
+            return float(np.max(np.abs(ref[0] - measured)))
         now = self.trajectory_time
         # Every 5 ms of the window: a lag between samples adds at most v * 2.5 ms.
         n = max(2, int(math.ceil(self.lag_window / 0.005)) + 1)
@@ -65,13 +85,26 @@ class ExecutionTracker:
         return float(np.min(np.max(np.abs(refs - measured), axis=1)))
 
     def update(self, wall_dt: float, speed_scaling: float, measured: np.ndarray,
-               measured_velocity: np.ndarray | None = None) -> TrackerStatus:
+               measured_velocity: np.ndarray | None = None,
+               measured_age: float | None = None) -> TrackerStatus:
+        """measured_age: seconds between the measurement and now (None: unknown, the lag
+        window applies; an age beyond MAX_MEASUREMENT_AGE either way counts as unknown)."""
         plan = self.plan
         self.wall_time += max(0.0, wall_dt)
         scale = speed_scaling if math.isfinite(speed_scaling) else 1.0
         self.trajectory_time = min(plan.duration,
                                    self.trajectory_time + max(0.0, wall_dt) * max(0.0, scale))
-        error = self._error(np.asarray(measured, float))
+        self._history_wall.append(self.wall_time)
+        self._history_trajectory.append(self.trajectory_time)
+        if len(self._history_wall) > 8 and \
+                self._history_wall[1] < self.wall_time - 2 * MAX_MEASUREMENT_AGE:
+            del self._history_wall[0], self._history_trajectory[0]
+        age = measured_age
+        if age is not None and not (math.isfinite(age) and
+                                    -0.05 <= age <= MAX_MEASUREMENT_AGE):
+            age = None
+        error = self._error(np.asarray(measured, float),
+                            None if age is None else max(0.0, age))
         self.max_error = max(self.max_error, error)
         suction = None
         if not self._suction_on_sent and self.trajectory_time >= plan.suction_on_time:

@@ -86,3 +86,45 @@ def test_late_joint_states_within_the_lag_window_are_not_errors(plan):
                 max(0.0, tracker.trajectory_time + 0.02 - 0.06))[0])
     assert late.max_error < 0.01
     assert strict.max_error > 0.05
+
+
+def run_stamped(tracker, plan, scale, delay, arm_lag=0.0):
+    """Joint states that take `delay` s (wall) to arrive, of an arm `arm_lag` s (trajectory
+    time) behind its plan, each given with its age."""
+    dt, measured = 0.02, []  # (wall time of the measurement, q)
+    for _ in range(int(plan.duration / (dt * scale))):
+        wall = tracker.wall_time + dt
+        t = max(0.0, min(plan.duration, wall * scale) - arm_lag)
+        measured.append((wall, plan.trajectory.state_at(t)[0]))
+        arrived = [m for m in measured if m[0] <= wall - delay] or measured[:1]
+        stamp, q = arrived[-1]
+        tracker.update(dt, scale, q, measured_age=wall - stamp)
+
+
+@pytest.mark.parametrize('scale', [1.0, 0.5])
+def test_late_joint_states_are_compared_with_the_plan_at_their_stamp(plan, scale):
+    # 80 ms late at every message: against the plan on arrival (no window) that is a large
+    # error; at the stamp it is none.
+    stamped = ExecutionTracker(plan, tracking_tolerance=10.0, lag_window=0.0)
+    run_stamped(stamped, plan, scale, delay=0.08)
+    assert stamped.max_error < 1e-6
+    unstamped = ExecutionTracker(plan, tracking_tolerance=10.0, lag_window=0.0)
+    for _ in range(int(plan.duration / (0.02 * scale))):
+        t = max(0.0, unstamped.trajectory_time + 0.02 * scale - 0.08 * scale)
+        unstamped.update(0.02, scale, plan.trajectory.state_at(t)[0])
+    assert unstamped.max_error > 0.05
+
+
+def test_a_lagging_arm_is_an_error_even_inside_the_lag_window(plan):
+    # The lag window would hide a real 0.1 s lag of the arm; with stamps it shows.
+    stamped = ExecutionTracker(plan, tracking_tolerance=10.0)
+    run_stamped(stamped, plan, 1.0, delay=0.0, arm_lag=0.1)
+    assert stamped.max_error > 0.05
+
+
+def test_an_age_on_another_clock_falls_back_to_the_lag_window(plan):
+    tracker = ExecutionTracker(plan, tracking_tolerance=0.05)
+    for _ in range(int(plan.duration / 0.02)):
+        q = plan.trajectory.state_at(max(0.0, tracker.trajectory_time + 0.02 - 0.06))[0]
+        tracker.update(0.02, 1.0, q, measured_age=1.7e9)  # wall stamp against sim time
+    assert tracker.max_error < 0.01

@@ -16,10 +16,10 @@ import json
 import math
 from pathlib import Path
 
+from bpp_arm.ros_main import spin_node
 from bpp_msgs.msg import Box, BoxQueue, ParcelState, ParcelStates, PlacementOutcome
 from bpp_msgs.srv import SpawnBox
 import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor)
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -221,17 +221,7 @@ class ConveyorNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = ConveyorNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    spin_node(ConveyorNode, args)
 
 
 if __name__ == '__main__':

@@ -30,9 +30,7 @@ def generate_launch_description() -> LaunchDescription:
           for name, (default, text) in args.items()],
         Node(package='bpp_sim', executable='cell_node', name='cell_node', output='screen',
              parameters=[{'container_size': container, 'time_scale': cfg['time_scale']}]),
-        # The tolerance allows for the simulated cell's message latency (see docs/graph.md).
-        Node(package='bpp_arm', executable='arm_node', name='arm_node', output='screen',
-             parameters=[{'tracking_tolerance': 0.35}]),
+        Node(package='bpp_arm', executable='arm_node', name='arm_node', output='screen'),
         Node(package='bpp_agent', executable='agent_node', name='agent_node', output='screen',
              parameters=[{'policy': cfg['policy'], 'checkpoint': cfg['checkpoint'],
                           'container_size': container}]),
