@@ -5,7 +5,8 @@ import pytest
 
 from bpp_sim.physics.camera import CameraParams, depth_from_zbuffer
 from bpp_sim.physics.cell import Cell, CellConfig
-from bpp_sim.physics.heightmap import heightmap_from_depth
+from bpp_sim.physics.heightmap import (ObservedHeightmap, heightmap_from_depth,
+                                       remembered_blind)
 from bpp_sim.physics.parcels import ParcelSpec
 from bpp_sim.physics.placement import PlacementErrorModel
 
@@ -120,3 +121,61 @@ def test_noise_and_dropout_need_an_rng_and_apply():
     assert 0.05 < np.isnan(depth[valid]).mean() < 0.15
     kept = valid & np.isfinite(depth)
     assert 0.0005 < np.abs(depth[kept] - truth[kept]).mean() < 0.005
+
+
+def _hidden_behind(heights: np.ndarray, blind: np.ndarray, bound: float) -> ObservedHeightmap:
+    out = np.where(blind, bound, heights).astype(np.float32)
+    return ObservedHeightmap(out, ~blind, int(blind.sum()), 0)
+
+
+def test_blind_cells_keep_the_earlier_view_capped_by_the_ray_bound():
+    memory = np.zeros((20, 20), dtype=np.float32)
+    memory[0:5, 0:5] = 0.3          # a box seen before
+    seen_before = np.ones((20, 20), dtype=bool)
+    now = memory.copy()
+    now[8:12, 8:12] = 0.4           # the new box, where it was expected
+    blind = np.zeros((20, 20), dtype=bool)
+    blind[12:14, 8:12] = True       # its shadow
+    blind[0:2, 0:2] = True          # the old box top, now hidden, bound below what was seen
+    obs = _hidden_behind(now, blind, 0.2)
+    expected = np.zeros((20, 20), dtype=bool)
+    expected[7:13, 7:13] = True
+    out = remembered_blind(obs, memory, seen_before, expected, 0.4, 16, 0.01, 3)
+    assert np.allclose(out[12:14, 8:12], 0.0)       # the floor seen before, not the ray bound
+    assert np.allclose(out[0:2, 0:2], 0.2)          # the camera rules out the old 0.3 now
+    assert np.array_equal(out[~blind], now[~blind])  # seen cells are the camera's
+
+
+def test_blind_cells_near_an_unexpected_change_or_an_unseen_box_take_the_ray_bound():
+    memory = np.zeros((30, 30), dtype=np.float32)
+    seen_before = np.ones((30, 30), dtype=bool)
+    blind = np.zeros((30, 30), dtype=bool)
+    blind[20:22, 0:4] = True
+    blind[0:2, 26:30] = True
+    now = memory.copy()
+    now[14:19, 0:5] = 0.2          # something moved that nobody placed there
+    obs = _hidden_behind(now, blind, 0.5)
+    out = remembered_blind(obs, memory, seen_before, None, 0.0, 0, 0.01, 3)
+    assert np.allclose(out[20:22, 0:4], 0.5)        # within reach: the conservative bound
+    assert np.allclose(out[0:2, 26:30], 0.0)        # far from it: remembered
+    # A one-cell flicker is no box moving when the smallest side is 3 cells.
+    now = memory.copy()
+    now[19, 0] = 0.2
+    out = remembered_blind(_hidden_behind(now, blind, 0.5), memory, seen_before, None, 0.0, 0,
+                           0.01, 3, edge_cells=3)
+    assert np.allclose(out[20:22, 0:4], 0.0)
+    # The new box's top not seen where expected: it may lean into the hidden cells.
+    expected = np.zeros((30, 30), dtype=bool)
+    expected[15:20, 0:5] = True
+    out = remembered_blind(_hidden_behind(memory, blind, 0.5), memory, seen_before, expected,
+                           0.3, 25, 0.01, 3)
+    assert np.allclose(out[20:22, 0:4], 0.5)
+    assert np.allclose(out[0:2, 26:30], 0.0)
+
+
+def test_placement_bias_leans_the_release_and_is_validated():
+    model = PlacementErrorModel(position_sigma=0.0, yaw_sigma=0.0, bias=(-0.01, 0.0))
+    offset, dyaw = model.sample(np.random.default_rng(0))
+    assert np.allclose(offset[:2], (-0.01, 0.0)) and dyaw == 0.0
+    with pytest.raises(ValueError, match='bias'):
+        PlacementErrorModel(bias=(np.nan, 0.0))

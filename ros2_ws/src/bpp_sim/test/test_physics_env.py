@@ -90,6 +90,8 @@ def test_bad_physics_options_are_named():
         PhysicsOptions.from_dict({'camera': {'mount_hieght': 3.0}})
     with pytest.raises(ValueError, match='height_rounding'):
         PhysicsOptions(height_rounding='down')
+    with pytest.raises(ValueError, match='corner_push'):
+        PhysicsOptions(corner_push=-0.01)
     opts = PhysicsOptions.from_dict({'camera': {'mount_height': 3.0}, 'min_coverage': 0.2})
     assert opts.camera.mount_height == 3.0 and opts.min_coverage == 0.2
 

@@ -13,7 +13,7 @@ holds its final state. `utilization` counts only the boxes of `placements`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -23,6 +23,7 @@ from bpp_sim.packing.env import PackingConfig, StructuredPacking
 from bpp_sim.physics.camera import CameraParams
 from bpp_sim.physics.cell import Cell, CellConfig
 from bpp_sim.physics.containers import ContainerGeometry
+from bpp_sim.physics.heightmap import remembered_blind
 from bpp_sim.physics.parcels import DEFAULT_DENSITY, ParcelSpec
 from bpp_sim.physics.placement import PlacementErrorModel
 from bpp_sim.physics.settling import FALLEN, PLACED, TOPPLED, OutcomeParams, SettleParams
@@ -33,6 +34,8 @@ HEIGHT_ROUNDING = ('nearest', 'up')
 # With 'up', observed heights within this much (m) above a cell boundary still round down to
 # it: the camera sees a 0.2 m box top at 0.2003 m, which must not become a whole cell higher.
 _CELL_ROUND_SLACK = 0.003
+# Sideways slide (m) of a release off a neighbour it overlaps (Cell._clear_release's default).
+_RELEASE_SLACK = 0.04
 
 
 @dataclass(frozen=True)
@@ -48,6 +51,14 @@ class PhysicsOptions:
     settle: SettleParams = field(default_factory=SettleParams)
     outcome: OutcomeParams = field(default_factory=OutcomeParams)
     occlusion: str = 'ray-bound'
+    # Lean each box this far (m) toward the -x / -y neighbour or wall it is planned against
+    # (a corner-seeking release): the compliant descent slides it flush there, so the placement
+    # error does not leave a sliver of a gap that costs the next exact-fit box a cell.
+    corner_push: float = 0.01
+    # Blind cells keep the camera's earlier view of them (capped by the ray bound) unless it
+    # saw an unexpected change within a box's reach (heightmap.remembered_blind). False: the
+    # ray bound alone.
+    remember_blind: bool = True
     # A cell's observed height is one that more than this share of it reaches: a box nudged a
     # few mm into a cell does not claim it (the next box released there slides off it).
     min_coverage: float = 0.3
@@ -70,6 +81,8 @@ class PhysicsOptions:
         if self.height_rounding not in HEIGHT_ROUNDING:
             raise ValueError(f'height_rounding must be one of {HEIGHT_ROUNDING}, '
                              f'got {self.height_rounding!r}')
+        if not self.corner_push >= 0:
+            raise ValueError(f'corner_push must be >= 0 m, got {self.corner_push}')
         if not self.density > 0:
             raise ValueError(f'density must be > 0 kg/m^3, got {self.density}')
 
@@ -154,6 +167,14 @@ class PhysicsPacking(StructuredPacking):
         self.physical: dict[int, dict] = {}
         self.last_physics: dict[str, Any] = {}
         self._noise_rng = np.random.default_rng(self.np_random.integers(2**63))
+        self._remembered: set[int] = set()  # containers observed once: memory exists
+        self._seen = np.zeros((n, *self.spec_grid.shape), dtype=bool)  # in the last view
+        self._expected: dict[int, tuple[np.ndarray, float, int]] = {}
+        # How far a box the camera sees move may have gone into hidden cells: the release's
+        # slack (the lean plus the sideways slide of Cell.place_direct), not a whole box.
+        self._reach_cells = int(np.ceil((self.physics.corner_push + _RELEASE_SLACK)
+                                        / self.cell_size))
+        self._edge_cells = int(self.cells.min()) if len(self.cells) else 1
         for c in range(n):
             self._observe_container(c)
 
@@ -180,7 +201,13 @@ class PhysicsPacking(StructuredPacking):
         z_plan = int(believed[x:x + dx, y:y + dy].max())
         believed[x:x + dx, y:y + dy] = z_plan + dz
         spec = self.parcel_specs[index]
-        self.cell.place_direct(spec, c, centre, rotation, self.np_random)
+        # Where the camera may see the new box's top: the plan grown by the release slack.
+        grow = self._reach_cells
+        expected = np.zeros(self.spec_grid.shape, dtype=bool)
+        expected[max(x - grow, 0):x + dx + grow, max(y - grow, 0):y + dy + grow] = True
+        self._expected[c] = (expected, bottom + float(ext[2]), dx * dy)
+        self.cell.place_direct(spec, c, centre, rotation, self.np_random,
+                               error=self._leaning_error(c, x, y, dx, dy, bottom))
         report = self.cell.settle()
         self.box_ids[spec.id] = index
         changed = self._refresh_outcomes()
@@ -197,6 +224,20 @@ class PhysicsPacking(StructuredPacking):
         self.believed[c] = believed
         self.last_physics = self._step_report(c, index, report, changed)
         return rec
+
+    def _leaning_error(self, c: int, x: int, y: int, dx: int, dy: int,
+                       bottom: float) -> PlacementErrorModel:
+        """The error model with the release leaned toward each of -x, -y where the box is
+        planned against a wall or against a neighbour standing above its bottom (seen by the
+        camera); toward open floor it is released as planned."""
+        push = self.physics.corner_push
+        model = self.physics.placement_error
+        if push == 0:
+            return model
+        above = bottom + 0.5 * self.cell_size
+        lean_x = x == 0 or bool((self.observed_m[c, x - 1, y:y + dy] > above).any())
+        lean_y = y == 0 or bool((self.observed_m[c, x:x + dx, y - 1] > above).any())
+        return replace(model, bias=(-push * lean_x, -push * lean_y))
 
     def _settled_footprint(self, index: int) -> tuple[int, int, int, int]:
         """(x, y, dx, dy) cells of a settled box's footprint: the cells it covers more than
@@ -227,12 +268,20 @@ class PhysicsPacking(StructuredPacking):
         obs = self.cell.observe(c, self.spec_grid.shape, self.cell_size, rng=self._noise_rng,
                                 occlusion=self.physics.occlusion,
                                 min_coverage=self.physics.min_coverage)
-        self.observed_m[c] = obs.heights
+        heights = obs.heights
+        if self.physics.remember_blind and c in self._remembered:
+            expected, top, n_cells = self._expected.pop(c, (None, 0.0, 0))
+            heights = remembered_blind(obs, self.observed_m[c], self._seen[c], expected, top,
+                                       n_cells, self.cell_size, self._reach_cells,
+                                       self._edge_cells)
+        self._remembered.add(c)
+        self._seen[c] = obs.seen
+        self.observed_m[c] = heights
         self.occluded[c] = obs.occluded_cells
         if self.physics.height_rounding == 'nearest':
-            cells = np.rint(obs.heights / self.cell_size)
+            cells = np.rint(heights / self.cell_size)
         else:
-            cells = np.ceil((obs.heights - _CELL_ROUND_SLACK) / self.cell_size)
+            cells = np.ceil((heights - _CELL_ROUND_SLACK) / self.cell_size)
         self.heightmaps[c] = np.clip(cells, 0, self.config.container_size[2]).astype(np.int32)
 
     def _step_report(self, c: int, index: int, report, changed: list[str]) -> dict:

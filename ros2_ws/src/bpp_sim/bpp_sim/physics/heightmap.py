@@ -12,6 +12,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from bpp_sim.packing.stability import window_reduce
+
 # How blind cells are filled: 'ray-bound' (the height of the sight line grazing the nearest
 # seen cell toward the camera: the tightest value that can still hide), 'neighbour-max' (their
 # seen neighbours' maximum) or 'full' (the container height: nothing may be placed there).
@@ -236,3 +238,59 @@ def _fill_blind(heights: np.ndarray, seen: np.ndarray, max_height: float,
         h = np.where(grow, neigh, h)
         known |= grow
     return h
+
+
+def remembered_blind(observed: ObservedHeightmap, memory: np.ndarray,
+                     memory_seen: np.ndarray, expected: np.ndarray | None,
+                     expected_top: float, expected_cells: int, cell_size: float,
+                     reach_cells: int, edge_cells: int = 1,
+                     min_top_share: float = 0.8) -> np.ndarray:
+    """Blind cells filled from the camera's own earlier view of them, where nothing can have
+    changed there since (temporal fusion, not the planner's belief). Returns heights (m).
+
+    A cell hidden now (behind a box placed since) keeps its last observed height `memory`,
+    capped by the ray bound (the camera rules out anything higher), unless a change the camera
+    did not expect happened within `reach_cells` (how far a moved box may have gone) of it:
+    a cell seen in both views (`memory_seen`: the earlier one) whose height moved by half a
+    cell or more outside `expected` (the cells the new box may cover: its planned footprint
+    grown by the placement slack, where its top at `expected_top` m is expected).
+    If that top is seen on fewer than `min_top_share` of the box's `expected_cells`, the box
+    itself is the unexpected change (tilted or partly hidden, it may reach the hidden cells).
+    A box that moved changes at least a side's worth of cells: changes fewer than `edge_cells`
+    (the smallest box side) within an edge_cells-wide square are a cell's coverage flickering
+    at a box edge, not a box moving."""
+    heights, seen = observed.heights, observed.seen
+    if seen.all():
+        return heights
+    tol = 0.5 * cell_size
+    changed = seen & memory_seen & (np.abs(heights - memory) >= tol)
+    if expected is not None:
+        top = seen & expected & (np.abs(heights - expected_top) < tol)
+        if top.sum() < min_top_share * expected_cells:
+            changed |= expected
+        changed &= ~top
+    if edge_cells > 1:
+        changed &= _window_count(changed, edge_cells) >= edge_cells
+    trusted = ~seen & ~_dilate(changed, reach_cells)
+    return np.where(trusted, np.minimum(heights, memory), heights).astype(np.float32)
+
+
+def _window_count(mask: np.ndarray, size: int) -> np.ndarray:
+    """True cells in the size x size square centred on each cell (clipped at the edges)."""
+    half = size // 2
+    acc = np.pad(mask.astype(np.int32), ((1, 0), (1, 0))).cumsum(axis=0).cumsum(axis=1)
+    n_x, n_y = mask.shape
+    lo_x = np.clip(np.arange(n_x) - half, 0, n_x)
+    hi_x = np.clip(np.arange(n_x) + size - half, 0, n_x)
+    lo_y = np.clip(np.arange(n_y) - half, 0, n_y)
+    hi_y = np.clip(np.arange(n_y) + size - half, 0, n_y)
+    return (acc[hi_x][:, hi_y] - acc[lo_x][:, hi_y] - acc[hi_x][:, lo_y]
+            + acc[lo_x][:, lo_y])
+
+
+def _dilate(mask: np.ndarray, radius: int) -> np.ndarray:
+    """Cells within `radius` (Chebyshev) of a True cell: a separable window max."""
+    if not mask.any() or radius <= 0:
+        return mask.copy()
+    padded = np.pad(mask, radius).astype(np.uint8)
+    return window_reduce(padded, 2 * radius + 1, 2 * radius + 1).astype(bool)

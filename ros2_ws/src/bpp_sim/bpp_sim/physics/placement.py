@@ -3,6 +3,9 @@
 The defaults are a realistic pick chain, not the arm alone (a UR10 repeats to 0.1 mm): the
 suction grasp's offset on the box and the box pose estimate dominate, a few millimetres and
 about a degree, and the box is released a little above its resting height.
+
+`bias` is a deliberate horizontal offset of the release (a robot leaning the box into its
+corner: the compliant descent then slides it flush against the neighbour or wall it meets).
 """
 
 from __future__ import annotations
@@ -17,12 +20,15 @@ class PlacementErrorModel:
     position_sigma: float = 0.005   # m, per horizontal axis
     yaw_sigma: float = np.deg2rad(1.0)  # rad
     release_height: float = 0.01    # m above the planned resting height
+    bias: tuple[float, float] = (0.0, 0.0)  # m, added to the sampled horizontal offset
 
     def __post_init__(self) -> None:
         if self.position_sigma < 0 or self.yaw_sigma < 0:
             raise ValueError('placement error sigmas must be >= 0')
         if self.release_height < 0:
             raise ValueError(f'release_height must be >= 0 m, got {self.release_height}')
+        if len(self.bias) != 2 or not all(np.isfinite(self.bias)):
+            raise ValueError(f'bias must be two finite offsets (m), got {self.bias!r}')
 
     @classmethod
     def exact(cls) -> 'PlacementErrorModel':
@@ -33,4 +39,5 @@ class PlacementErrorModel:
         """(dx, dy, dz) offset of the release point from the planned centre, and a yaw error."""
         dxy = rng.normal(0.0, self.position_sigma, 2) if self.position_sigma > 0 else np.zeros(2)
         dyaw = float(rng.normal(0.0, self.yaw_sigma)) if self.yaw_sigma > 0 else 0.0
-        return np.array([dxy[0], dxy[1], self.release_height]), dyaw
+        return np.array([dxy[0] + self.bias[0], dxy[1] + self.bias[1],
+                         self.release_height]), dyaw
