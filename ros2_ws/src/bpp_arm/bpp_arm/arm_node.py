@@ -40,6 +40,7 @@ import numpy as np
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
@@ -158,7 +159,11 @@ class ArmNode(Node):
         self.speed_scaling = 1.0
         self.busy = False
         self.traj_pub = self.create_publisher(JointTrajectory, p('trajectory_topic'), 10)
-        self.create_subscription(JointState, p('joint_states_topic'), self._on_joints, 20,
+        # Only the newest joint state matters: best effort, depth 1, so a busy executor never
+        # works through a backlog of old states (they would read as tracking error).
+        self.create_subscription(JointState, p('joint_states_topic'), self._on_joints,
+                                 QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
+                                            history=HistoryPolicy.KEEP_LAST),
                                  callback_group=self.group)
         self.create_subscription(Float64, p('speed_scaling_topic'), self._on_scaling, 10,
                                  callback_group=self.group)
@@ -312,6 +317,25 @@ class ArmNode(Node):
     def _feedback(self, handle, phase: str, progress: float) -> None:
         handle.publish_feedback(ExecutePlacement.Feedback(phase=phase, progress=progress))
 
+    def _phase_feedback(self, handle, plan, reported: list[str], phase: str,
+                        progress: float) -> None:
+        """Feedback for phase, first naming every plan phase passed since the last report.
+
+        A monitoring tick can be slower than a short phase on a loaded machine; the client
+        still sees each phase of the plan once, in order.
+        """
+        names = [name for name, _, _ in plan.phases]
+        # 'done' comes after every phase of the plan.
+        upto = names.index(phase) if phase in names else len(names)
+        if len(reported) < upto or (phase in names and phase not in reported):
+            total = plan.duration or 1.0
+            for name, _, t_end in plan.phases[len(reported):upto]:
+                self._feedback(handle, name, min(1.0, t_end / total))
+                reported.append(name)
+            if phase in names:
+                reported.append(phase)
+        self._feedback(handle, phase, progress)
+
     def _hold(self) -> None:
         q = self.current_q()
         if q is not None:
@@ -347,6 +371,7 @@ class ArmNode(Node):
         self.traj_pub.publish(to_joint_trajectory(plan.trajectory, self.joint_names))
         period = 1.0 / float(self._p('monitor_rate'))
         last = time.monotonic()
+        reported: list[str] = []
         while True:
             time.sleep(period)
             now = time.monotonic()
@@ -373,7 +398,7 @@ class ArmNode(Node):
                     self._hold()
                     return self._finish(handle, False, problem, started,
                                         tracker.max_error)
-            self._feedback(handle, status.phase, status.progress)
+            self._phase_feedback(handle, plan, reported, status.phase, status.progress)
             if status.done:
                 return self._finish(handle, True, '', started, tracker.max_error)
 

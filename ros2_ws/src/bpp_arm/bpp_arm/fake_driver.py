@@ -45,7 +45,9 @@ class FakeDriver(Node):
                                  '/scaled_joint_trajectory_controller/joint_trajectory',
                                  self._on_trajectory, 10)
         self.create_service(SetBool, suction_service, self._on_suction)
-        self.create_timer(0.005, self._tick)
+        # 100 Hz: a Python driver, its subscriber and the node share one process (and its GIL)
+        # in the tests; 200 Hz there made every callback, joint states included, run late.
+        self.create_timer(0.01, self._tick)
         self.create_timer(0.1, lambda: self.scaling_pub.publish(
             Float64(data=float(self.speed_percent))))
 
