@@ -72,18 +72,16 @@ class ExecutionTracker:
                                self._history_trajectory))
 
     def _error(self, measured: np.ndarray, age: float | None) -> float:
-        """Largest joint error to the plan, at the best-matching time of the lag window that
-        ends at the measurement's time (its stamp when the age is known, else now).
-
-        The stamp removes the delay of the joint state on its way here; the window allows for
-        the delay of the trajectory on its way to the driver, which starts it on receipt
-        (stamp 0 = now), so the arm may run up to lag_window behind the plan's clock.
-        """
-        end = self.trajectory_time if age is None else self.trajectory_time_at(age)
+        """Largest joint error to the plan: at the measurement's time when its age is known,
+        else at the best-matching time in the lag window."""
+        if age is not None:
+            ref = self.plan.trajectory.positions_at(np.array([self.trajectory_time_at(age)]))
+            return float(np.max(np.abs(ref[0] - measured)))
+        now = self.trajectory_time
         # Every 5 ms of the window: a lag between samples adds at most v * 2.5 ms.
         n = max(2, int(math.ceil(self.lag_window / 0.005)) + 1)
         refs = self.plan.trajectory.positions_at(
-            np.linspace(max(0.0, end - self.lag_window), end, n))
+            np.linspace(max(0.0, now - self.lag_window), now, n))
         return float(np.min(np.max(np.abs(refs - measured), axis=1)))
 
     def update(self, wall_dt: float, speed_scaling: float, measured: np.ndarray,

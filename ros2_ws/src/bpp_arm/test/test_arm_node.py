@@ -30,9 +30,7 @@ SPEED_PERCENT = 200.0
 def graph():
     rclpy.init()
     cell = FakeDriver(SPEED_PERCENT)
-    # Default tracking tolerance (0.2 rad). The lag window allows for the trajectory's trip to the
-    # driver: in one Python process the driver's callback can start it a few 100 ms late.
-    arm = ArmNode(joint_state_timeout=3.0, lag_window=0.5)
+    arm = ArmNode(joint_state_timeout=3.0)  # default tracking tolerance 0.2 rad
     client_node = Node('test_client')
     client = ActionClient(client_node, ExecutePlacement, '/execute_placement')
     # The driver spins on its own, as the real one runs in its own process: sharing the
