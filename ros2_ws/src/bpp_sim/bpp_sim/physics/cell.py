@@ -25,6 +25,11 @@ from bpp_sim.physics.transforms import (quat_from_matrix, quat_from_yaw, rotatio
 from bpp_sim.physics.world import PhysicsParams, World
 
 
+# Sideways slide (m) of a release off a neighbour it overlaps: a compliant descent slides
+# along its side by placement error plus a margin (the physics env plans with the same reach).
+RELEASE_SLACK = 0.04
+
+
 @dataclass(frozen=True)
 class CellConfig:
     """Everything that shapes the cell. Containers stand in a row along world +y."""
@@ -157,7 +162,7 @@ class Cell:
 
     def _clear_release(self, spec: ParcelSpec, container: int, centre: np.ndarray,
                        quat: np.ndarray, clearance: float = 0.0,
-                       lateral_slack: float = 0.04) -> np.ndarray:
+                       lateral_slack: float = RELEASE_SLACK) -> np.ndarray:
         """Where a robot would actually let go near `centre`, spawning inside nothing (the solver
         would blow an overlap apart): the footprint kept inside the walls (a cell guards its
         moves against them); a box overlapped by at most `lateral_slack` (and half the new box)

@@ -21,7 +21,7 @@ import numpy as np
 from bpp_sim.packing.candidates import ORIENTATIONS
 from bpp_sim.packing.env import PackingConfig, StructuredPacking
 from bpp_sim.physics.camera import CameraParams
-from bpp_sim.physics.cell import Cell, CellConfig
+from bpp_sim.physics.cell import Cell, CellConfig, RELEASE_SLACK
 from bpp_sim.physics.containers import ContainerGeometry
 from bpp_sim.physics.heightmap import remembered_blind
 from bpp_sim.physics.parcels import DEFAULT_DENSITY, ParcelSpec
@@ -34,8 +34,6 @@ HEIGHT_ROUNDING = ('nearest', 'up')
 # With 'up', observed heights within this much (m) above a cell boundary still round down to
 # it: the camera sees a 0.2 m box top at 0.2003 m, which must not become a whole cell higher.
 _CELL_ROUND_SLACK = 0.003
-# Sideways slide (m) of a release off a neighbour it overlaps (Cell._clear_release's default).
-_RELEASE_SLACK = 0.04
 
 
 @dataclass(frozen=True)
@@ -172,7 +170,7 @@ class PhysicsPacking(StructuredPacking):
         self._expected: dict[int, tuple[np.ndarray, float, int]] = {}
         # How far a box the camera sees move may have gone into hidden cells: the release's
         # slack (the lean plus the sideways slide of Cell.place_direct), not a whole box.
-        self._reach_cells = int(np.ceil((self.physics.corner_push + _RELEASE_SLACK)
+        self._reach_cells = int(np.ceil((self.physics.corner_push + RELEASE_SLACK)
                                         / self.cell_size))
         self._edge_cells = int(self.cells.min()) if len(self.cells) else 1
         for c in range(n):
