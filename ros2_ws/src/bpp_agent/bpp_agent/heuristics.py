@@ -47,6 +47,13 @@ class _Heuristic:
     def cost(self, obs: dict, cands, idx: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
+    @staticmethod
+    def _by_container(obs: dict, cands, idx: np.ndarray):
+        """(container, mask over idx, its candidate indices, its heightmap) per container."""
+        for c in np.unique(cands.container[idx]):
+            sel = cands.container[idx] == c
+            yield int(c), sel, idx[sel], obs['heightmaps'][c]
+
 
 class RandomPolicy(_Heuristic):
     name = 'random'
@@ -92,12 +99,9 @@ class HeightmapMinPolicy(_Heuristic):
     name = 'hm'
 
     def cost(self, obs, cands, idx):
-        hms = obs['heightmaps']
         total = np.empty(len(idx))
-        for c in np.unique(cands.container[idx]):
-            sel = cands.container[idx] == c
-            i = idx[sel]
-            hm = hms[c].astype(np.int64)
+        for c, sel, i, hm in self._by_container(obs, cands, idx):
+            hm = hm.astype(np.int64)
             dx, dy, dz = cands.size[i, 0], cands.size[i, 1], cands.size[i, 2]
             under = window_sums(hm, cands.x[i], cands.y[i], dx, dy)
             after = hm.sum() - under + dx * dy * (cands.z[i] + dz)
@@ -109,12 +113,8 @@ class BestFitPolicy(_Heuristic):
     name = 'best-fit'
 
     def cost(self, obs, cands, idx):
-        hms = obs['heightmaps']
         cost = np.empty(len(idx))
-        for c in np.unique(cands.container[idx]):
-            sel = cands.container[idx] == c
-            i = idx[sel]
-            hm = hms[c]
+        for c, sel, i, hm in self._by_container(obs, cands, idx):
             occupied = hm > 0
             ex = (np.flatnonzero(occupied.any(1)).max() + 1) if occupied.any() else 0
             ey = (np.flatnonzero(occupied.any(0)).max() + 1) if occupied.any() else 0
