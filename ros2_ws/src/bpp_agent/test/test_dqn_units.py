@@ -167,3 +167,20 @@ def test_config_errors_name_the_key():
     cfg = config_from_dict({'env': {'grid': [4, 6]}, 'train': {'double_dqn': True}})
     assert cfg.env.grid == (4, 6) and cfg.train.double_dqn
     assert config_from_dict(cfg.to_dict()) == cfg
+
+
+def test_reward_betas_reach_the_env_and_default_to_the_cores():
+    from bpp_sim.packing.reward import DEFAULT_BETAS
+
+    from bpp_agent.dqn.train import make_packing_env
+
+    assert DQNConfig().env.reward_betas == DEFAULT_BETAS
+    cfg = config_from_dict({'env': {'reward_betas': [1, 1, 0, 0.1]}})
+    assert cfg.env.reward_betas == (1.0, 1.0, 0.0, 0.1)
+    assert all(isinstance(b, float) for b in cfg.env.reward_betas)
+    assert make_packing_env(cfg).config.reward_betas == (1.0, 1.0, 0.0, 0.1)
+    assert config_from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(ConfigError, match='env.reward_betas'):
+        config_from_dict({'env': {'reward_betas': [1.0, 1.0, 0.0]}})
+    with pytest.raises(ConfigError, match='env.reward_betas'):
+        config_from_dict({'env': {'reward_betas': [1.0, 'flat', 0.0, 0.1]}})

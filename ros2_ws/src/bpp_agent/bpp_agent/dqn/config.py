@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from bpp_sim.packing.reward import DEFAULT_BETAS
+
 
 class ConfigError(ValueError):
     """A config file or dict that cannot be used; the message names the bad key or value."""
@@ -33,6 +35,9 @@ class EnvSettings:
     sequence_length: int = 150        # boxes per generated sequence
     train_files: int = 2000           # Algorithm 1's F: sequences generated from train seeds
     train_seed: int = 0               # train sequences use seeds train_seed .. train_seed + F - 1
+    # The shaped step reward's (b1 box, b2 holes, b3 levelness, b4 gradient), as the core's
+    # PackingConfig.reward_betas; evaluation does not use it (utilization only).
+    reward_betas: tuple[float, float, float, float] = DEFAULT_BETAS
 
 
 @dataclass
@@ -103,6 +108,7 @@ class DQNConfig:
             (e.max_candidates is None or e.max_candidates >= 1,
              'env.max_candidates must be >= 1 or null'),
             (e.sequence_length > 0, 'env.sequence_length must be > 0'),
+            (len(e.reward_betas) == 4, 'env.reward_betas must be four numbers [b1, b2, b3, b4]'),
             (n.inputs in ('paper', 'multi'), 'network.inputs must be paper|multi'),
             (n.pool >= 1, 'network.pool must be >= 1'),
             (len(n.hidden) > 0 and all(h > 0 for h in n.hidden),
@@ -142,8 +148,9 @@ def _coerce(section: str, cls: type, values: dict[str, Any]) -> Any:
         try:
             if default is None:  # optional integers (max_candidates)
                 value = None if value is None else int(value)
-            elif isinstance(default, tuple):
-                value = tuple(int(v) for v in value)
+            elif isinstance(default, tuple):  # grid, hidden: ints; reward_betas: floats
+                kind = float if isinstance(default[0], float) else int
+                value = tuple(kind(v) for v in value)
             elif isinstance(default, bool):
                 if not isinstance(value, bool):
                     raise TypeError('not a boolean')
