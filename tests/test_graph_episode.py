@@ -109,3 +109,25 @@ def test_a_dead_node_stops_the_graph_with_the_reason(tmp_path):
     assert 'agent_node' in summary['failure']
     # The others were stopped, not left running.
     assert all(code is not None for code in summary['exit_codes'].values())
+
+
+def test_an_agent_restarted_mid_episode_resumes_from_the_observed_state(tmp_path):
+    boxes = [b for b in BOXES if b['id'] in ('a', 'b', 'c')]
+    seq = tmp_path / 'sequence.json'
+    seq.write_text(json.dumps({'container': {'size': list(CONTAINER)}, 'unit': 'm',
+                               'boxes': boxes}))
+    from bpp_agent.graph import executable
+    wrapper = [sys.executable, os.path.join(os.path.dirname(__file__),
+                                            'agent_restart_wrapper.py'),
+               executable('bpp_agent', 'agent_node')]
+    cfg = DemoConfig(out_dir=tmp_path / 'run', sequence_file=seq, policy='first-fit',
+                     domain_id=_domain() + 2, timeout_s=240.0, record_bag=False,
+                     container_size=CONTAINER, commands={'agent_node': wrapper})
+    summary = run_graph(cfg, progress=lambda line: print(line, flush=True))
+    log = (tmp_path / 'run' / 'logs' / 'agent_node.log').read_text()
+    assert 'restart: killed the agent after its first box' in log
+    # The new agent decided the remaining boxes: every box placed once, nothing lost.
+    assert summary['all_accounted'] is True
+    assert (summary['arrived'], summary['placed']) == (3, 3)
+    outcomes = json.loads((tmp_path / 'run' / 'outcomes.json').read_text())
+    assert sorted(o['id'] for o in outcomes) == ['a', 'b', 'c']

@@ -111,6 +111,10 @@ class AgentNode(Node):
             description='after the arm is done, wait for the cell\'s PlacementOutcome of the '
                         'box (the simulated cell); false for a lab cell without an outcome '
                         'publisher: go on once the arm is done'))
+        d('arm_wait', 30.0, ParameterDescriptor(
+            description='seconds a goal waits for the arm\'s action server to be discovered '
+                        'before the box is reported ARM_FAILED',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=600.0)]))
         d('settle_margin', 0.3, ParameterDescriptor(
             description='seconds after the outcome before a depth image counts as fresh',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=10.0)]))
@@ -142,6 +146,10 @@ class AgentNode(Node):
         self.current: str | None = None
         self.outcome_seen = False  # the cell's outcome for current came before the arm's result
         self.fresh_after = 0.0     # depth images stamped after this (ROS time, s) are fresh
+        # A goal sent before the action server is discovered is lost (as after a restart of
+        # this node): it waits here until the server is ready, or arm_wait runs out.
+        self.pending_goal: tuple[ExecutePlacement.Goal, float] | None = None
+        self.create_timer(0.1, self._send_pending_goal)
         self.create_timer(0.05, self._tick)
         self.get_logger().info(f'policy {self.policy.name}, grid {self.spec.shape} x '
                                f'{self.spec.height}, rule {self.rule}')
@@ -300,7 +308,20 @@ class AgentNode(Node):
         self.state = EXECUTING
         if not self.arm.server_is_ready():
             self.get_logger().warning('arm action server not ready; waiting for it')
-        self.arm.send_goal_async(goal).add_done_callback(self._on_goal_response)
+        self.pending_goal = (goal, time.monotonic() + float(self.get_parameter('arm_wait').value))
+        self._send_pending_goal()
+
+    def _send_pending_goal(self) -> None:
+        if self.pending_goal is None:
+            return
+        goal, deadline = self.pending_goal
+        if self.arm.server_is_ready():
+            self.pending_goal = None
+            self.arm.send_goal_async(goal).add_done_callback(self._on_goal_response)
+        elif time.monotonic() > deadline:
+            self.pending_goal = None
+            self._arm_failed('the arm\'s action server /execute_placement was not available '
+                             f'within {self.get_parameter("arm_wait").value:g} s')
 
     def _on_goal_response(self, future) -> None:
         handle = future.result()
