@@ -196,7 +196,10 @@ def inverse_batch(poses: np.ndarray, robot: str | URParams = 'ur10',
     x6 = (r[:, 0, 0, None] * s1 - r[:, 1, 0, None] * c1)[:, :, None]
     sign5 = np.where(q5 >= 0.0, 1.0, -1.0)
     default6 = np.broadcast_to(np.asarray(wrist_3_default, float), (n,))[:, None, None]
-    q6 = np.where(np.hypot(x6, y6) < 1e-10, default6,
+    # Within 1e-7 of the singularity the direction of (x6, y6) is rounding noise: taken as
+    # singular (wrist 3 at its default), the pose is still met to ~1e-8 m; the noise angle
+    # instead could throw the elbow off a fully stretched arm and lose every solution.
+    q6 = np.where(np.hypot(x6, y6) < 1e-7, default6,
                   np.arctan2(y6 * sign5, x6 * sign5))
     q1b = np.broadcast_to(q1[:, :, None], q5.shape)
     # Frame 4 in frame 1: strip the shoulder pan and the wrist 2 / wrist 3 links.

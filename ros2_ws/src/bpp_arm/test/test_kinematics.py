@@ -74,6 +74,7 @@ def test_fk_is_vectorised():
 @given(joint_vectors, st.sampled_from(['ur10', 'ur10e']))
 @example([0.0, 0.0, 0.0, -1.0, 0.0, 0.0], 'ur10e')  # stretched elbow and singular wrist
 @example([0.0] * 6, 'ur10')
+@example([0.0, 2.5, 0.0, -1.0, 8.416228606334151e-09, 0.0], 'ur10')  # stretched, nearly singular
 def test_ik_round_trip_contains_the_configuration(q, variant):
     q = np.array(q)
     pose = forward(q, variant)
