@@ -176,9 +176,30 @@ class AgentNode(Node):
         self.margin = float(p('placement_margin'))
         self.release_height = float(p('release_height'))
         self.wait_for_outcome = bool(p('wait_for_outcome'))
-        kwargs = {'checkpoint': p('checkpoint')} if p('checkpoint') else {}
+        kwargs = {}
+        if p('policy') == 'dqn':
+            from bpp_agent.dqn.checkpoint import default_checkpoint
+            kwargs['checkpoint'] = p('checkpoint') or str(default_checkpoint(self.spec.shape))
         self.policy = make_policy(p('policy'), **kwargs)
         self.policy.reset()
+        if p('policy') == 'dqn':
+            self._check_checkpoint(self.policy.config.env)
+
+    def _check_checkpoint(self, trained) -> None:
+        """The network reads this node's heightmap, so the grid must be the checkpoint's; a
+        different rule or candidate generator only changes what it is offered: a warning."""
+        if tuple(trained.grid) != tuple(self.spec.shape):
+            raise ValueError(f'DQN checkpoint {self.policy.checkpoint} reads a '
+                             f'{trained.grid[0]}x{trained.grid[1]} heightmap; this container '
+                             f'at cell_size {self.cell_size} m is '
+                             f'{self.spec.shape[0]}x{self.spec.shape[1]} cells')
+        for name, mine, theirs in (('rule', self.rule, trained.stability),
+                                   ('generator', self.generator, trained.candidates),
+                                   ('orientations', self.orientations, trained.orientations),
+                                   ('placement_margin', self.margin, trained.placement_margin)):
+            if mine != theirs:
+                self.get_logger().warning(f'{name} is {mine!r}; the DQN checkpoint was '
+                                          f'trained with {theirs!r}')
 
     # -- inputs ------------------------------------------------------------------------------
 
@@ -237,8 +258,7 @@ class AgentNode(Node):
 
     def footprint_cells(self, size_m: tuple[float, float, float]) -> tuple[int, int, int]:
         """The cells a box is planned with: its footprint grown by the placement margin."""
-        return self.spec.box_cells((size_m[0] + self.margin, size_m[1] + self.margin,
-                                    size_m[2]))
+        return self.spec.box_cells(size_m, self.margin)
 
     def _decide(self, q: BoxQueue) -> None:
         from bpp_sim.packing.candidates import heightmap_candidates, heightmaps_after

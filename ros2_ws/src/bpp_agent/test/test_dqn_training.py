@@ -164,3 +164,17 @@ def test_policy_scores_each_candidate_in_its_own_container(tmp_path):
     assert np.isinf(q[~mask]).all()
     action, score = policy.select(obs, info)
     assert mask[action] and score == pytest.approx(q[mask].max())
+
+
+def test_policy_refuses_a_heightmap_of_another_grid(tmp_path):
+    from bpp_agent.dqn.checkpoint import save_policy
+
+    config = config_from_dict({'network': {'hidden': [8]}})
+    path = tmp_path / 'p.pt'
+    save_policy(path, config, build_network(config))
+    policy = make_policy('dqn', checkpoint=str(path))
+    env = StructuredPacking(PackingConfig(container_size=(12, 8, 10)))
+    obs, info = env.reset(options={'sequence': datasets.uniform_boxes(0, 10, 1, 3,
+                                                                      container=(12, 8, 10))})
+    with pytest.raises(ValueError, match=r'reads a 10x10 heightmap, this container is 12x8'):
+        policy.select(obs, info)

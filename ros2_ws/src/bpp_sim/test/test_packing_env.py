@@ -125,6 +125,19 @@ def test_metric_sequence_rounds_up_and_reports_metres():
     assert p['size'] == [0.305, 0.2, 0.1] and p['position'] == [0.0, 0.0, 0.0]
 
 
+def test_placement_margin_grows_the_planned_footprint_not_the_height():
+    seq = Sequence((1.2, 0.8, 0.8), [Box('p0', (0.30, 0.2, 0.1), 2.0)], unit='m')
+    env = StructuredPacking(PackingConfig(placement_margin=0.02).for_sequence(seq))
+    obs, info = env.reset(options={'sequence': seq})
+    assert tuple(obs['box']) == (32, 22, 10)  # 2 cm more in length and width only
+    with pytest.raises(ValueError, match='placement_margin must be in'):
+        PackingConfig(placement_margin=-0.01)
+    cells = Sequence((10, 10, 10), [Box('b0', (2, 2, 2))], unit='cells')
+    env = StructuredPacking(PackingConfig(placement_margin=0.02))
+    with pytest.raises(ValueError, match='needs a metric sequence; this one is in cells'):
+        env.reset(options={'sequence': cells})
+
+
 def test_masked_action_is_a_clear_error():
     env = StructuredPacking(PackingConfig())
     obs, info = env.reset(seed=0)

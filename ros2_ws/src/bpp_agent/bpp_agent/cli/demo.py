@@ -55,7 +55,7 @@ def dqn_grid_problem(checkpoint: str, grid: tuple[int, int]) -> str:
     input is the heightmap, so its grid must be the container's."""
     try:
         from bpp_agent.dqn.checkpoint import default_checkpoint, load_policy
-        path = checkpoint or default_checkpoint()
+        path = checkpoint or default_checkpoint(grid)
         _, config, _ = load_policy(path)
     except Exception as exc:  # no torch, no shipped checkpoint, unreadable file
         return f'no usable DQN checkpoint ({exc})'

@@ -46,6 +46,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--candidates', default='corners',
                         help='candidate generator for every policy (corners: the paper)')
     parser.add_argument('--lookahead', type=int, default=1, metavar='K')
+    parser.add_argument('--placement-margin', type=float, default=0.0, metavar='M',
+                        help='metres added to a metric box\'s length and width before rounding '
+                             'up to cells (the agent node\'s placement_margin; default 0)')
     parser.add_argument('--workers', type=int, default=1,
                         help='processes (sequences are split between them)')
     parser.add_argument('--include', nargs='+', default=[], metavar='DIR',
@@ -85,12 +88,15 @@ def _check_dqn(checkpoint: str | None, seeds: range, dataset: str) -> tuple[dict
     from bpp_sim.packing import datasets
     from bpp_sim.packing.env import container_spec
 
-    path = checkpoint or str(default_checkpoint())
+    grid = container_spec(datasets.generate(dataset, seed=seeds.start)).size
+    try:
+        path = checkpoint or str(default_checkpoint(grid[:2]))
+    except FileNotFoundError as exc:
+        return {}, str(exc)
     try:
         _, config, _ = load_policy(path)
     except (FileNotFoundError, ValueError) as exc:
         raise CommandError(str(exc)) from None
-    grid = container_spec(datasets.generate(dataset, seed=seeds.start)).size
     if tuple(grid[:2]) != tuple(config.env.grid):
         return {}, (f'checkpoint is {config.env.grid[0]}x{config.env.grid[1]}, '
                     f'{dataset} is {grid[0]}x{grid[1]}')
@@ -131,7 +137,8 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     seeds = range(args.seed_base, args.seed_base + args.sequences)
     env_kwargs = {'stability': args.stability, 'orientations': args.orientations,
-                  'candidates': args.candidates, 'lookahead': args.lookahead}
+                  'candidates': args.candidates, 'lookahead': args.lookahead,
+                  'placement_margin': args.placement_margin}
     results: dict[str, dict[str, dict]] = {}
     commands = []
     for folder in args.include:

@@ -32,6 +32,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--max-candidates', type=int, default=None, metavar='N')
     parser.add_argument('--resolution', type=float, default=d.resolution, metavar='M',
                         help='metres per cell for metric sequences (default %(default)s)')
+    parser.add_argument('--placement-margin', type=float, default=d.placement_margin,
+                        metavar='M',
+                        help='metres added to a metric box\'s length and width before rounding '
+                             'up to cells: the clearance the arm places with (the agent '
+                             'node\'s placement_margin; default %(default)s)')
     parser.add_argument('--containers', type=int, default=1, metavar='N',
                         help='number of containers (with --multi-container)')
     parser.add_argument('--multi-container', default=None, choices=list(MULTI_MODES),
@@ -81,8 +86,14 @@ def run(args: argparse.Namespace) -> int:
                                orientations=args.orientations, lookahead=args.lookahead,
                                candidates=args.candidates, max_candidates=args.max_candidates,
                                n_containers=args.containers, multi_container=multi,
-                               on_unplaceable=args.on_unplaceable, resolution=args.resolution)
-        kwargs = {'checkpoint': args.checkpoint} if args.policy == 'dqn' else {}
+                               on_unplaceable=args.on_unplaceable, resolution=args.resolution,
+                               placement_margin=args.placement_margin)
+        kwargs = {}
+        if args.policy == 'dqn':
+            from bpp_agent.dqn.checkpoint import default_checkpoint
+            from bpp_sim.packing.env import container_spec
+            grid = container_spec(sequences[0], args.resolution).size[:2]
+            kwargs['checkpoint'] = args.checkpoint or str(default_checkpoint(grid))
         if args.policy == 'random':
             kwargs['seed'] = args.seed
         policy = make_policy(args.policy, **kwargs)

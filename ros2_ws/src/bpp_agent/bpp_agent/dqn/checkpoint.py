@@ -14,6 +14,11 @@ from bpp_agent.dqn.network import QNetwork
 
 FORMAT = 'bpp-dqn-1'
 DEFAULT_CHECKPOINT = 'dqn_rs125_setting1.pt'
+# The shipped checkpoints by the grid they read (config.env.grid; a test checks each file).
+SHIPPED_BY_GRID: dict[tuple[int, int], str] = {
+    (10, 10): DEFAULT_CHECKPOINT,      # RS-125 setting 1 (config/dqn_multi.yaml)
+    (120, 80): 'dqn_metric_cut.pt',    # the 1.2 x 0.8 m container at 1 cm (dqn_metric_cut.yaml)
+}
 
 
 def build_network(config: DQNConfig) -> QNetwork:
@@ -44,15 +49,28 @@ def load_policy(path: str | Path, device: str = 'cpu') -> tuple[QNetwork, DQNCon
     return q_net, config, data.get('meta', {})
 
 
-def default_checkpoint() -> Path:
-    """The shipped checkpoint: the installed share dir first, then the source checkpoints/."""
-    candidates = []
+def checkpoint_folders() -> list[Path]:
+    """Where shipped checkpoints live: the installed share dirs first, then the source tree."""
+    folders = []
     for prefix in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep):
         if prefix:
-            candidates.append(Path(prefix) / 'share' / 'bpp_agent' / 'checkpoints')
-    candidates.append(Path(__file__).resolve().parents[2] / 'checkpoints')
-    for folder in candidates:
-        if (folder / DEFAULT_CHECKPOINT).is_file():
-            return folder / DEFAULT_CHECKPOINT
-    searched = ', '.join(str(c) for c in candidates)
-    raise FileNotFoundError(f'no shipped DQN checkpoint {DEFAULT_CHECKPOINT} in {searched}')
+            folders.append(Path(prefix) / 'share' / 'bpp_agent' / 'checkpoints')
+    folders.append(Path(__file__).resolve().parents[2] / 'checkpoints')
+    return folders
+
+
+def default_checkpoint(grid: tuple[int, int] | None = None) -> Path:
+    """The shipped checkpoint for a container grid (L, W cells): the Q-network reads the whole
+    heightmap, so its grid must be the container's. No grid: the RS-125 one (10 x 10)."""
+    name = DEFAULT_CHECKPOINT if grid is None else SHIPPED_BY_GRID.get(tuple(grid))
+    if name is None:
+        grids = ', '.join(f'{g[0]}x{g[1]} ({n})' for g, n in SHIPPED_BY_GRID.items())
+        raise FileNotFoundError(f'no shipped DQN checkpoint for a {grid[0]}x{grid[1]} grid '
+                                f'(shipped: {grids}); train one with bpp train and pass it '
+                                f'with --checkpoint')
+    folders = checkpoint_folders()
+    for folder in folders:
+        if (folder / name).is_file():
+            return folder / name
+    searched = ', '.join(str(c) for c in folders)
+    raise FileNotFoundError(f'no shipped DQN checkpoint {name} in {searched}')

@@ -35,6 +35,9 @@ class EnvSettings:
     sequence_length: int = 150        # boxes per generated sequence
     train_files: int = 2000           # Algorithm 1's F: sequences generated from train seeds
     train_seed: int = 0               # train sequences use seeds train_seed .. train_seed + F - 1
+    # Metric datasets: metres added to a box's length and width before rounding up to cells
+    # (the agent node's placement_margin, so the network sees the boxes as the cell plans them).
+    placement_margin: float = 0.0
     # The shaped step reward's (b1 box, b2 holes, b3 levelness, b4 gradient), as the core's
     # PackingConfig.reward_betas; evaluation does not use it (utilization only).
     reward_betas: tuple[float, float, float, float] = DEFAULT_BETAS
@@ -108,6 +111,7 @@ class DQNConfig:
             (e.max_candidates is None or e.max_candidates >= 1,
              'env.max_candidates must be >= 1 or null'),
             (e.sequence_length > 0, 'env.sequence_length must be > 0'),
+            (0.0 <= e.placement_margin < 1.0, 'env.placement_margin must be in [0, 1) m'),
             (len(e.reward_betas) == 4, 'env.reward_betas must be four numbers [b1, b2, b3, b4]'),
             (n.inputs in ('paper', 'multi'), 'network.inputs must be paper|multi'),
             (n.pool >= 1, 'network.pool must be >= 1'),

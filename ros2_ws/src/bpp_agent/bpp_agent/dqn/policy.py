@@ -51,6 +51,11 @@ class DQNPolicy:
         """Greedy and stateless: nothing to reset (the seed is accepted for the protocol)."""
 
     def select(self, obs: dict, info: dict) -> tuple[int, float]:
+        grid = tuple(np.shape(obs['heightmaps'])[1:])
+        if grid != tuple(self.config.env.grid):
+            raise ValueError(f'DQN checkpoint {self.checkpoint} reads a '
+                             f'{self.config.env.grid[0]}x{self.config.env.grid[1]} heightmap, '
+                             f'this container is {grid[0]}x{grid[1]} cells')
         q = score_candidates(self.q_net, obs, info)
         if not np.isfinite(q).any():
             raise ValueError('DQNPolicy.select: no valid candidate in info["action_mask"]')

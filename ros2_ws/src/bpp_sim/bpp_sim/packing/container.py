@@ -58,11 +58,18 @@ class ContainerSpec:
     def volume(self) -> int:
         return self.length * self.width * self.height
 
-    def box_cells(self, size: tuple[float, float, float]) -> tuple[int, int, int]:
-        """A box size in the container's units -> whole cells (metric sizes rounded up)."""
+    def box_cells(self, size: tuple[float, float, float],
+                  margin: float = 0.0) -> tuple[int, int, int]:
+        """A box size in the container's units -> whole cells (metric sizes rounded up).
+
+        margin (metric only): added to the length and width first, the clearance a real arm
+        needs to set a box beside a wall or another box without touching it."""
         if self.cell_size is None:
+            if margin:
+                raise ValueError('a placement margin needs a metric container (cell_size)')
             return tuple(int(round(s)) for s in size)
-        return tuple(max(1, int(math.ceil(s / self.cell_size - _ROUND_EPS))) for s in size)
+        grown = (size[0] + margin, size[1] + margin, size[2])
+        return tuple(max(1, int(math.ceil(s / self.cell_size - _ROUND_EPS))) for s in grown)
 
 
 class HeightMap:

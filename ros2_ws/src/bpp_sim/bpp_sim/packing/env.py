@@ -42,6 +42,8 @@ class PackingConfig:
 
     container_size: (L, W, H) in cells; `for_sequence` derives it from a sequence.
     resolution: metres per cell for metric sequences (`"unit": "m"`).
+    placement_margin: metres added to a metric box's length and width before it is rounded up
+    to cells (the clearance a real arm places with; the agent node's parameter of that name).
     stability: flat | com | stack | support-ratio | none (`support_ratio` for the latter).
     orientations: none | yaw | all.  lookahead: k boxes visible after the current one.
     candidates: corners (the paper) | grid | extreme.  max_candidates: action-space size
@@ -56,6 +58,7 @@ class PackingConfig:
 
     container_size: tuple[int, int, int] = (10, 10, 10)
     resolution: float = 0.01
+    placement_margin: float = 0.0
     stability: str = 'flat'
     support_ratio: float = 0.8
     orientations: str = 'yaw'
@@ -100,6 +103,9 @@ class PackingConfig:
             raise ValueError(f'max_candidates must be >= 1, got {self.max_candidates}')
         if not self.resolution > 0:
             raise ValueError(f'resolution must be positive, got {self.resolution}')
+        if not 0.0 <= self.placement_margin < 1.0:
+            raise ValueError(f'placement_margin must be in [0, 1) m, got '
+                             f'{self.placement_margin}')
 
     @property
     def spec(self) -> ContainerSpec:
@@ -174,7 +180,11 @@ class StructuredPacking(gym.Env):
                              f'{list(self.config.container_size)} (use '
                              f'PackingConfig.for_sequence)')
         self.sequence = seq
-        self.cells = np.array([spec.box_cells(b.size) for b in seq.boxes],
+        margin = self.config.placement_margin
+        if margin and not seq.metric:
+            raise ValueError(f'placement_margin ({margin} m) needs a metric sequence; this one '
+                             f'is in {seq.unit}')
+        self.cells = np.array([spec.box_cells(b.size, margin) for b in seq.boxes],
                               dtype=np.int32).reshape(-1, 3)
         # The stack rule weighs boxes by mass when every box has one, else by volume.
         if seq.boxes and all(b.mass is not None for b in seq.boxes):
