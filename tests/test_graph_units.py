@@ -179,11 +179,15 @@ def test_cell_accounts_for_invalid_and_rejected_boxes_and_reset_clears(cell_node
     from bpp_msgs.srv import ResetCell
 
     node, outcomes = cell_node
-    assert not _spawn(node, 'nan', (0.2, math.nan, 0.2)).success
-    assert _spawn(node, 'a', (0.3, 0.2, 0.2)).success
+    from bpp_msgs.srv import SpawnBox
+
+    bad = _spawn(node, 'nan', (0.2, math.nan, 0.2))
+    assert not bad.success and bad.status == SpawnBox.Response.REJECTED_INVALID
+    assert _spawn(node, 'a', (0.3, 0.2, 0.2)).status == SpawnBox.Response.ACCEPTED
     assert _spawn(node, 'a', (0.3, 0.2, 0.2)).success          # a repeated request
     busy = _spawn(node, 'b', (0.3, 0.2, 0.2))
     assert not busy.success and 'busy' in busy.reason          # no outcome: the feed retries
+    assert busy.status == SpawnBox.Response.BUSY
     # The agent finds no place for a: the cell takes it off the station and accounts for it.
     node._on_rejected(PlacementOutcome(box_id='a', status=PlacementOutcome.REJECTED_NO_FIT,
                                        reason='no fit'))

@@ -436,7 +436,8 @@ class CellNode(Node):
     def _on_spawn(self, request: SpawnBox.Request, response: SpawnBox.Response):
         box = request.box
         if box.id and box.id == self.station_box:
-            response.success = True  # a repeated request (its first answer was lost)
+            # A repeated request (its first answer was lost).
+            response.success, response.status = True, SpawnBox.Response.ACCEPTED
             return response
         size = (box.size.x, box.size.y, box.size.z)
         reason = check_box(box.id, size, box.mass, self.container_size, self.known)
@@ -446,10 +447,12 @@ class CellNode(Node):
             self.arrived += 1
             self._outcome(box_id, PlacementOutcome.REJECTED_INVALID, reason)
             response.success, response.reason = False, reason
+            response.status = SpawnBox.Response.REJECTED_INVALID
             return response
         if self.station_box is not None:
             response.success = False
             response.reason = f'station busy: {self.station_box} waits to be picked'
+            response.status = SpawnBox.Response.BUSY
             return response
         from bpp_sim.physics.parcels import ParcelSpec
 
@@ -458,7 +461,7 @@ class CellNode(Node):
         self.cell.spawn_at_pick(ParcelSpec.from_size(box.id, size, box.mass or None),
                                 ride=True)
         self.station_box = box.id
-        response.success = True
+        response.success, response.status = True, SpawnBox.Response.ACCEPTED
         return response
 
     def _on_placement(self, msg: Placement) -> None:

@@ -167,10 +167,10 @@ class ConveyorNode(Node):
             self.at_station = False
             self.publish_queue()
             return
-        # Refused: invalid boxes get an outcome from the cell (which advances the feed);
+        # Refused: an invalid box gets its outcome from the cell (which advances the feed);
         # a busy station is retried.
         self.get_logger().warning(f'cell refused box {box_id}: {resp.reason}')
-        self.spawned = True if 'invalid' in resp.reason else False
+        self.spawned = resp.status == SpawnBox.Response.REJECTED_INVALID
         self.retry_at = self._now() + self.retry_period
 
     def _on_outcome(self, msg: PlacementOutcome) -> None:
