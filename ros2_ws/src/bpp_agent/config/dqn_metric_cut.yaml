@@ -28,7 +28,7 @@ network:
   hidden: [800, 400, 200]
 train:
   seed: 1
-  total_steps: 200000
+  total_steps: 300000
   num_envs: 2
   async_envs: false
   buffer_size: 30000

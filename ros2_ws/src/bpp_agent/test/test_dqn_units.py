@@ -10,12 +10,40 @@ from hypothesis import given, settings, strategies as st
 from bpp_agent.dqn.config import ConfigError, DQNConfig, NetworkSettings, config_from_dict
 from bpp_agent.dqn.learning import (gradient_step, linear_epsilon, n_step_returns,
                                     td_targets, update_target)
-from bpp_agent.dqn.network import QNetwork, afterstates
+from bpp_agent.dqn.network import QNetwork, afterstates, pooled_afterstates
 from bpp_agent.dqn.replay import ReplayMemory
 
 
 def _rects(rows):
     return torch.tensor(rows, dtype=torch.float32)
+
+
+def _resting(hm, rects):
+    """rects with z set to the highest cell under each footprint, as the core's candidates."""
+    rects = rects.clone()
+    for idx in np.ndindex(*rects.shape[:-1]):
+        x, y, lx, wy = (int(v) for v in rects[idx][:4])
+        rects[idx][4] = hm[idx[:-1]][x:x + lx, y:y + wy].max()
+    return rects
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 10_000), pool=st.integers(1, 4), grid=st.sampled_from(
+    [(10, 10), (7, 5), (12, 8), (9, 13)]))
+def test_pooled_afterstates_equal_pooling_the_afterstates(seed, pool, grid):
+    gen = torch.Generator().manual_seed(seed)
+    hm = torch.randint(0, 6, grid, generator=gen).float()
+    n = 8
+    lx = torch.randint(1, grid[0] + 1, (n,), generator=gen)
+    wy = torch.randint(1, grid[1] + 1, (n,), generator=gen)
+    x = (torch.rand(n, generator=gen) * (grid[0] - lx + 1)).floor()
+    y = (torch.rand(n, generator=gen) * (grid[1] - wy + 1)).floor()
+    h = torch.randint(1, 4, (n,), generator=gen)
+    rects = _resting(hm, torch.stack([x, y, lx, wy, torch.zeros(n), h], -1).float())
+    net_pool = torch.nn.MaxPool2d(pool, ceil_mode=True)
+    literal = net_pool(afterstates(hm, rects).unsqueeze(1) / 9).squeeze(1)
+    pooled = net_pool(hm[None, None] / 9).squeeze(1).expand(n, -1, -1)
+    assert torch.allclose(pooled_afterstates(pooled, rects, pool, 9.0), literal)
 
 
 def test_afterstates_raise_only_the_footprint():
@@ -66,8 +94,8 @@ def test_split_first_layer_equals_the_concatenated_network():
     torch.manual_seed(1)
     net = QNetwork((6, 4), 5, NetworkSettings(inputs='multi', next_boxes=1))
     hm = torch.randint(0, 4, (2, 6, 4)).float()
-    rects = _rects([[[0, 0, 2, 2, 3, 1], [1, 2, 3, 2, 1, 2]],
-                    [[4, 0, 2, 4, 2, 3], [0, 0, 1, 1, 0, 1]]])
+    rects = _resting(hm, _rects([[[0, 0, 2, 2, 3, 1], [1, 2, 3, 2, 1, 2]],
+                                 [[4, 0, 2, 4, 2, 3], [0, 0, 1, 1, 0, 1]]]))
     ahead = torch.rand(2, 1, 3) * 4
     q = net(hm, rects, torch.ones(2, 2, dtype=torch.bool), ahead)
     for b in range(2):

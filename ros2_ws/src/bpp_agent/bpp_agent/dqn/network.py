@@ -41,6 +41,28 @@ def afterstates(heightmap: torch.Tensor, rects: torch.Tensor) -> torch.Tensor:
     return torch.where(footprint, top, heightmap.unsqueeze(-3))
 
 
+def pooled_afterstates(pooled: torch.Tensor, rects: torch.Tensor, pool: int,
+                       height: float) -> torch.Tensor:
+    """max-pool(afterstate / height) without building the afterstate: (M, l, w) pooled maps
+    of the observed heightmap / height and (M, 6) rects -> (M, l, w).
+
+    A pooled cell the footprint reaches becomes max(its pooled value, (z + h) / height); the
+    rest keep theirs. Exact for the core's candidates, whose z is the highest cell under the
+    footprint (so z + h tops everything the footprint covers); a test checks it against
+    pool(afterstates) at several pool sizes. At 120 x 80 with 4x4 pooling it touches 16x fewer
+    cells than building and pooling the full map per candidate."""
+    x, y, lx, wy, z, h = rects.unbind(-1)
+    n_l, n_w = pooled.shape[-2:]
+    rows = torch.arange(n_l, device=rects.device, dtype=rects.dtype) * pool
+    cols = torch.arange(n_w, device=rects.device, dtype=rects.dtype) * pool
+    # Pooled cell r covers cells [r * pool, (r + 1) * pool): does it meet [x, x + lx)?
+    in_x = (rows < (x + lx)[:, None]) & (rows + pool > x[:, None])        # (M, l)
+    in_y = (cols < (y + wy)[:, None]) & (cols + pool > y[:, None])        # (M, w)
+    footprint = in_x[:, :, None] & in_y[:, None, :]
+    top = ((z + h) / height)[:, None, None].to(pooled.dtype)
+    return torch.where(footprint, torch.maximum(pooled, top), pooled)
+
+
 class QNetwork(nn.Module):
     """Q(s, a) for every candidate a of a batch of steps.
 
@@ -98,9 +120,10 @@ class QNetwork(nn.Module):
         step, cand = mask.nonzero(as_tuple=True)
         # Only the valid candidates are built and scored: most rows are padding.
         rect = rects[step, cand].to(heightmap.dtype)
-        after = afterstates(heightmap[step], rect.unsqueeze(1)).squeeze(1)    # (M, L, W)
-        pooled_now = self.pool(heightmap.unsqueeze(1) / self.height).flatten(1)  # (B, P)
-        pooled_after = self.pool(after.unsqueeze(1) / self.height).flatten(1)  # (M, P)
+        pooled_maps = self.pool(heightmap.unsqueeze(1) / self.height).squeeze(1)  # (B, l, w)
+        pooled_now = pooled_maps.flatten(1)                                     # (B, P)
+        pooled_after = pooled_afterstates(pooled_maps[step], rect, self.settings.pool,
+                                          self.height).flatten(1)              # (M, P)
         # The first layer on [pool(h), pool(h'), extras] split by input block: the observed
         # map's part is computed once per step, not once per candidate (same weights and
         # result as nn.Linear on the concatenation).
