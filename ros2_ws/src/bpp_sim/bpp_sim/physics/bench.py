@@ -105,10 +105,12 @@ def _sequences(dataset: str, n: int, seed0: int = 0) -> list:
 
 
 def compare(dataset: str, rule: str, sequences: list, policy_name: str = 'dbl',
-            options: PhysicsOptions | None = None, **policy_kw) -> dict:
-    """Structured and physics runs of one policy on the same sequences."""
+            options: PhysicsOptions | None = None, packing: dict | None = None,
+            **policy_kw) -> dict:
+    """Structured and physics runs of one policy on the same sequences (`packing`: more
+    PackingConfig fields, e.g. placement_margin)."""
     from bpp_agent.policy import make_policy
-    cfg = PackingConfig(stability=rule).for_sequence(sequences[0])
+    cfg = PackingConfig(stability=rule, **(packing or {})).for_sequence(sequences[0])
     structured = StructuredPacking(cfg)
     physics = PhysicsPacking(cfg, physics=options)
     su, pu, boxes, bad, moved, accepted, gaps = [], [], 0, 0, 0, 0, []
