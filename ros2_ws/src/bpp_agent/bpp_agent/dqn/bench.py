@@ -1,6 +1,7 @@
 """`bpp bench dqn`: decision time of the DQN policy per box (median, p95) at 10x10 (the
 shipped checkpoint, RS-125 setting 1) and at 120x80 (a 1.2 x 0.8 m container at 1 cm cells,
-metric-cut parcels; an untrained paper-size network: the time does not depend on weights).
+metric-cut parcels, the shipped metric checkpoint), each on the problem its checkpoint was
+trained for; an untrained paper-size network where none is shipped.
 
 Targets (issue 4): median <= 5 ms at 10x10, <= 30 ms at 120x80, on the 2-core CPU.
 """
@@ -19,15 +20,19 @@ from bpp_agent.dqn.config import DQNConfig
 from bpp_agent.dqn.policy import DQNPolicy
 
 
-def _decision_times(policy: DQNPolicy, dataset: str, seeds: range, stability: str) -> dict:
+def _decision_times(policy: DQNPolicy, dataset: str, seeds: range) -> dict:
+    """Decision times on the problem the policy's checkpoint was trained for."""
     from bpp_sim.packing import datasets
     from bpp_sim.packing.env import PackingConfig, StructuredPacking
 
+    e = policy.config.env
     times, candidates = [], []
     for seed in seeds:
         seq = datasets.generate(dataset, seed=seed)
-        env = StructuredPacking(PackingConfig(stability=stability, orientations='yaw',
-                                              candidates='corners').for_sequence(seq))
+        env = StructuredPacking(PackingConfig(
+            stability=e.stability, orientations=e.orientations, candidates=e.candidates,
+            max_candidates=e.max_candidates, lookahead=e.lookahead,
+            placement_margin=e.placement_margin).for_sequence(seq))
         obs, info = env.reset(options={'sequence': seq})
         done = not info['action_mask'].any()
         while not done:
@@ -42,30 +47,33 @@ def _decision_times(policy: DQNPolicy, dataset: str, seeds: range, stability: st
             'candidates_mean': float(np.mean(candidates))}
 
 
+def _shipped_or_untrained(grid: tuple[int, int], height: int, folder: str,
+                          **env: object) -> tuple[DQNPolicy, str]:
+    """The shipped checkpoint for the grid, else an untrained paper-size network (the time
+    does not depend on the weights)."""
+    try:
+        path = default_checkpoint(grid)
+        return DQNPolicy(str(path)), f'shipped {path.name}'
+    except FileNotFoundError:
+        config = DQNConfig()
+        config.env.grid, config.env.height = grid, height
+        for key, value in env.items():
+            setattr(config.env, key, value)
+        path = Path(folder) / f'untrained_{grid[0]}x{grid[1]}.pt'
+        save_policy(path, config, build_network(config))
+        return DQNPolicy(str(path)), f'untrained paper network, pool {config.network.pool}'
+
+
 def bench(quick: bool = False) -> dict:
     torch.set_num_threads(1)
     results = {}
-    try:
-        small = DQNPolicy(str(default_checkpoint()))
-        label = 'shipped checkpoint'
-    except FileNotFoundError:
-        small, label = None, 'untrained paper network (no shipped checkpoint)'
     with tempfile.TemporaryDirectory() as tmp:
-        if small is None:
-            path = Path(tmp) / 'small.pt'
-            config = DQNConfig()
-            save_policy(path, config, build_network(config))
-            small = DQNPolicy(str(path))
-        big_config = DQNConfig()
-        big_config.env.grid, big_config.env.height = (120, 80), 80
-        big_path = Path(tmp) / 'big.pt'
-        save_policy(big_path, big_config, build_network(big_config))
-        big = DQNPolicy(str(big_path))
-        results['10x10'] = _decision_times(small, 'rs125', range(3 if quick else 50), 'stack')
-        results['10x10']['network'] = label
-        results['120x80'] = _decision_times(big, 'metric-cut', range(1 if quick else 5),
-                                            'com')
-        results['120x80']['network'] = 'untrained paper network, pool 2'
+        small, small_label = _shipped_or_untrained((10, 10), 10, tmp)
+        big, big_label = _shipped_or_untrained((120, 80), 80, tmp, stability='com')
+        results['10x10'] = _decision_times(small, 'rs125', range(3 if quick else 50))
+        results['10x10']['network'] = small_label
+        results['120x80'] = _decision_times(big, 'metric-cut', range(1 if quick else 5))
+        results['120x80']['network'] = big_label
     print(f'{"grid":8s} {"decisions":>9s} {"cands":>6s} {"median ms":>10s} {"p95 ms":>8s} '
           f'{"target":>7s}  network')
     for grid, target in (('10x10', 5.0), ('120x80', 30.0)):
