@@ -135,6 +135,37 @@ def test_resume_continues_the_step_count(tmp_path, monkeypatch):
         train_module.train(config, tmp_path / 'nothing', resume=True, progress=False)
 
 
+def test_sigterm_stops_the_run_and_saves_it(tmp_path, monkeypatch):
+    import os
+    import signal
+
+    monkeypatch.setattr(train_module, 'make_sequence_factory',
+                        lambda config: lambda index: _tiny_sequence(index))
+    real_insert, calls = train_module.insert_episode, []
+
+    def insert_then_kill(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 3:  # as `kill PID` would, in the middle of the run
+            os.kill(os.getpid(), signal.SIGTERM)
+        return real_insert(*args, **kwargs)
+
+    monkeypatch.setattr(train_module, 'insert_episode', insert_then_kill)
+    config = config_from_dict({
+        'env': {'grid': [5, 5], 'height': 5, 'train_files': 20},
+        'network': {'pool': 1, 'hidden': [16]},
+        'train': {'total_steps': 100_000, 'num_envs': 1, 'async_envs': False,
+                  'buffer_size': 500, 'batch_size': 8, 'learning_starts': 50,
+                  'checkpoint_every_s': 1e9},
+    })
+    before = signal.getsignal(signal.SIGTERM)
+    result = train_module.train(config, tmp_path, progress=False)
+    assert 0 < result['global_step'] < 1000 and result['episodes'] == 3
+    state = torch.load(tmp_path / 'state.pt', weights_only=False)
+    assert state['global_step'] == result['global_step']  # saved although never due
+    assert (tmp_path / 'latest.pt').is_file()
+    assert signal.getsignal(signal.SIGTERM) is before
+
+
 def test_policy_scores_each_candidate_in_its_own_container(tmp_path):
     from bpp_agent.dqn.checkpoint import save_policy
     from bpp_agent.dqn.policy import score_candidates

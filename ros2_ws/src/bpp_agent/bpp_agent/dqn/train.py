@@ -15,6 +15,8 @@ import copy
 import csv
 import os
 import random
+import signal
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -195,6 +197,15 @@ def train(config: DQNConfig, out_dir: str | Path, resume: bool = False,
         os.replace(state_path.with_suffix('.tmp'), state_path)
         log_file.flush()
 
+    # SIGTERM / SIGINT (kill, Ctrl-C) finish the current step, save everything and return,
+    # so a background run stopped by hand loses nothing since its last checkpoint.
+    stop_requested: list[int] = []
+    previous_handlers = {}
+    if threading.current_thread() is threading.main_thread():
+        for signum in (signal.SIGTERM, signal.SIGINT):
+            previous_handlers[signum] = signal.signal(
+                signum, lambda number, _frame: stop_requested.append(number))
+
     bar = None
     if progress:
         from tqdm import tqdm
@@ -262,8 +273,12 @@ def train(config: DQNConfig, out_dir: str | Path, resume: bool = False,
                 last_save = now
             if max_wall_s is not None and now - start >= max_wall_s:
                 break
+            if stop_requested:
+                break
         save_all()
     finally:
+        for signum, handler in previous_handlers.items():
+            signal.signal(signum, handler)
         if bar is not None:
             bar.close()
         log_file.close()
