@@ -1,14 +1,16 @@
 """The node graph end to end: conveyor, cell, arm and agent nodes as separate processes.
 
-One short episode over loopback DDS in a domain of its own (the graph's supervisor sets it):
-every box is accounted for exactly once (an invalid one included), the utilization matches the
-placed boxes, the placements file and the MCAP bag are valid. A node that dies stops the rest
+One short episode over loopback DDS in a domain of its own (the graph's supervisor sets it),
+the agent on the shipped DQN for the 1.2 x 0.8 m container: every box is accounted for exactly
+once (an invalid one included), the utilization matches the placed boxes, the placements file
+and the MCAP bag are valid, and the bag shows the DQN's placements. A node that dies stops the rest
 and the supervisor says which and why.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 
@@ -40,7 +42,7 @@ def episode(tmp_path_factory):
     seq = out / 'sequence.json'
     seq.write_text(json.dumps({'container': {'size': list(CONTAINER)}, 'unit': 'm',
                                'boxes': BOXES}))
-    cfg = DemoConfig(out_dir=out / 'run', sequence_file=seq, policy='first-fit',
+    cfg = DemoConfig(out_dir=out / 'run', sequence_file=seq, policy='dqn',
                      domain_id=_domain(), timeout_s=240.0, container_size=CONTAINER)
     summary = run_graph(cfg, progress=lambda line: print(line, flush=True))
     return out / 'run', summary
@@ -93,6 +95,20 @@ def test_bag_is_valid_mcap_with_the_run_topics(episode):
         assert topics.get(topic, {}).get('count', 0) > 0, (topic, topics)
     assert topics['/cell/placement_outcome']['count'] == len(BOXES)
     assert topics['/cell/placement_outcome']['type'] == 'bpp_msgs/msg/PlacementOutcome'
+
+
+def test_the_shipped_dqn_made_the_placements(episode):
+    from rosbags.rosbag2 import Reader
+    from bpp_agent.recording import make_typestore
+
+    out, _ = episode
+    store = make_typestore()
+    with Reader(out / 'bag') as reader:
+        conns = [c for c in reader.connections if c.topic == '/agent/placement']
+        placements = [store.deserialize_cdr(raw, conn.msgtype)
+                      for conn, _, raw in reader.messages(connections=conns)]
+    assert len(placements) == 3
+    assert all(p.policy == 'dqn' and math.isfinite(p.score) for p in placements)
 
 
 def test_a_dead_node_stops_the_graph_with_the_reason(tmp_path):

@@ -197,6 +197,19 @@ def test_policy_scores_each_candidate_in_its_own_container(tmp_path):
     assert mask[action] and score == pytest.approx(q[mask].max())
 
 
+def test_each_shipped_checkpoint_reads_the_grid_it_is_listed_for():
+    from bpp_agent.dqn.checkpoint import SHIPPED_BY_GRID, default_checkpoint, load_policy
+
+    for grid, name in SHIPPED_BY_GRID.items():
+        path = default_checkpoint(grid)
+        assert path.name == name
+        _, config, _ = load_policy(path)
+        assert tuple(config.env.grid) == grid
+    assert default_checkpoint() == default_checkpoint((10, 10))
+    with pytest.raises(FileNotFoundError, match='no shipped DQN checkpoint for a 7x3 grid'):
+        default_checkpoint((7, 3))
+
+
 def test_policy_refuses_a_heightmap_of_another_grid(tmp_path):
     from bpp_agent.dqn.checkpoint import save_policy
 

@@ -47,3 +47,21 @@ def test_unknown_policy_is_exit_2(tmp_path, capsys):
     assert main(['pack', '--sequence', str(src), '--policy', 'magic',
                  '--out', str(tmp_path / 'o.json')]) == 2
     assert 'unknown policy' in capsys.readouterr().err
+
+
+def test_pack_dqn_picks_the_shipped_checkpoint_of_the_containers_grid(tmp_path, capsys):
+    src = tmp_path / 'mine.csv'
+    src.write_text('# container: 1.2 0.8 0.8\n# unit: m\nid,l,w,h,mass\n'
+                   'a,0.4,0.3,0.2,3\nb,0.3,0.3,0.25,2\n')
+    assert main(['pack', '--sequence', str(src), '--policy', 'dqn', '--stability', 'com',
+                 '--candidates', 'extreme', '--placement-margin', '0.02',
+                 '--out', str(tmp_path / 'p.json')]) == 0
+    rec = json.loads((tmp_path / 'p.json').read_text())
+    assert rec['policy'] == 'dqn' and [p['id'] for p in rec['placements']] == ['a', 'b']
+    # A grid no shipped checkpoint reads: a clear error, nothing written.
+    odd = tmp_path / 'odd.csv'
+    odd.write_text('# container: 0.7 0.3 0.5\n# unit: m\nid,l,w,h\na,0.2,0.2,0.2\n')
+    assert main(['pack', '--sequence', str(odd), '--policy', 'dqn',
+                 '--out', str(tmp_path / 'o.json')]) == 2
+    assert 'no shipped DQN checkpoint for a 70x30 grid' in capsys.readouterr().err
+    assert not (tmp_path / 'o.json').exists()
