@@ -18,7 +18,7 @@ def generate_launch_description() -> LaunchDescription:
         'sequence_file': ('', 'JSON or CSV sequence; empty: generate from dataset and seed'),
         'dataset': ('metric-cut', 'dataset generator used when sequence_file is empty'),
         'seed': ('7', 'seed of the generated sequence'),
-        'policy': ('dbl', 'dqn or a heuristic name'),
+        'policy': ('dqn', 'dqn (the shipped checkpoint of the grid) or a heuristic name'),
         'checkpoint': ('', 'DQN checkpoint (empty: the shipped one)'),
         'time_scale': ('1.0', 'simulated seconds per wall second'),
         'stop_on_no_fit': ('true', 'end the feed at the first box that fits nowhere'),

@@ -186,6 +186,8 @@ def run(args: argparse.Namespace) -> int:
              f'--seed-base {args.seed_base}',
              f'--stability {args.stability}', f'--orientations {args.orientations}',
              f'--candidates {args.candidates}', f'--lookahead {args.lookahead}']
+    if args.placement_margin:
+        parts.append(f'--placement-margin {args.placement_margin:g}')
     if args.checkpoint:
         parts.append(f'--checkpoint {args.checkpoint}')
     if args.include:
