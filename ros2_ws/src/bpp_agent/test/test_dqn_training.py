@@ -1,4 +1,4 @@
-"""The DQN against the real packing core: terminal reward spread, afterstates vs the core,
+"""The DQN against the real packing core: terminal reward spread, pooled afterstates vs the core,
 and a short training run on a tiny grid whose loss falls and whose greedy policy beats random."""
 
 import numpy as np
@@ -13,7 +13,7 @@ from bpp_agent.dqn import train as train_module
 from bpp_agent.dqn.checkpoint import build_network
 from bpp_agent.dqn.config import config_from_dict
 from bpp_agent.dqn.learning import td_targets
-from bpp_agent.dqn.network import afterstates
+from bpp_agent.dqn.network import pooled_afterstates
 from bpp_agent.dqn.observation import candidate_rects
 from bpp_agent.dqn.policy import DQNPolicy
 from bpp_agent.dqn.replay import ReplayMemory
@@ -27,17 +27,22 @@ def _tiny_sequence(seed: int):
     return datasets.uniform_boxes(seed, 40, 1, 3, container=TINY, name='tiny')
 
 
-def test_afterstates_equal_the_cores_heightmaps_after():
+@pytest.mark.parametrize('pool', [1, 2, 3])
+def test_pooled_afterstates_equal_pooling_the_cores_heightmaps_after(pool):
     env = StructuredPacking(PackingConfig(stability='stack', orientations='yaw'))
     obs, info = env.reset(options={'sequence': datasets.generate('rs125', seed=3)})
     rng = np.random.default_rng(0)
+    max_pool = torch.nn.MaxPool2d(pool, ceil_mode=True)
     for _ in range(8):
         cands, mask = info['candidates'], info['action_mask']
         hm = obs['heightmaps'][0]
-        ours = afterstates(torch.from_numpy(hm), torch.from_numpy(candidate_rects(cands)))
-        core = heightmaps_after(hm, cands)
         valid = np.arange(len(cands)) < cands.count
-        np.testing.assert_array_equal(ours.numpy()[valid], core[valid])
+        core = torch.from_numpy(heightmaps_after(hm, cands)[valid].astype(np.float32))
+        expected = max_pool(core.unsqueeze(1) / 10).squeeze(1)
+        pooled = max_pool(torch.from_numpy(hm).float()[None, None] / 10).squeeze(1)
+        rects = torch.from_numpy(candidate_rects(cands)[valid])
+        ours = pooled_afterstates(pooled.expand(len(rects), -1, -1), rects, pool, 10.0)
+        assert torch.equal(ours, expected)
         obs, _, done, _, info = env.step(int(rng.choice(np.flatnonzero(mask))))
         if done:
             break

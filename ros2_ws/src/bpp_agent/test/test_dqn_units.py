@@ -10,12 +10,22 @@ from hypothesis import given, settings, strategies as st
 from bpp_agent.dqn.config import ConfigError, DQNConfig, NetworkSettings, config_from_dict
 from bpp_agent.dqn.learning import (gradient_step, linear_epsilon, n_step_returns,
                                     td_targets, update_target)
-from bpp_agent.dqn.network import QNetwork, afterstates, pooled_afterstates
+from bpp_agent.dqn.network import QNetwork, pooled_afterstates
 from bpp_agent.dqn.replay import ReplayMemory
+from bpp_sim.packing.candidates import Candidates, heightmaps_after
 
 
 def _rects(rows):
     return torch.tensor(rows, dtype=torch.float32)
+
+
+def afterstates(hm, rects):
+    """The core's believed heightmaps after each rect (N, 6) on one map (L, W): (N, L, W)."""
+    r = rects.numpy().astype(np.int32)
+    n = len(r)
+    cands = Candidates(np.zeros(n, np.int32), r[:, 0], r[:, 1], r[:, 4], np.zeros(n, np.int32),
+                       r[:, [2, 3, 5]], n)
+    return torch.from_numpy(heightmaps_after(hm.numpy(), cands))
 
 
 def _resting(hm, rects):

@@ -23,34 +23,18 @@ from bpp_agent.dqn.config import NetworkSettings
 RECT_FIELDS = 6  # x, y, l, w, z, h
 
 
-def afterstates(heightmap: torch.Tensor, rects: torch.Tensor) -> torch.Tensor:
-    """Believed heightmaps after each candidate: the footprint raised to z + h.
-
-    heightmap (..., L, W), rects (..., N, 6) -> (..., N, L, W). The same rule as the core's
-    `heightmaps_after`; it is rebuilt here from the compact rects so the replay memory stores
-    6 numbers per candidate instead of a whole heightmap.
-    """
-    length, width = heightmap.shape[-2:]
-    x, y, lx, wy, z, h = rects.unbind(-1)
-    rows = torch.arange(length, device=rects.device, dtype=rects.dtype)
-    cols = torch.arange(width, device=rects.device, dtype=rects.dtype)
-    in_x = (rows >= x[..., None]) & (rows < (x + lx)[..., None])        # (..., N, L)
-    in_y = (cols >= y[..., None]) & (cols < (y + wy)[..., None])        # (..., N, W)
-    footprint = in_x[..., :, None] & in_y[..., None, :]                  # (..., N, L, W)
-    top = (z + h)[..., None, None].to(heightmap.dtype)
-    return torch.where(footprint, top, heightmap.unsqueeze(-3))
-
-
 def pooled_afterstates(pooled: torch.Tensor, rects: torch.Tensor, pool: int,
                        height: float) -> torch.Tensor:
-    """max-pool(afterstate / height) without building the afterstate: (M, l, w) pooled maps
-    of the observed heightmap / height and (M, 6) rects -> (M, l, w).
+    """max-pool(afterstate / height) without building the afterstate (the believed heightmap
+    after the placement, the core's `heightmaps_after`): (M, l, w) pooled maps of the observed
+    heightmap / height and (M, 6) rects x, y, l, w, z, h -> (M, l, w).
 
     A pooled cell the footprint reaches becomes max(its pooled value, (z + h) / height); the
     rest keep theirs. Exact for the core's candidates, whose z is the highest cell under the
-    footprint (so z + h tops everything the footprint covers); a test checks it against
-    pool(afterstates) at several pool sizes. At 120 x 80 with 4x4 pooling it touches 16x fewer
-    cells than building and pooling the full map per candidate."""
+    footprint (so z + h tops everything the footprint covers); tests check it against pooling
+    `heightmaps_after` at several pool sizes. The replay memory keeps 6 numbers per candidate
+    instead of a map, and at 120 x 80 with 4x4 pooling this touches 16x fewer cells than
+    building and pooling the full map per candidate."""
     x, y, lx, wy, z, h = rects.unbind(-1)
     n_l, n_w = pooled.shape[-2:]
     rows = torch.arange(n_l, device=rects.device, dtype=rects.dtype) * pool
