@@ -188,11 +188,7 @@ class AgentNode(Node):
     def _check_checkpoint(self, trained) -> None:
         """The network reads this node's heightmap, so the grid must be the checkpoint's; a
         different rule or candidate generator only changes what it is offered: a warning."""
-        if tuple(trained.grid) != tuple(self.spec.shape):
-            raise ValueError(f'DQN checkpoint {self.policy.checkpoint} reads a '
-                             f'{trained.grid[0]}x{trained.grid[1]} heightmap; this container '
-                             f'at cell_size {self.cell_size} m is '
-                             f'{self.spec.shape[0]}x{self.spec.shape[1]} cells')
+        self.policy.require_grid(self.spec.shape)
         for name, mine, theirs in (('rule', self.rule, trained.stability),
                                    ('generator', self.generator, trained.candidates),
                                    ('orientations', self.orientations, trained.orientations),

@@ -54,16 +54,12 @@ def dqn_grid_problem(checkpoint: str, grid: tuple[int, int]) -> str:
     """Why the DQN checkpoint cannot drive this container ('' when it can): the Q-network's
     input is the heightmap, so its grid must be the container's."""
     try:
-        from bpp_agent.dqn.checkpoint import default_checkpoint, load_policy
+        from bpp_agent.dqn.checkpoint import default_checkpoint, grid_mismatch, load_policy
         path = checkpoint or default_checkpoint(grid)
         _, config, _ = load_policy(path)
     except Exception as exc:  # no torch, no shipped checkpoint, unreadable file
         return f'no usable DQN checkpoint ({exc})'
-    trained = tuple(int(g) for g in config.env.grid)
-    if trained != tuple(grid):
-        return (f'the DQN checkpoint {path} was trained on a {trained[0]}x{trained[1]} grid; '
-                f'this container is {grid[0]}x{grid[1]} cells')
-    return ''
+    return grid_mismatch(path, config, grid)
 
 
 def choose_policy(requested: str | None, checkpoint: str, grid: tuple[int, int]) -> str:

@@ -84,7 +84,7 @@ def _pack_chunk(job: tuple) -> list[dict]:
 def _check_dqn(checkpoint: str | None, seeds: range, dataset: str) -> tuple[dict, str | None]:
     """(kwargs for make_policy, reason to skip) after checking grid and seed overlap."""
     from bpp_agent.cli import CommandError
-    from bpp_agent.dqn.checkpoint import default_checkpoint, load_policy
+    from bpp_agent.dqn.checkpoint import default_checkpoint, grid_mismatch, load_policy
     from bpp_sim.packing import datasets
     from bpp_sim.packing.env import container_spec
 
@@ -97,9 +97,9 @@ def _check_dqn(checkpoint: str | None, seeds: range, dataset: str) -> tuple[dict
         _, config, _ = load_policy(path)
     except (FileNotFoundError, ValueError) as exc:
         raise CommandError(str(exc)) from None
-    if tuple(grid[:2]) != tuple(config.env.grid):
-        return {}, (f'checkpoint is {config.env.grid[0]}x{config.env.grid[1]}, '
-                    f'{dataset} is {grid[0]}x{grid[1]}')
+    problem = grid_mismatch(path, config, grid)
+    if problem:
+        return {}, problem
     e = config.env
     train = range(e.train_seed, e.train_seed + e.train_files)
     if dataset == e.dataset and max(train.start, seeds.start) < min(train.stop, seeds.stop):

@@ -49,6 +49,16 @@ def load_policy(path: str | Path, device: str = 'cpu') -> tuple[QNetwork, DQNCon
     return q_net, config, data.get('meta', {})
 
 
+def grid_mismatch(path: str | Path, config: DQNConfig, grid: tuple[int, ...]) -> str:
+    """Why the checkpoint at path cannot read a container of grid (L, W) cells; '' when it can
+    (the Q-network reads the whole heightmap, so the grids must be the same)."""
+    trained, grid = tuple(int(g) for g in config.env.grid), tuple(int(g) for g in grid[:2])
+    if trained == grid:
+        return ''
+    return (f'DQN checkpoint {path} reads a {trained[0]}x{trained[1]} heightmap, this '
+            f'container is {grid[0]}x{grid[1]} cells')
+
+
 def checkpoint_folders() -> list[Path]:
     """Where shipped checkpoints live: the installed share dirs first, then the source tree."""
     folders = []

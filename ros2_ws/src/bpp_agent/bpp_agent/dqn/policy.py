@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from bpp_agent.dqn.checkpoint import default_checkpoint, load_policy
+from bpp_agent.dqn.checkpoint import default_checkpoint, grid_mismatch, load_policy
 from bpp_agent.dqn.network import QNetwork
 from bpp_agent.dqn.observation import step_view
 
@@ -50,12 +50,14 @@ class DQNPolicy:
     def reset(self, seed: int | None = None) -> None:
         """Greedy and stateless: nothing to reset (the seed is accepted for the protocol)."""
 
+    def require_grid(self, grid: tuple[int, ...]) -> None:
+        """ValueError unless this checkpoint reads a container of grid (L, W) cells."""
+        problem = grid_mismatch(self.checkpoint, self.config, tuple(grid))
+        if problem:
+            raise ValueError(problem)
+
     def select(self, obs: dict, info: dict) -> tuple[int, float]:
-        grid = tuple(np.shape(obs['heightmaps'])[1:])
-        if grid != tuple(self.config.env.grid):
-            raise ValueError(f'DQN checkpoint {self.checkpoint} reads a '
-                             f'{self.config.env.grid[0]}x{self.config.env.grid[1]} heightmap, '
-                             f'this container is {grid[0]}x{grid[1]} cells')
+        self.require_grid(np.shape(obs['heightmaps'])[1:])
         q = score_candidates(self.q_net, obs, info)
         if not np.isfinite(q).any():
             raise ValueError('DQNPolicy.select: no valid candidate in info["action_mask"]')
