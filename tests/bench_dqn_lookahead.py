@@ -17,9 +17,10 @@ import numpy as np
 import torch
 
 from bpp_agent.dqn.policy import DQNPolicy, score_candidates
+from bpp_agent.runner import pack_sequence
 from bpp_sim.packing import datasets
 from bpp_sim.packing.candidates import heightmap_candidates, heightmaps_after
-from bpp_sim.packing.env import PackingConfig, StructuredPacking
+from bpp_sim.packing.env import PackingConfig
 from bpp_sim.packing.reward import reward_terms, shaped_reward
 
 GAMMA = 0.99
@@ -38,34 +39,43 @@ def next_box_value(policy: DQNPolicy, after: np.ndarray, box: np.ndarray) -> flo
     return float(np.max(q[mask]))
 
 
-def choose(policy: DQNPolicy, obs: dict, info: dict, k: int, lookahead: bool) -> int:
-    cands, mask = info['candidates'], info['action_mask']
-    q = score_candidates(policy.q_net, obs, info)
-    valid = np.flatnonzero(mask)
-    box = obs['next_boxes'][0] if len(obs['next_boxes']) else np.zeros(3)
-    if not lookahead or not box.any() or len(valid) == 1:
-        return int(valid[np.argmax(q[valid])])
-    top = valid[np.argsort(-q[valid])[:k]]
-    hm = obs['heightmaps'][0]
-    afters = heightmaps_after(hm, cands)[top]
-    scores = []
-    for after, a in zip(afters, top):
-        c = cands.at(int(a))
-        dx, dy, dz = c['size']
-        r = shaped_reward(reward_terms(hm, after, c['x'], c['y'], c['z'], dx, dy, dz, HEIGHT))
-        scores.append(r + GAMMA * next_box_value(policy, after, box))
-    return int(top[int(np.argmax(scores))])
+class LookaheadPolicy:
+    """The shipped DQN, greedy (k = 0) or with the one-step lookahead over its k best."""
+
+    def __init__(self, dqn: DQNPolicy, k: int) -> None:
+        self.dqn, self.k = dqn, k
+        self.name = f'dqn-lookahead-{k}' if k else 'dqn'
+
+    def reset(self, seed: int | None = None) -> None:
+        pass
+
+    def select(self, obs: dict, info: dict) -> tuple[int, float]:
+        cands, mask = info['candidates'], info['action_mask']
+        q = score_candidates(self.dqn.q_net, obs, info)
+        valid = np.flatnonzero(mask)
+        box = obs['next_boxes'][0] if len(obs['next_boxes']) else np.zeros(3)
+        if not self.k or not box.any() or len(valid) == 1:
+            best = int(valid[np.argmax(q[valid])])
+            return best, float(q[best])
+        top = valid[np.argsort(-q[valid])[:self.k]]
+        hm = obs['heightmaps'][0]
+        afters = heightmaps_after(hm, cands)[top]
+        scores = []
+        for after, a in zip(afters, top):
+            c = cands.at(int(a))
+            dx, dy, dz = c['size']
+            r = shaped_reward(reward_terms(hm, after, c['x'], c['y'], c['z'], dx, dy, dz,
+                                           HEIGHT))
+            scores.append(r + GAMMA * next_box_value(self.dqn, after, box))
+        j = int(np.argmax(scores))
+        return int(top[j]), float(scores[j])
 
 
-def utilization(policy: DQNPolicy, seed: int, k: int, lookahead: bool) -> float:
-    env = StructuredPacking(PackingConfig(stability='stack', orientations='yaw',
-                                          candidates='corners', lookahead=1))
-    obs, info = env.reset(options={'sequence': datasets.generate('rs125', seed=seed)})
-    while info['action_mask'].any():
-        obs, _, done, _, info = env.step(choose(policy, obs, info, k, lookahead))
-        if done:
-            break
-    return env.utilization()
+def utilization(policy: LookaheadPolicy, seed: int) -> float:
+    config = PackingConfig(stability='stack', orientations='yaw', candidates='corners',
+                           lookahead=1)
+    record = pack_sequence(datasets.generate('rs125', seed=seed), policy, 'structured', config)
+    return float(record['utilization'])
 
 
 def main() -> None:
@@ -74,8 +84,8 @@ def main() -> None:
     policy = DQNPolicy()
     seeds = range(1_000_000, 1_000_000 + n)
     start = time.time()
-    greedy = np.array([utilization(policy, s, k, False) for s in seeds])
-    ahead = np.array([utilization(policy, s, k, True) for s in seeds])
+    greedy = np.array([utilization(LookaheadPolicy(policy, 0), s) for s in seeds])
+    ahead = np.array([utilization(LookaheadPolicy(policy, k), s) for s in seeds])
     diff = ahead - greedy
     print(f'K={k} N={n}: greedy {greedy.mean() * 100:.1f} %, lookahead '
           f'{ahead.mean() * 100:.1f} %, paired difference {diff.mean() * 100:+.2f} points '
