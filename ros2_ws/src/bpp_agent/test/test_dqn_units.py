@@ -120,6 +120,46 @@ def test_split_first_layer_equals_the_concatenated_network():
             assert torch.allclose(q[b, j], ref[0, 0], atol=1e-5)
 
 
+@pytest.mark.parametrize('grid,pool', [((10, 10), 1), ((7, 5), 1), ((12, 8), 2)])
+def test_conv_trunk_equals_its_literal_computation(grid, pool):
+    """network.conv: 3x3 convolutions (the last stride 2) over the pooled [h, h'] of each
+    candidate, then the FC layers on the flattened features and the extras."""
+    torch.manual_seed(2)
+    settings = NetworkSettings(inputs='multi', next_boxes=1, pool=pool, conv=(4, 6))
+    net = QNetwork(grid, 5, settings)
+    first = next(m for m in net.mlp if isinstance(m, torch.nn.Linear))
+    cells = [math.ceil(g / pool) for g in grid]
+    assert first.in_features == 6 * math.ceil(cells[0] / 2) * math.ceil(cells[1] / 2) + 9
+    hm = torch.randint(0, 4, (2, *grid)).float()
+    rects = _resting(hm, _rects([[[0, 0, 2, 2, 3, 1], [1, 2, 3, 2, 1, 2]],
+                                 [[4, 0, 2, 4, 2, 3], [0, 0, 1, 1, 0, 1]]]))
+    ahead = torch.rand(2, 1, 3) * 4
+    mask = torch.tensor([[True, True], [False, True]])
+    q = net(hm, rects, mask, ahead)
+    assert torch.isinf(q[1, 0])
+    scale = torch.tensor([float(grid[0]), grid[1], 5])
+    c1, c2 = [m for m in net.conv if isinstance(m, torch.nn.Conv2d)]
+    for b, j in ((0, 0), (0, 1), (1, 1)):
+        after = afterstates(hm[b], rects[b, j:j + 1])[0]
+        maps = net.pool(torch.stack((hm[b], after)).unsqueeze(0) / 5)
+        feat = torch.relu(torch.nn.functional.conv2d(maps, c1.weight, c1.bias, padding=1))
+        feat = torch.relu(torch.nn.functional.conv2d(feat, c2.weight, c2.bias, stride=2,
+                                                     padding=1))
+        extra = torch.cat([rects[b, j, [2, 3, 5]] / scale, rects[b, j, [0, 1, 4]] / scale,
+                           ahead[b, 0] / scale])
+        ref = net.mlp(torch.cat([feat.flatten(), extra]).unsqueeze(0))
+        assert torch.allclose(q[b, j], ref[0, 0], atol=1e-5)
+
+
+def test_conv_config_round_trips_and_rejects_bad_channels():
+    config = config_from_dict({'network': {'conv': [16, 32], 'pool': 1}})
+    assert config.network.conv == (16, 32)
+    assert config_from_dict(config.to_dict()).network.conv == (16, 32)
+    assert config_from_dict({}).network.conv == ()
+    with pytest.raises(ConfigError, match='network.conv'):
+        config_from_dict({'network': {'conv': [16, 0]}})
+
+
 def test_multi_input_sees_box_dims_the_paper_net_does_not():
     net = QNetwork((4, 4), 4, NetworkSettings(inputs='multi', position=False))
     assert net.n_extra_features() == 3

@@ -45,7 +45,8 @@ class EnvSettings:
 
 @dataclass
 class NetworkSettings:
-    """The Q-network. `inputs: paper` is Fig. 7 of the paper; `multi` adds a feature vector."""
+    """The Q-network. `inputs: paper` is Fig. 7 of the paper; `multi` adds a feature vector;
+    `conv` puts a convolutional trunk before the FC layers."""
 
     inputs: str = 'paper'             # 'paper' (2 heightmap channels) | 'multi'
     pool: int = 2                     # max-pool kernel and stride over the heightmaps
@@ -53,6 +54,10 @@ class NetworkSettings:
     box_dims: bool = True             # multi only: the box's extents at the candidate / (L, W, H)
     position: bool = True             # multi only: the candidate's x, y, z / (L, W, H)
     next_boxes: int = 0               # multi only: how many of obs['next_boxes'] to feed in
+    # Channels of a convolutional trunk over the pooled [observed, after] maps of each
+    # candidate, before the FC layers (3x3 kernels, the last one stride 2); [] = the paper's
+    # flatten.
+    conv: tuple[int, ...] = ()
 
 
 @dataclass
@@ -117,6 +122,7 @@ class DQNConfig:
             (n.pool >= 1, 'network.pool must be >= 1'),
             (len(n.hidden) > 0 and all(h > 0 for h in n.hidden),
              'network.hidden must be a non-empty list of sizes > 0'),
+            (all(c > 0 for c in n.conv), 'network.conv must list channel counts > 0'),
             (0 <= n.next_boxes <= e.lookahead,
              'network.next_boxes must be between 0 and env.lookahead'),
             (t.total_steps > 0, 'train.total_steps must be > 0'),
@@ -153,7 +159,7 @@ def _coerce(section: str, cls: type, values: dict[str, Any]) -> Any:
             if default is None:  # optional integers (max_candidates)
                 value = None if value is None else int(value)
             elif isinstance(default, tuple):  # grid, hidden: ints; reward_betas: floats
-                kind = float if isinstance(default[0], float) else int
+                kind = float if default and isinstance(default[0], float) else int
                 value = tuple(kind(v) for v in value)
             elif isinstance(default, bool):
                 if not isinstance(value, bool):

@@ -8,7 +8,9 @@ both divided by the container height H; max-pool, flatten, 800 -> 400 -> 200 -> 
 candidate of a step (and of a minibatch) goes through in one batched forward pass.
 
 `inputs: multi` (the paper's future work) concatenates a feature vector to the flattened maps:
-the box extents at the candidate, its position, and the next k visible boxes.
+the box extents at the candidate, its position, and the next k visible boxes. `conv: [c1, ..]`
+replaces the flatten by 3x3 convolutions over the two pooled maps of each candidate (the last
+one stride 2) before the same FC layers.
 """
 
 from __future__ import annotations
@@ -62,6 +64,18 @@ class QNetwork(nn.Module):
         self.pool = nn.MaxPool2d(settings.pool, ceil_mode=True)
         cells = [math.ceil(g / settings.pool) for g in self.grid]
         pooled = 2 * cells[0] * cells[1]
+        self.conv: nn.Sequential | None = None
+        if settings.conv:
+            # A small trunk that reads local shapes (gaps, steps, edges) anywhere in the map,
+            # which the paper's FC layers must learn once per position. 3x3 kernels with
+            # padding; the last layer halves the map so the FC input stays near the paper's.
+            convs: list[nn.Module] = []
+            channels = (2, *settings.conv)
+            for i, (c_in, c_out) in enumerate(zip(channels[:-1], channels[1:])):
+                stride = 2 if i == len(settings.conv) - 1 else 1
+                convs += [nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1), nn.ReLU()]
+            self.conv = nn.Sequential(*convs, nn.Flatten())
+            pooled = channels[-1] * math.ceil(cells[0] / 2) * math.ceil(cells[1] / 2)
         sizes = [pooled + self.n_extra_features(), *settings.hidden]
         layers: list[nn.Module] = []
         for n_in, n_out in zip(sizes[:-1], sizes[1:]):
@@ -106,6 +120,14 @@ class QNetwork(nn.Module):
         rect = rects[step, cand].to(heightmap.dtype)
         pooled_maps = self.pool(heightmap.unsqueeze(1) / self.height).squeeze(1)  # (B, l, w)
         pooled_now = pooled_maps.flatten(1)                                     # (B, P)
+        extras = self.extra_features(rect, None if next_boxes is None else next_boxes[step])
+        if self.conv is not None:
+            after = pooled_afterstates(pooled_maps[step], rect, self.settings.pool, self.height)
+            features = self.conv(torch.stack([pooled_maps[step], after], dim=1))
+            if extras is not None:
+                features = torch.cat([features, extras], dim=-1)
+            q[step, cand] = self.mlp(features).squeeze(-1)
+            return q
         pooled_after = pooled_afterstates(pooled_maps[step], rect, self.settings.pool,
                                           self.height).flatten(1)              # (M, P)
         # The first layer on [pool(h), pool(h'), extras] split by input block: the observed
@@ -115,7 +137,6 @@ class QNetwork(nn.Module):
         n = pooled_now.shape[1]
         hidden = (pooled_now @ first.weight[:, :n].T)[step] + first.bias
         hidden = hidden + pooled_after @ first.weight[:, n:2 * n].T
-        extras = self.extra_features(rect, None if next_boxes is None else next_boxes[step])
         if extras is not None:
             hidden = hidden + extras @ first.weight[:, 2 * n:].T
         q[step, cand] = self.mlp[1:](hidden).squeeze(-1)

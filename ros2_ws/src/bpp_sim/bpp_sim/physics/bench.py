@@ -4,8 +4,9 @@
    and with the closed-loop observation (depth render + heightmap). Target >= 10/s.
 2. Depth render + heightmap time at 320x240 and 640x480 (40 boxes in view).
 3. Blind cells against camera height (a fixed layout with tall boxes near the walls).
-4. Structured vs physics utilization of DBL on the same sequences, toppled/fallen share,
-   believed-vs-observed height error. Targets: ratio >= 0.95, toppled + fallen <= 2%.
+4. Structured vs physics utilization of DBL (per candidate generator) and of each shipped DQN
+   on the same sequences, toppled/fallen share, believed-vs-observed height error. Targets:
+   ratio >= 0.95, toppled + fallen <= 2%.
 5. False accepts per stability rule: the share of the placements a rule accepts that topple,
    fall or move (> 2 cm) in physics, and what the rule costs in utilization.
 """
@@ -108,9 +109,14 @@ def compare(dataset: str, rule: str, sequences: list, policy_name: str = 'dbl',
             options: PhysicsOptions | None = None, packing: dict | None = None,
             **policy_kw) -> dict:
     """Structured and physics runs of one policy on the same sequences (`packing`: more
-    PackingConfig fields, e.g. placement_margin)."""
+    PackingConfig fields, e.g. candidates, placement_margin). A `dqn` policy without a
+    `checkpoint` takes the shipped one of the container's grid."""
     from bpp_agent.policy import make_policy
-    cfg = PackingConfig(stability=rule, **(packing or {})).for_sequence(sequences[0])
+    packing = dict(packing or {})
+    cfg = PackingConfig(stability=rule, **packing).for_sequence(sequences[0])
+    if policy_name == 'dqn' and 'checkpoint' not in policy_kw:
+        from bpp_agent.dqn.checkpoint import default_checkpoint
+        policy_kw['checkpoint'] = str(default_checkpoint(cfg.container_size[:2]))
     structured = StructuredPacking(cfg)
     physics = PhysicsPacking(cfg, physics=options)
     su, pu, boxes, bad, moved, accepted, gaps = [], [], 0, 0, 0, 0, []
@@ -139,6 +145,8 @@ def compare(dataset: str, rule: str, sequences: list, policy_name: str = 'dbl',
     physics.close()
     s_mean, p_mean = float(np.mean(su)), float(np.mean(pu))
     return {'dataset': dataset, 'rule': rule, 'policy': policy_name,
+            'candidates': cfg.candidates, 'orientations': cfg.orientations,
+            'placement_margin': cfg.placement_margin,
             'sequences': len(sequences), 'structured': s_mean, 'physics': p_mean,
             'ratio': p_mean / s_mean if s_mean > 0 else float('nan'),
             'boxes': boxes, 'toppled_or_fallen': bad, 'displaced': moved,
@@ -150,15 +158,26 @@ def compare(dataset: str, rule: str, sequences: list, policy_name: str = 'dbl',
 
 
 def _print_compare(rows: list[dict]) -> None:
-    print(f'{"data":10} {"rule":13} {"policy":6} {"seq":>3} {"struct":>7} {"phys":>7} '
-          f'{"ratio":>6} {"boxes":>5} {"top+fall":>8} {"moved":>5} {"false-acc":>9} '
-          f'{"gap":>6} {"pl/s":>5} {"/cpu-s":>6}')
+    print(f'{"data":10} {"rule":13} {"policy":6} {"cands":7} {"margin":>6} {"seq":>3} '
+          f'{"struct":>7} {"phys":>7} {"ratio":>6} {"boxes":>5} {"top+fall":>8} {"moved":>5} '
+          f'{"false-acc":>9} {"gap":>6} {"pl/s":>5} {"/cpu-s":>6}')
     for r in rows:
-        print(f'{r["dataset"]:10} {r["rule"]:13} {r["policy"]:6} {r["sequences"]:3d} '
+        print(f'{r["dataset"]:10} {r["rule"]:13} {r["policy"]:6} {r["candidates"]:7} '
+              f'{r["placement_margin"]:6.3f} {r["sequences"]:3d} '
               f'{100 * r["structured"]:6.1f}% {100 * r["physics"]:6.1f}% {r["ratio"]:6.3f} '
               f'{r["boxes"]:5d} {100 * r["bad_share"]:7.1f}% {r["displaced"]:5d} '
               f'{100 * r["false_accept_share"]:8.1f}% {r["gap_cells"]:6.3f} '
               f'{r["placements_per_s"]:5.1f} {r["placements_per_cpu_s"]:6.1f}')
+
+
+# What the fidelity section compares: (dataset, candidate generator) per stability rule with
+# DBL, then each shipped DQN on the problem it was trained for (its checkpoint's planning).
+FIDELITY_PROBLEMS = (('rs125', 'corners'), ('metric-cut', 'corners'), ('metric-cut', 'extreme'))
+DQN_PROBLEMS = (
+    ('rs125', 'stack', {'candidates': 'corners', 'orientations': 'yaw', 'lookahead': 1}),
+    ('metric-cut', 'com', {'candidates': 'extreme', 'orientations': 'yaw', 'lookahead': 1,
+                           'placement_margin': 0.02}),
+)
 
 
 def bench(quick: bool = False) -> dict:
@@ -188,12 +207,15 @@ def bench(quick: bool = False) -> dict:
 
     n_seq = 1 if quick else 6
     rows = []
-    for dataset in ('rs125', 'metric-cut'):
+    for dataset, generator in FIDELITY_PROBLEMS:
         seqs = _sequences(dataset, n_seq)
         for rule in (('flat', 'none') if quick else RULES):
-            rows.append(compare(dataset, rule, seqs))
-    print('\nDBL, structured vs physics (default placement error), same sequences and seeds; '
-          'false-acc = toppled + fallen + displaced > 2 cm, per placement accepted:')
+            rows.append(compare(dataset, rule, seqs, packing={'candidates': generator}))
+    for dataset, rule, packing in DQN_PROBLEMS:
+        rows.append(compare(dataset, rule, _sequences(dataset, n_seq), 'dqn', packing=packing))
+    print('\nstructured vs physics (default placement error), same sequences and seeds; '
+          'DBL per rule and candidate generator, then each shipped DQN; false-acc = toppled '
+          '+ fallen + displaced > 2 cm, per placement accepted:')
     _print_compare(rows)
     out['compare'] = rows
     return out
