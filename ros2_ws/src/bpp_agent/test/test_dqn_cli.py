@@ -2,6 +2,8 @@
 
 from pathlib import Path
 
+import yaml
+
 from bpp_agent.cli.main import main
 
 
@@ -11,6 +13,20 @@ def test_train_rejects_a_bad_config(tmp_path, capsys):
     assert main(['train', '--config', str(cfg), '--out', str(tmp_path / 'run')]) == 2
     assert 'train.bogus' in capsys.readouterr().err
     assert main(['train', '--config', str(tmp_path / 'none.yaml'), '--out', 'x']) == 2
+
+
+def test_train_seed_and_steps_override_the_config(tmp_path):
+    cfg = tmp_path / 'tiny.yaml'
+    cfg.write_text('network:\n  hidden: [16]\n'
+                   'train:\n  seed: 1\n  total_steps: 1000\n  num_envs: 1\n'
+                   '  async_envs: false\n  learning_starts: 8\n  batch_size: 8\n'
+                   '  buffer_size: 64\n')
+    run = tmp_path / 'run'
+    assert main(['train', '--config', str(cfg), '--out', str(run), '--seed', '7',
+                 '--steps', '24', '--no-progress']) == 0
+    written = yaml.safe_load((run / 'config.yaml').read_text())
+    assert written['train']['seed'] == 7 and written['train']['total_steps'] == 24
+    assert (run / 'latest.pt').is_file()
 
 
 def test_eval_rejects_unknown_names(tmp_path, capsys):

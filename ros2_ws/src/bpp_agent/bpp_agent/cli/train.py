@@ -16,6 +16,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='continue the run in --out from its state.pt')
     parser.add_argument('--steps', type=int, metavar='N',
                         help='override train.total_steps (environment steps)')
+    parser.add_argument('--seed', type=int, metavar='S',
+                        help='override train.seed (networks, exploration, replay sampling; '
+                             'the training sequences stay env.train_seed\'s)')
     parser.add_argument('--max-minutes', type=float, metavar='M',
                         help='stop (with a checkpoint) after M minutes of wall time')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
@@ -33,6 +36,8 @@ def run(args: argparse.Namespace) -> int:
         if args.steps <= 0:
             raise CommandError(f'--steps must be > 0, got {args.steps}')
         config.train.total_steps = args.steps
+    if args.seed is not None:
+        config.train.seed = args.seed
     if args.max_minutes is not None and args.max_minutes <= 0:
         raise CommandError(f'--max-minutes must be > 0, got {args.max_minutes}')
 
