@@ -16,7 +16,7 @@ FORMAT = 'bpp-dqn-1'
 DEFAULT_CHECKPOINT = 'dqn_rs125_setting1.pt'
 # The shipped checkpoints by the grid they read (config.env.grid; a test checks each file).
 SHIPPED_BY_GRID: dict[tuple[int, int], str] = {
-    (10, 10): DEFAULT_CHECKPOINT,      # RS-125 setting 1 (config/dqn_multi.yaml)
+    (10, 10): DEFAULT_CHECKPOINT,      # RS-125 setting 1 (config/dqn_multi_volume.yaml)
     (120, 80): 'dqn_metric_cut.pt',    # the 1.2 x 0.8 m container at 1 cm (dqn_metric_cut.yaml)
 }
 
