@@ -22,17 +22,13 @@ from bpp_agent.dqn.policy import DQNPolicy
 
 def _decision_times(policy: DQNPolicy, dataset: str, seeds: range) -> dict:
     """Decision times on the problem the policy's checkpoint was trained for."""
+    from bpp_agent.dqn.train import make_packing_env
     from bpp_sim.packing import datasets
-    from bpp_sim.packing.env import PackingConfig, StructuredPacking
 
-    e = policy.config.env
+    env = make_packing_env(policy.config)   # the env the checkpoint was trained in
     times, candidates = [], []
     for seed in seeds:
         seq = datasets.generate(dataset, seed=seed)
-        env = StructuredPacking(PackingConfig(
-            stability=e.stability, orientations=e.orientations, candidates=e.candidates,
-            max_candidates=e.max_candidates, lookahead=e.lookahead,
-            placement_margin=e.placement_margin).for_sequence(seq))
         obs, info = env.reset(options={'sequence': seq})
         done = not info['action_mask'].any()
         while not done:
