@@ -31,8 +31,11 @@ class TrackerStatus:
 
 
 # Joint states older than this (s), or stamped this far in the future, are on another clock
-# (e.g. simulated time against wall time): their age is not used.
-MAX_MEASUREMENT_AGE = 1.0
+# (e.g. simulated time against wall time, 1e9 s apart): their age is not used. Above the arm
+# node's joint_state_timeout (3 s), so a message that is late but on the same clock is still
+# compared at its stamp: a starved executor held joint states back 1.2 s in the in-process
+# node test, and taking those against the plan *now* read as a 1-1.5 rad tracking error.
+MAX_MEASUREMENT_AGE = 5.0
 
 
 class ExecutionTracker:

@@ -115,6 +115,14 @@ def test_late_joint_states_are_compared_with_the_plan_at_their_stamp(plan, scale
     assert unstamped.max_error > 0.05
 
 
+def test_joint_states_a_second_late_are_still_compared_at_their_stamp(plan):
+    # A starved executor can hold joint states back over a second (measured 1.2 s in the
+    # in-process node test); on the same clock they still match the plan at their stamp.
+    stamped = ExecutionTracker(plan, tracking_tolerance=0.05, lag_window=0.0)
+    run_stamped(stamped, plan, 1.0, delay=1.5)
+    assert stamped.max_error < 1e-6
+
+
 def test_a_lagging_arm_is_an_error_even_inside_the_lag_window(plan):
     # The lag window would hide a real 0.1 s lag of the arm; with stamps it shows.
     stamped = ExecutionTracker(plan, tracking_tolerance=10.0)
