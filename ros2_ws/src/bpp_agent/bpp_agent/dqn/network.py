@@ -119,17 +119,16 @@ class QNetwork(nn.Module):
         # Only the valid candidates are built and scored: most rows are padding.
         rect = rects[step, cand].to(heightmap.dtype)
         pooled_maps = self.pool(heightmap.unsqueeze(1) / self.height).squeeze(1)  # (B, l, w)
-        pooled_now = pooled_maps.flatten(1)                                     # (B, P)
+        after = pooled_afterstates(pooled_maps[step], rect, self.settings.pool,
+                                   self.height)                                  # (M, l, w)
         extras = self.extra_features(rect, None if next_boxes is None else next_boxes[step])
         if self.conv is not None:
-            after = pooled_afterstates(pooled_maps[step], rect, self.settings.pool, self.height)
             features = self.conv(torch.stack([pooled_maps[step], after], dim=1))
             if extras is not None:
                 features = torch.cat([features, extras], dim=-1)
             q[step, cand] = self.mlp(features).squeeze(-1)
             return q
-        pooled_after = pooled_afterstates(pooled_maps[step], rect, self.settings.pool,
-                                          self.height).flatten(1)              # (M, P)
+        pooled_now, pooled_after = pooled_maps.flatten(1), after.flatten(1)  # (B, P), (M, P)
         # The first layer on [pool(h), pool(h'), extras] split by input block: the observed
         # map's part is computed once per step, not once per candidate (same weights and
         # result as nn.Linear on the concatenation).
