@@ -42,6 +42,14 @@ class EnvSettings:
     # PackingConfig.reward_betas; evaluation does not use it (utilization only).
     reward_betas: tuple[float, float, float, float] = DEFAULT_BETAS
 
+    def planning(self) -> dict[str, Any]:
+        """The core's PackingConfig fields that decide what the agent is offered (rule,
+        rotations, candidates, margin): what an env must use to run this checkpoint as trained."""
+        return {'stability': self.stability, 'orientations': self.orientations,
+                'lookahead': self.lookahead, 'candidates': self.candidates,
+                'max_candidates': self.max_candidates,
+                'placement_margin': self.placement_margin}
+
 
 @dataclass
 class NetworkSettings:

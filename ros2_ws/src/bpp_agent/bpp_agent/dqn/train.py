@@ -44,11 +44,8 @@ def make_packing_env(config: DQNConfig) -> gym.Env:
 
     e = config.env
     return StructuredPacking(PackingConfig(
-        container_size=(e.grid[0], e.grid[1], e.height), stability=e.stability,
-        orientations=e.orientations, lookahead=e.lookahead, candidates=e.candidates,
-        max_candidates=e.max_candidates, dataset=e.dataset,
-        sequence_length=e.sequence_length, reward_betas=e.reward_betas,
-        placement_margin=e.placement_margin))
+        container_size=(e.grid[0], e.grid[1], e.height), dataset=e.dataset,
+        sequence_length=e.sequence_length, reward_betas=e.reward_betas, **e.planning()))
 
 
 def make_sequence_factory(config: DQNConfig) -> Callable[[int], Any]:

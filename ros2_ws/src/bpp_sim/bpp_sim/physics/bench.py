@@ -171,13 +171,19 @@ def _print_compare(rows: list[dict]) -> None:
 
 
 # What the fidelity section compares: (dataset, candidate generator) per stability rule with
-# DBL, then each shipped DQN on the problem it was trained for (its checkpoint's planning).
+# DBL, then the shipped DQN of each dataset's container on the problem it was trained for.
 FIDELITY_PROBLEMS = (('rs125', 'corners'), ('metric-cut', 'corners'), ('metric-cut', 'extreme'))
-DQN_PROBLEMS = (
-    ('rs125', 'stack', {'candidates': 'corners', 'orientations': 'yaw', 'lookahead': 1}),
-    ('metric-cut', 'com', {'candidates': 'extreme', 'orientations': 'yaw', 'lookahead': 1,
-                           'placement_margin': 0.02}),
-)
+DQN_DATASETS = ('rs125', 'metric-cut')
+
+
+def dqn_planning(sequence) -> tuple[str, dict]:
+    """(rule, PackingConfig fields) the shipped DQN for this sequence's container was trained
+    with, read from its checkpoint."""
+    from bpp_agent.dqn.checkpoint import default_checkpoint, load_policy
+    grid = PackingConfig().for_sequence(sequence).container_size[:2]
+    _, config, _ = load_policy(default_checkpoint(grid))
+    packing = config.env.planning()
+    return packing.pop('stability'), packing
 
 
 def bench(quick: bool = False) -> dict:
@@ -211,8 +217,10 @@ def bench(quick: bool = False) -> dict:
         seqs = _sequences(dataset, n_seq)
         for rule in (('flat', 'none') if quick else RULES):
             rows.append(compare(dataset, rule, seqs, packing={'candidates': generator}))
-    for dataset, rule, packing in DQN_PROBLEMS:
-        rows.append(compare(dataset, rule, _sequences(dataset, n_seq), 'dqn', packing=packing))
+    for dataset in DQN_DATASETS:
+        seqs = _sequences(dataset, n_seq)
+        rule, packing = dqn_planning(seqs[0])
+        rows.append(compare(dataset, rule, seqs, 'dqn', packing=packing))
     print('\nstructured vs physics (default placement error), same sequences and seeds; '
           'DBL per rule and candidate generator, then each shipped DQN; false-acc = toppled '
           '+ fallen + displaced > 2 cm, per placement accepted:')
