@@ -21,6 +21,7 @@ REGISTRY: dict[str, str] = {
     'bin-next-fit': 'bpp_agent.heuristics:BinNextFitPolicy',
     'bin-worst-fit': 'bpp_agent.heuristics:BinWorstFitPolicy',
     'dqn': 'bpp_agent.dqn.policy:DQNPolicy',
+    'ppo': 'bpp_agent.ppo.policy:MapPolicy',
 }
 
 
@@ -55,5 +56,5 @@ def _factory(name: str) -> Callable[..., Policy]:
 
 
 def make_policy(name: str, **kwargs: Any) -> Policy:
-    """Build a policy by name; `dqn` takes checkpoint= (and device=), random takes seed=."""
+    """Build a policy by name; `dqn` and `ppo` take checkpoint= (and device=), random seed=."""
     return _factory(name)(**kwargs)

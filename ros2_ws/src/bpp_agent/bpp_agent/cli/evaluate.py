@@ -13,6 +13,7 @@ HELP = 'evaluate policies on dataset sequences: markdown table + utilization his
 
 HEURISTICS = ('random', 'first-fit', 'dbl', 'hm', 'best-fit', 'bin-first-fit',
               'bin-next-fit', 'bin-worst-fit')
+LEARNT = ('dqn', 'ppo')  # run on every sequence; heuristics on --baseline-sequences
 EVAL_SEED_BASE = 1_000_000
 
 # Published utilization (%) on the same protocol, from ../shared/anchors.md, for the table.
@@ -41,6 +42,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='first sequence seed (default %(default)s, never used in training)')
     parser.add_argument('--checkpoint', metavar='FILE',
                         help='DQN checkpoint (default: the shipped one)')
+    parser.add_argument('--ppo-checkpoint', metavar='FILE',
+                        help='position-map PPO checkpoint (default: the shipped one)')
     parser.add_argument('--stability', default='stack')
     parser.add_argument('--orientations', default='yaw', choices=['none', 'yaw', 'all'])
     parser.add_argument('--candidates', default='corners',
@@ -81,23 +84,31 @@ def _pack_chunk(job: tuple) -> list[dict]:
     return rows
 
 
-def _check_dqn(checkpoint: str | None, seeds: range, dataset: str) -> tuple[dict, str | None]:
-    """(kwargs for make_policy, reason to skip) after checking grid and seed overlap."""
+def _check_learnt(name: str, checkpoint: str | None, seeds: range,
+                  dataset: str) -> tuple[dict, str | None]:
+    """(kwargs for make_policy, reason to skip) for `dqn` or `ppo` after checking the
+    checkpoint's grid and that its training seeds do not overlap the evaluation's."""
     from bpp_agent.cli import CommandError
-    from bpp_agent.dqn.checkpoint import default_checkpoint, grid_mismatch, load_policy
+    from bpp_agent.dqn import checkpoint as dqn_checkpoint
+    from bpp_agent.ppo import checkpoint as ppo_checkpoint
     from bpp_sim.packing import datasets
     from bpp_sim.packing.env import container_spec
 
     grid = container_spec(datasets.generate(dataset, seed=seeds.start)).size
     try:
-        path = checkpoint or str(default_checkpoint(grid[:2]))
+        if name == 'dqn':
+            path = checkpoint or str(dqn_checkpoint.default_checkpoint(grid[:2]))
+        else:
+            path = checkpoint or str(dqn_checkpoint.find_shipped(
+                ppo_checkpoint.SHIPPED_CHECKPOINT))
     except FileNotFoundError as exc:
         return {}, str(exc)
+    load = dqn_checkpoint.load_policy if name == 'dqn' else ppo_checkpoint.load_policy
     try:
-        _, config, _ = load_policy(path)
+        _, config, _ = load(path)
     except (FileNotFoundError, ValueError) as exc:
         raise CommandError(str(exc)) from None
-    problem = grid_mismatch(path, config, grid)
+    problem = dqn_checkpoint.grid_mismatch(path, config, grid)
     if problem:
         return {}, problem
     e = config.env
@@ -158,8 +169,10 @@ def run(args: argparse.Namespace) -> int:
             results.setdefault(dataset, {})
             for name in args.policy:
                 kwargs, skip = {}, None
-                if name == 'dqn':
-                    kwargs, skip = _check_dqn(args.checkpoint, seeds, dataset)
+                if name in LEARNT:
+                    kwargs, skip = _check_learnt(
+                        name, args.checkpoint if name == 'dqn' else args.ppo_checkpoint,
+                        seeds, dataset)
                 elif name == 'random':
                     kwargs = {'seed': 0}
                 if skip:
@@ -167,7 +180,7 @@ def run(args: argparse.Namespace) -> int:
                     print(f'{dataset:10s} {name:14s} skipped: {skip}')
                     continue
                 start = time.perf_counter()
-                todo = list(seeds) if name == 'dqn' else list(seeds)[:baseline]
+                todo = list(seeds) if name in LEARNT else list(seeds)[:baseline]
                 chunks = [todo[i::args.workers] for i in range(args.workers)]
                 jobs = [(name, kwargs, dataset, c, env_kwargs) for c in chunks if c]
                 rows = [r for part in run_jobs(_pack_chunk, jobs) for r in part]
@@ -190,6 +203,8 @@ def run(args: argparse.Namespace) -> int:
         parts.append(f'--placement-margin {args.placement_margin:g}')
     if args.checkpoint:
         parts.append(f'--checkpoint {args.checkpoint}')
+    if args.ppo_checkpoint:
+        parts.append(f'--ppo-checkpoint {args.ppo_checkpoint}')
     if args.include:
         parts.append(f'--include {" ".join(args.include)}')
     command = 'bpp eval ' + ' '.join(parts)

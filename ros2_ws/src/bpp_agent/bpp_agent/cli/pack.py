@@ -17,8 +17,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='sequence files (.json, or .csv with id,l,w,h[,mass])')
     parser.add_argument('--policy', required=True,
                         help='random, first-fit, dbl, hm, best-fit, bin-first-fit, '
-                             'bin-next-fit, bin-worst-fit, dqn')
-    parser.add_argument('--checkpoint', help='model file for --policy dqn')
+                             'bin-next-fit, bin-worst-fit, dqn, ppo')
+    parser.add_argument('--checkpoint', help='model file for --policy dqn or ppo')
     parser.add_argument('--env', default='structured', choices=['structured', 'physics'])
     parser.add_argument('--orientations', default=d.orientations, choices=list(ORIENTATIONS))
     parser.add_argument('--stability', default=d.stability, choices=list(RULES))
@@ -94,6 +94,8 @@ def run(args: argparse.Namespace) -> int:
             from bpp_sim.packing.env import container_spec
             grid = container_spec(sequences[0], args.resolution).size[:2]
             kwargs['checkpoint'] = args.checkpoint or str(default_checkpoint(grid))
+        if args.policy == 'ppo':
+            kwargs['checkpoint'] = args.checkpoint  # None: the shipped one
         if args.policy == 'random':
             kwargs['seed'] = args.seed
         policy = make_policy(args.policy, **kwargs)

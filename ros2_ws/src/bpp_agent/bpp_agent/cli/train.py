@@ -1,15 +1,16 @@
-"""`bpp train`: train the DQN placement agent from a YAML config (Algorithm 1)."""
+"""`bpp train`: train a placement agent from a YAML config: the DQN (Algorithm 1), or the
+position-map PPO agent when the file says `algorithm: ppo`."""
 
 from __future__ import annotations
 
 import argparse
 
-HELP = 'train the DQN placement agent from a config file (checkpoints, resume, CSV log)'
+HELP = 'train the DQN (or position-map PPO) agent from a config file (checkpoints, resume, log)'
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--config', required=True, metavar='FILE',
-                        help='YAML config (see ros2_ws/src/bpp_agent/config/dqn_*.yaml)')
+                        help='YAML config (see ros2_ws/src/bpp_agent/config/*.yaml)')
     parser.add_argument('--out', required=True, metavar='DIR',
                         help='run directory: config.yaml, train.csv, latest.pt, state.pt')
     parser.add_argument('--resume', action='store_true',
@@ -17,7 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--steps', type=int, metavar='N',
                         help='override train.total_steps (environment steps)')
     parser.add_argument('--seed', type=int, metavar='S',
-                        help='override train.seed (networks, exploration, replay sampling; '
+                        help='override train.seed (networks, exploration, sampling; '
                              'the training sequences stay env.train_seed\'s)')
     parser.add_argument('--max-minutes', type=float, metavar='M',
                         help='stop (with a checkpoint) after M minutes of wall time')
@@ -26,9 +27,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from bpp_agent.cli import CommandError
-    from bpp_agent.dqn.config import ConfigError, load_config
+    from bpp_agent.dqn.config import ConfigError, read_yaml
 
     try:
+        data = read_yaml(args.config)
+        if isinstance(data, dict) and data.get('algorithm') == 'ppo':
+            from bpp_agent.ppo.config import load_config
+            from bpp_agent.ppo.train import train
+        else:
+            from bpp_agent.dqn.config import load_config
+            from bpp_agent.dqn.train import train
         config = load_config(args.config)
     except ConfigError as exc:
         raise CommandError(str(exc))
@@ -40,8 +48,6 @@ def run(args: argparse.Namespace) -> int:
         config.train.seed = args.seed
     if args.max_minutes is not None and args.max_minutes <= 0:
         raise CommandError(f'--max-minutes must be > 0, got {args.max_minutes}')
-
-    from bpp_agent.dqn.train import train
 
     try:
         result = train(config, args.out, resume=args.resume, progress=not args.no_progress,

@@ -78,9 +78,14 @@ def default_checkpoint(grid: tuple[int, int] | None = None) -> Path:
         raise FileNotFoundError(f'no shipped DQN checkpoint for a {grid[0]}x{grid[1]} grid '
                                 f'(shipped: {grids}); train one with bpp train and pass it '
                                 f'with --checkpoint')
+    return find_shipped(name)
+
+
+def find_shipped(name: str) -> Path:
+    """A shipped checkpoint file by name, from the first of checkpoint_folders() holding it."""
     folders = checkpoint_folders()
     for folder in folders:
         if (folder / name).is_file():
             return folder / name
     searched = ', '.join(str(c) for c in folders)
-    raise FileNotFoundError(f'no shipped DQN checkpoint {name} in {searched}')
+    raise FileNotFoundError(f'no shipped checkpoint {name} in {searched}')

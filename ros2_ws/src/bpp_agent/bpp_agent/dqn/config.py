@@ -156,7 +156,10 @@ class DQNConfig:
 _SECTIONS = {'env': EnvSettings, 'network': NetworkSettings, 'train': TrainSettings}
 
 
-def _coerce(section: str, cls: type, values: dict[str, Any]) -> Any:
+def coerce_section(section: str, cls: type, values: dict[str, Any],
+                   defaults: Any = None) -> Any:
+    """One config section as a `cls` dataclass: values checked and converted to the type of
+    each field; missing keys take `defaults`' values (default: cls())."""
     fields = {f.name: f for f in dataclasses.fields(cls)}
     kwargs = {}
     for key, value in values.items():
@@ -184,7 +187,7 @@ def _coerce(section: str, cls: type, values: dict[str, Any]) -> Any:
             raise ConfigError(f'{section}.{key}: bad value {value!r} '
                               f'(expected like {default!r}): {exc}') from None
         kwargs[key] = value
-    return cls(**kwargs)
+    return dataclasses.replace(defaults if defaults is not None else cls(), **kwargs)
 
 
 def config_from_dict(data: dict[str, Any] | None) -> DQNConfig:
@@ -201,21 +204,27 @@ def config_from_dict(data: dict[str, Any] | None) -> DQNConfig:
         section = data.get(name) or {}
         if not isinstance(section, dict):
             raise ConfigError(f'section {name} must be a mapping')
-        parts[name] = _coerce(name, cls, section)
+        parts[name] = coerce_section(name, cls, section)
     return DQNConfig(**parts).validate()
 
 
-def load_config(path: str | Path) -> DQNConfig:
-    """Read a YAML config file; errors name the file and the bad key."""
+def read_yaml(path: str | Path) -> Any:
+    """A config file's YAML content; ConfigError when missing or not YAML."""
     import yaml
 
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f'config file {path} does not exist')
     try:
-        data = yaml.safe_load(path.read_text(encoding='utf-8'))
+        return yaml.safe_load(path.read_text(encoding='utf-8'))
     except yaml.YAMLError as exc:
         raise ConfigError(f'{path}: not valid YAML: {exc}') from None
+
+
+def load_config(path: str | Path) -> DQNConfig:
+    """Read a YAML config file; errors name the file and the bad key."""
+    path = Path(path)
+    data = read_yaml(path)
     try:
         return config_from_dict(data)
     except ConfigError as exc:

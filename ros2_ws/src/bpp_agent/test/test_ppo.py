@@ -1,0 +1,138 @@
+"""The position-map PPO agent: the map layout against the core's candidates, masking, GAE,
+config errors, checkpoints, and the policy packing through the runner."""
+
+import numpy as np
+import pytest
+import torch
+
+from bpp_sim.packing import datasets
+from bpp_sim.packing.env import PackingConfig, StructuredPacking
+
+from bpp_agent.dqn.config import ConfigError
+from bpp_agent.ppo.checkpoint import build_network, load_policy, save_policy
+from bpp_agent.ppo.config import PPOConfig, config_from_dict, load_config, save_config
+from bpp_agent.ppo.network import MASKED_LOGIT
+from bpp_agent.ppo.observation import PositionMapObservation, map_index, state_channels
+from bpp_agent.ppo.policy import MapPolicy
+from bpp_agent.ppo.train import gae
+from bpp_agent.runner import pack_sequence
+
+
+def _env(**kw) -> StructuredPacking:
+    return StructuredPacking(PackingConfig(stability='stack', orientations='yaw',
+                                           candidates='grid', lookahead=1, **kw))
+
+
+def test_every_feasible_map_cell_places_the_box_there():
+    env = PositionMapObservation(_env(), n_next=1)
+    obs, info = env.reset(options={'sequence': datasets.generate('rs125', seed=5)})
+    rng = np.random.default_rng(0)
+    for _ in range(12):
+        cands, mask = info['candidates'], info['action_mask']
+        # The map's feasible cells are exactly the feasible candidates.
+        assert obs['mask'].sum() == mask[:len(cands.x)].sum() > 0
+        cell = int(rng.choice(np.flatnonzero(obs['mask'])))
+        o, rest = divmod(cell, 100)
+        x, y = divmod(rest, 10)
+        i = int(map_index(cands, mask, (10, 10), 2)[cell])
+        assert (cands.orientation[i], cands.x[i], cands.y[i]) == (o, x, y)
+        box_before = obs['state'][1:4, 0, 0] * 10
+        obs, _, done, _, info = env.step(cell)
+        placed = env.unwrapped.episode_record()['placements'][-1]
+        assert tuple(placed['position'][:2]) == (x, y)
+        assert sorted(box_before.round().astype(int)) == sorted(placed['size'])
+        if done:
+            break
+
+
+def test_infeasible_map_cell_is_refused_with_its_number():
+    env = PositionMapObservation(_env())
+    obs, _ = env.reset(options={'sequence': datasets.generate('rs125', seed=5)})
+    cell = int(np.flatnonzero(obs['mask'] == 0)[0])
+    with pytest.raises(ValueError, match=f'map cell {cell} is not a feasible placement'):
+        env.step(cell)
+
+
+def test_map_observation_needs_grid_candidates():
+    env = StructuredPacking(PackingConfig(candidates='corners'))
+    with pytest.raises(ValueError, match='needs candidates=grid'):
+        PositionMapObservation(env)
+
+
+def test_state_channels_are_heightmap_then_box_planes():
+    hm = np.arange(6).reshape(2, 3)
+    state = state_channels(hm, np.array([1, 2, 3]), np.array([[2, 2, 2]]), (2, 3, 6), 1)
+    assert state.shape == (7, 2, 3)
+    assert np.allclose(state[0], hm / 6)
+    assert np.allclose(state[1:4, 1, 2], [1 / 2, 2 / 3, 3 / 6])
+    assert np.allclose(state[4:7, 0, 0], [1, 2 / 3, 2 / 6])
+
+
+def test_masked_cells_are_never_sampled_and_entropy_counts_only_feasible_ones():
+    config = PPOConfig()
+    net = build_network(config, 2)
+    torch.manual_seed(0)
+    state = torch.rand(64, 7, 10, 10)
+    mask = torch.zeros(64, 200, dtype=torch.bool)
+    mask[:, [3, 50, 199]] = True
+    action, logp, entropy, value = net.act(state, mask)
+    assert set(action.tolist()) <= {3, 50, 199}
+    assert value.shape == (64,) and logp.shape == (64,)
+    logits, _ = net(state, mask)
+    assert (logits[~mask] == MASKED_LOGIT).all()
+    p = torch.softmax(logits[:, [3, 50, 199]], -1)
+    assert torch.allclose(entropy, -(p * p.log()).sum(-1), atol=1e-5)
+
+
+def test_gae_stops_at_episode_ends():
+    rewards = np.array([[1.0], [2.0], [3.0]], np.float32)
+    values = np.array([[0.5], [0.25], [1.0]], np.float32)
+    dones = np.array([[0.0], [1.0], [0.0]], np.float32)
+    adv, ret = gae(rewards, values, dones, np.array([4.0], np.float32), 1.0, 0.5)
+    # t=2 bootstraps from next_value; t=1 ends its episode; t=0 sees t=1 only.
+    d2 = 3 + 4 - 1.0
+    d1 = 2 - 0.25
+    d0 = 1 + 0.25 - 0.5
+    assert np.allclose(adv[:, 0], [d0 + 0.5 * d1, d1, d2])
+    assert np.allclose(ret, adv + values)
+
+
+def test_config_round_trip_and_errors(tmp_path):
+    config = config_from_dict({'algorithm': 'ppo', 'network': {'channels': [8, 8]},
+                               'train': {'num_envs': 4, 'num_steps': 8}})
+    assert config.env.candidates == 'grid' and config.network.channels == (8, 8)
+    save_config(config, tmp_path / 'c.yaml')
+    assert load_config(tmp_path / 'c.yaml') == config
+    with pytest.raises(ConfigError, match='env.candidates must be grid'):
+        config_from_dict({'env': {'candidates': 'corners'}})
+    with pytest.raises(ConfigError, match='unknown key train.epsilon'):
+        config_from_dict({'train': {'epsilon': 0.1}})
+    with pytest.raises(ConfigError, match='num_minibatches must divide'):
+        config_from_dict({'train': {'num_envs': 3, 'num_steps': 5, 'num_minibatches': 4}})
+    with pytest.raises(ConfigError, match='not a ppo config'):
+        config_from_dict({'algorithm': 'dqn'})
+
+
+def test_policy_packs_through_the_runner_and_over_other_candidates(tmp_path):
+    config = config_from_dict({'network': {'channels': [8]}})
+    net = build_network(config, 2)
+    save_policy(tmp_path / 'p.pt', config, net, {'global_step': 0})
+    loaded, loaded_config, meta = load_policy(tmp_path / 'p.pt')
+    assert loaded_config == config and meta == {'global_step': 0}
+    policy = MapPolicy(str(tmp_path / 'p.pt'))
+    seq = datasets.generate('rs125', seed=11)
+    for candidates in ('grid', 'corners'):
+        record = pack_sequence(seq, policy, 'structured', PackingConfig(
+            stability='stack', orientations='yaw', candidates=candidates, lookahead=1), seed=0)
+        assert len(record['placements']) > 0
+        assert len(record['placements']) + len(record['unplaced']) == len(seq.boxes)
+
+
+def test_policy_refuses_another_grid(tmp_path):
+    config = config_from_dict({'network': {'channels': [8]}})
+    save_policy(tmp_path / 'p.pt', config, build_network(config, 2))
+    env = StructuredPacking(PackingConfig(container_size=(12, 8, 10), candidates='grid'))
+    obs, info = env.reset(options={'sequence': datasets.uniform_boxes(
+        0, 20, 1, 4, container=(12, 8, 10), name='wide')})
+    with pytest.raises(ValueError, match='reads a 10x10 heightmap, this container is 12x8'):
+        MapPolicy(str(tmp_path / 'p.pt')).select(obs, info)
