@@ -70,9 +70,10 @@ class AgentNode(Node):
         super().__init__('agent_node')
         d = self.declare_parameter
         d('policy', 'dbl', ParameterDescriptor(
-            description='policy name for bpp_agent.policy.make_policy (dqn or a heuristic)'))
+            description='policy name for bpp_agent.policy.make_policy (dqn, ppo or a '
+                        'heuristic)'))
         d('checkpoint', '', ParameterDescriptor(
-            description='DQN checkpoint; empty: the shipped default'))
+            description='dqn / ppo checkpoint; empty: the shipped one for the grid'))
         d('container_size', [1.2, 0.8, 0.8], ParameterDescriptor(
             description='inner container length, width, height (m)'))
         d('cell_size', 0.01, ParameterDescriptor(
@@ -155,7 +156,7 @@ class AgentNode(Node):
                                f'{self.spec.height}, rule {self.rule}')
 
     def _configure(self, p) -> None:
-        from bpp_agent.policy import make_policy
+        from bpp_agent.policy import LEARNT, learnt_checkpoint, make_policy
         from bpp_sim.packing.container import ContainerSpec
 
         self.cell_size = float(p('cell_size'))
@@ -177,12 +178,12 @@ class AgentNode(Node):
         self.release_height = float(p('release_height'))
         self.wait_for_outcome = bool(p('wait_for_outcome'))
         kwargs = {}
-        if p('policy') == 'dqn':
-            from bpp_agent.dqn.checkpoint import default_checkpoint
-            kwargs['checkpoint'] = p('checkpoint') or str(default_checkpoint(self.spec.shape))
+        if p('policy') in LEARNT:
+            kwargs['checkpoint'] = learnt_checkpoint(p('policy'), p('checkpoint'),
+                                                     self.spec.shape)
         self.policy = make_policy(p('policy'), **kwargs)
         self.policy.reset()
-        if p('policy') == 'dqn':
+        if p('policy') in LEARNT:
             self._check_checkpoint(self.policy.config.env)
 
     def _check_checkpoint(self, trained) -> None:
@@ -194,7 +195,7 @@ class AgentNode(Node):
                                    ('orientations', self.orientations, trained.orientations),
                                    ('placement_margin', self.margin, trained.placement_margin)):
             if mine != theirs:
-                self.get_logger().warning(f'{name} is {mine!r}; the DQN checkpoint was '
+                self.get_logger().warning(f'{name} is {mine!r}; the checkpoint was '
                                           f'trained with {theirs!r}')
 
     # -- inputs ------------------------------------------------------------------------------

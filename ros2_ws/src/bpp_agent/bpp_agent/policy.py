@@ -55,6 +55,20 @@ def _factory(name: str) -> Callable[..., Policy]:
     return getattr(module, attr)
 
 
+LEARNT = ('dqn', 'ppo')  # the policies that load a checkpoint
+
+
+def learnt_checkpoint(name: str, checkpoint: str | None, grid: tuple[int, ...]) -> str:
+    """The checkpoint a learnt policy runs on a container of grid (L, W) cells: `checkpoint`
+    if given, else the shipped one for that grid (FileNotFoundError naming what is shipped)."""
+    if name not in LEARNT:
+        raise ValueError(f'policy {name!r} loads no checkpoint (learnt: {", ".join(LEARNT)})')
+    if checkpoint:
+        return str(checkpoint)
+    module = importlib.import_module(f'bpp_agent.{name}.checkpoint')
+    return str(module.default_checkpoint(tuple(grid[:2])))
+
+
 def make_policy(name: str, **kwargs: Any) -> Policy:
     """Build a policy by name; `dqn` and `ppo` take checkpoint= (and device=), random seed=."""
     return _factory(name)(**kwargs)

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 
 from bpp_agent.heuristics import window_sums
-from bpp_agent.policy import Policy, make_policy, policy_names
+from bpp_agent.policy import LEARNT, Policy, make_policy, policy_names
 from bpp_sim.packing.candidates import heightmaps_after
 from bpp_sim.packing.env import PackingConfig, StructuredPacking
 
-HEURISTICS = [n for n in policy_names() if n != 'dqn']
+HEURISTICS = [n for n in policy_names() if n not in LEARNT]
 
 
 def test_unknown_policy_is_a_clear_error():

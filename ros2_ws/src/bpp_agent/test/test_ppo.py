@@ -136,3 +136,51 @@ def test_policy_refuses_another_grid(tmp_path):
         0, 20, 1, 4, container=(12, 8, 10), name='wide')})
     with pytest.raises(ValueError, match='reads a 10x10 heightmap, this container is 12x8'):
         MapPolicy(str(tmp_path / 'p.pt')).select(obs, info)
+
+
+def _tiny_sequence(seed: int):
+    return datasets.uniform_boxes(seed, 40, 1, 3, container=(5, 5, 5), name='tiny')
+
+
+def _mean_utilization(policy, seeds) -> float:
+    config = PackingConfig(container_size=(5, 5, 5), stability='stack', orientations='yaw',
+                           candidates='grid', lookahead=1)
+    return float(np.mean([pack_sequence(_tiny_sequence(s), policy, 'structured', config,
+                                        seed=s)['utilization'] for s in seeds]))
+
+
+def test_short_training_run_beats_random_and_resumes(tmp_path, monkeypatch):
+    from bpp_agent.dqn import train as dqn_train
+    from bpp_agent.policy import make_policy
+    from bpp_agent.ppo import train as ppo_train
+
+    monkeypatch.setattr(dqn_train, 'make_sequence_factory',
+                        lambda config: lambda index: _tiny_sequence(index))
+    config = config_from_dict({
+        'env': {'grid': [5, 5], 'height': 5, 'train_files': 500},
+        'network': {'channels': [16, 16], 'value_hidden': 32},
+        'train': {'total_steps': 12_000, 'num_envs': 8, 'num_steps': 32,
+                  'learning_rate': 1e-3, 'checkpoint_every_s': 1e9, 'seed': 3,
+                  'rolling_window': 50},
+    })
+    result = ppo_train.train(config, tmp_path, progress=False)
+    assert result['global_step'] >= 12_000
+    seeds = range(50_000, 50_040)  # never used in training (files 0..499)
+    ppo = _mean_utilization(MapPolicy(str(tmp_path / 'latest.pt')), seeds)
+    rand = _mean_utilization(make_policy('random', seed=0), seeds)
+    assert ppo > rand + 0.03, (ppo, rand)
+    # Resume carries on from the saved step count.
+    config.train.total_steps = 12_800
+    again = ppo_train.train(config, tmp_path, resume=True, progress=False)
+    assert again['global_step'] >= 12_800 and again['episodes'] > result['episodes']
+
+
+def test_learnt_checkpoint_names_what_is_shipped():
+    from bpp_agent.policy import learnt_checkpoint
+
+    assert learnt_checkpoint('ppo', 'mine.pt', (7, 3)) == 'mine.pt'
+    with pytest.raises(FileNotFoundError, match=r'no shipped PPO checkpoint for a 7x3 grid '
+                                                r'\(shipped: 10x10'):
+        learnt_checkpoint('ppo', None, (7, 3))
+    with pytest.raises(ValueError, match="policy 'dbl' loads no checkpoint"):
+        learnt_checkpoint('dbl', None, (10, 10))

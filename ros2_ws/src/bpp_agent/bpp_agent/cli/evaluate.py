@@ -13,7 +13,6 @@ HELP = 'evaluate policies on dataset sequences: markdown table + utilization his
 
 HEURISTICS = ('random', 'first-fit', 'dbl', 'hm', 'best-fit', 'bin-first-fit',
               'bin-next-fit', 'bin-worst-fit')
-LEARNT = ('dqn', 'ppo')  # run on every sequence; heuristics on --baseline-sequences
 EVAL_SEED_BASE = 1_000_000
 
 # Published utilization (%) on the same protocol, from ../shared/anchors.md, for the table.
@@ -90,17 +89,14 @@ def _check_learnt(name: str, checkpoint: str | None, seeds: range,
     checkpoint's grid and that its training seeds do not overlap the evaluation's."""
     from bpp_agent.cli import CommandError
     from bpp_agent.dqn import checkpoint as dqn_checkpoint
+    from bpp_agent.policy import learnt_checkpoint
     from bpp_agent.ppo import checkpoint as ppo_checkpoint
     from bpp_sim.packing import datasets
     from bpp_sim.packing.env import container_spec
 
     grid = container_spec(datasets.generate(dataset, seed=seeds.start)).size
     try:
-        if name == 'dqn':
-            path = checkpoint or str(dqn_checkpoint.default_checkpoint(grid[:2]))
-        else:
-            path = checkpoint or str(dqn_checkpoint.find_shipped(
-                ppo_checkpoint.SHIPPED_CHECKPOINT))
+        path = learnt_checkpoint(name, checkpoint, grid)
     except FileNotFoundError as exc:
         return {}, str(exc)
     load = dqn_checkpoint.load_policy if name == 'dqn' else ppo_checkpoint.load_policy
@@ -130,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from bpp_agent.cli import CommandError
-    from bpp_agent.policy import policy_names
+    from bpp_agent.policy import LEARNT, policy_names
     from bpp_sim.packing import datasets
 
     unknown = [p for p in args.policy if p not in policy_names()]
@@ -169,7 +165,7 @@ def run(args: argparse.Namespace) -> int:
             results.setdefault(dataset, {})
             for name in args.policy:
                 kwargs, skip = {}, None
-                if name in LEARNT:
+                if name in LEARNT:  # every sequence; heuristics on --baseline-sequences
                     kwargs, skip = _check_learnt(
                         name, args.checkpoint if name == 'dqn' else args.ppo_checkpoint,
                         seeds, dataset)

@@ -56,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from bpp_agent.cli import CommandError
-    from bpp_agent.policy import make_policy
+    from bpp_agent.policy import LEARNT, learnt_checkpoint, make_policy
     from bpp_agent.runner import pack_sequence
     from bpp_sim.packing.env import PackingConfig
     from bpp_sim.packing.sequence import SequenceError, load
@@ -89,13 +89,10 @@ def run(args: argparse.Namespace) -> int:
                                on_unplaceable=args.on_unplaceable, resolution=args.resolution,
                                placement_margin=args.placement_margin)
         kwargs = {}
-        if args.policy == 'dqn':
-            from bpp_agent.dqn.checkpoint import default_checkpoint
+        if args.policy in LEARNT:
             from bpp_sim.packing.env import container_spec
             grid = container_spec(sequences[0], args.resolution).size[:2]
-            kwargs['checkpoint'] = args.checkpoint or str(default_checkpoint(grid))
-        if args.policy == 'ppo':
-            kwargs['checkpoint'] = args.checkpoint  # None: the shipped one
+            kwargs['checkpoint'] = learnt_checkpoint(args.policy, args.checkpoint, grid)
         if args.policy == 'random':
             kwargs['seed'] = args.seed
         policy = make_policy(args.policy, **kwargs)

@@ -72,10 +72,19 @@ def checkpoint_folders() -> list[Path]:
 def default_checkpoint(grid: tuple[int, int] | None = None) -> Path:
     """The shipped checkpoint for a container grid (L, W cells): the Q-network reads the whole
     heightmap, so its grid must be the container's. No grid: the RS-125 one (10 x 10)."""
-    name = DEFAULT_CHECKPOINT if grid is None else SHIPPED_BY_GRID.get(tuple(grid))
+    if grid is None:
+        return find_shipped(DEFAULT_CHECKPOINT)
+    return shipped_for_grid(SHIPPED_BY_GRID, grid, 'DQN')
+
+
+def shipped_for_grid(shipped: dict[tuple[int, int], str], grid: tuple[int, ...],
+                     kind: str) -> Path:
+    """The file of `shipped` (grid -> name) for this grid (a network reads the whole
+    heightmap, so the grids must match); FileNotFoundError saying what is shipped."""
+    name = shipped.get(tuple(int(g) for g in grid[:2]))
     if name is None:
-        grids = ', '.join(f'{g[0]}x{g[1]} ({n})' for g, n in SHIPPED_BY_GRID.items())
-        raise FileNotFoundError(f'no shipped DQN checkpoint for a {grid[0]}x{grid[1]} grid '
+        grids = ', '.join(f'{g[0]}x{g[1]} ({n})' for g, n in shipped.items())
+        raise FileNotFoundError(f'no shipped {kind} checkpoint for a {grid[0]}x{grid[1]} grid '
                                 f'(shipped: {grids}); train one with bpp train and pass it '
                                 f'with --checkpoint')
     return find_shipped(name)

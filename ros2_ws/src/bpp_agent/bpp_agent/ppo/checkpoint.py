@@ -9,11 +9,15 @@ from typing import Any
 
 import torch
 
+from bpp_agent.dqn.checkpoint import shipped_for_grid
 from bpp_agent.ppo.config import PPOConfig, config_from_dict
 from bpp_agent.ppo.network import PositionMapNet
 
 FORMAT = 'bpp-ppo-1'
-SHIPPED_CHECKPOINT = 'ppo_map_rs125_setting1.pt'  # RS-125 setting 1, config/ppo_map_rs125.yaml
+# The shipped checkpoints by the grid they read (config.env.grid).
+SHIPPED_BY_GRID: dict[tuple[int, int], str] = {
+    (10, 10): 'ppo_map_rs125_setting1.pt',  # RS-125 setting 1 (config/ppo_map_rs125.yaml)
+}
 
 
 def build_network(config: PPOConfig, n_orientations: int) -> PositionMapNet:
@@ -47,3 +51,8 @@ def load_policy(path: str | Path, device: str = 'cpu'
     net.load_state_dict(data['model'])
     net.eval()
     return net, config, data.get('meta', {})
+
+
+def default_checkpoint(grid: tuple[int, int] = (10, 10)) -> Path:
+    """The shipped position-map checkpoint for a container grid (L, W cells)."""
+    return shipped_for_grid(SHIPPED_BY_GRID, grid, 'PPO')

@@ -9,8 +9,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from bpp_agent.dqn.checkpoint import find_shipped
-from bpp_agent.ppo.checkpoint import SHIPPED_CHECKPOINT, load_policy
+from bpp_agent.ppo.checkpoint import default_checkpoint, load_policy
 from bpp_agent.ppo.observation import state_channels
 
 
@@ -23,7 +22,7 @@ class MapPolicy:
         if threads is not None:
             torch.set_num_threads(threads)
         if checkpoint is None:
-            checkpoint = str(find_shipped(SHIPPED_CHECKPOINT))
+            checkpoint = str(default_checkpoint())
         self.checkpoint = str(checkpoint)
         self.net, self.config, self.meta = load_policy(checkpoint, device)
         e = self.config.env

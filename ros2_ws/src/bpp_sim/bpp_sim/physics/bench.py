@@ -111,12 +111,11 @@ def compare(dataset: str, rule: str, sequences: list, policy_name: str = 'dbl',
     """Structured and physics runs of one policy on the same sequences (`packing`: more
     PackingConfig fields, e.g. candidates, placement_margin). A `dqn` policy without a
     `checkpoint` takes the shipped one of the container's grid."""
-    from bpp_agent.policy import make_policy
+    from bpp_agent.policy import LEARNT, learnt_checkpoint, make_policy
     packing = dict(packing or {})
     cfg = PackingConfig(stability=rule, **packing).for_sequence(sequences[0])
-    if policy_name == 'dqn' and 'checkpoint' not in policy_kw:
-        from bpp_agent.dqn.checkpoint import default_checkpoint
-        policy_kw['checkpoint'] = str(default_checkpoint(cfg.container_size[:2]))
+    if policy_name in LEARNT and 'checkpoint' not in policy_kw:
+        policy_kw['checkpoint'] = learnt_checkpoint(policy_name, None, cfg.container_size)
     structured = StructuredPacking(cfg)
     physics = PhysicsPacking(cfg, physics=options)
     su, pu, boxes, bad, moved, accepted, gaps = [], [], 0, 0, 0, 0, []
