@@ -184,3 +184,31 @@ def test_learnt_checkpoint_names_what_is_shipped():
         learnt_checkpoint('ppo', None, (7, 3))
     with pytest.raises(ValueError, match="policy 'dbl' loads no checkpoint"):
         learnt_checkpoint('dbl', None, (10, 10))
+
+
+def test_greedy_curve_evaluates_each_snapshot_once(tmp_path, monkeypatch):
+    from bpp_agent import learning_curve
+
+    config = config_from_dict({'network': {'channels': [8]}})
+    net = build_network(config, 2)
+    (tmp_path / 'snapshots').mkdir()
+    for step in (100, 50):
+        save_policy(tmp_path / 'snapshots' / f'step_{step:09d}.pt', config, net,
+                    {'global_step': step, 'wall_s': step / 10})
+    rows = learning_curve.greedy_curve(tmp_path, sequences=2)
+    assert [r['global_step'] for r in rows] == [50, 100]
+    assert all(0 < r['utilization'] <= 1 and r['wall_s'] == r['global_step'] / 10
+               for r in rows)
+    # Identical weights pack identically.
+    assert rows[0]['utilization'] == rows[1]['utilization']
+
+    def fail(*_args):
+        raise AssertionError('a cached snapshot was evaluated again')
+    monkeypatch.setattr(learning_curve, 'greedy_utilization', fail)
+    assert learning_curve.greedy_curve(tmp_path, sequences=2) == rows
+    monkeypatch.undo()
+    with pytest.raises(ValueError, match='overlap the training seeds'):
+        learning_curve.greedy_utilization(tmp_path / 'snapshots' / 'step_000000050.pt',
+                                          range(0, 2))
+    with pytest.raises(FileNotFoundError, match='holds no policy snapshots'):
+        learning_curve.greedy_curve(tmp_path / 'nothing')

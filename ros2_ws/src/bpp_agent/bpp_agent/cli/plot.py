@@ -17,7 +17,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='x axis: wall-clock hours or environment steps')
     parser.add_argument('--floor', type=float, default=0.70,
                         help='draw a target line at this utilization (0 = none)')
-    parser.add_argument('--title', default='DQN learning curve')
+    parser.add_argument('--title', default='learning curve')
+    parser.add_argument('--greedy', type=int, default=0, metavar='N',
+                        help='also plot each run\'s policy snapshots (RUN/snapshots/) packing '
+                             'N held-out sequences greedily (cached in RUN/greedy.csv)')
 
 
 def _load(path: Path) -> dict:
@@ -39,17 +42,29 @@ def run(args: argparse.Namespace) -> int:
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
+    from bpp_agent.cli import CommandError
+
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for spec in args.runs:
         label, _, path = spec.rpartition('=')
         path = Path(path)
         log = _load(path)
         x = log['wall_s'] / 3600 if args.x == 'hours' else log['global_step']
-        ax.plot(x, log['rolling_utilization'], label=label or path.name)
+        line, = ax.plot(x, log['rolling_utilization'], label=label or path.name)
+        if args.greedy:
+            from bpp_agent.learning_curve import greedy_curve
+            try:
+                rows = greedy_curve(path if path.is_dir() else path.parent, args.greedy)
+            except (FileNotFoundError, ValueError) as exc:
+                raise CommandError(str(exc)) from None
+            gx = [r['wall_s'] / 3600 if args.x == 'hours' else r['global_step'] for r in rows]
+            ax.plot(gx, [r['utilization'] for r in rows], 'o--', color=line.get_color(),
+                    label=f'{label or path.name}, greedy on {args.greedy} held-out sequences')
     if args.floor:
         ax.axhline(args.floor, color='grey', ls='--', lw=1, label=f'floor {args.floor:.0%}')
     ax.set_xlabel('wall-clock hours' if args.x == 'hours' else 'environment steps (boxes)')
-    ax.set_ylabel('rolling mean utilization (training episodes)')
+    ax.set_ylabel('mean utilization' if args.greedy else
+                  'rolling mean utilization (training episodes)')
     ax.set_title(args.title)
     ax.grid(alpha=0.3)
     ax.legend()

@@ -40,6 +40,7 @@ class PPOSettings:
     max_grad_norm: float = 0.5
     reward_scale: float = 10.0       # times the env's step reward (b1 v_box / V)
     checkpoint_every_s: float = 300.0
+    snapshots: bool = True           # keep every checkpoint's policy in snapshots/
     rolling_window: int = 500        # episodes in the rolling utilization (and best.pt)
     torch_threads: int = 1
 

@@ -3,8 +3,9 @@
 Build the vector env and the actor-critic; then loop over rollouts: every env takes
 `num_steps` masked samples from the policy, the returns are estimated with GAE, and the
 network takes `update_epochs` passes of clipped-surrogate minibatch steps over the rollout.
-Every finished episode is a row in train.csv; the policy (latest.pt, best.pt) and the full
-state (state.pt, for resume) are saved every `checkpoint_every_s` seconds and at the end.
+Every finished episode is a row in train.csv; the policy (latest.pt, best.pt, and a copy in
+snapshots/) and the full state (state.pt, for resume) are saved every `checkpoint_every_s`
+seconds and at the end.
 """
 
 from __future__ import annotations
@@ -115,6 +116,9 @@ def train(config: PPOConfig, out_dir: str | Path, resume: bool = False,
         meta = {'global_step': global_step, 'episodes': episodes, 'wall_s': wall,
                 'rolling_utilization': rolling}
         save_policy(out / 'latest.pt', config, net, meta)
+        if t.snapshots:  # the policy as it was, for a greedy learning curve (bpp plot --greedy)
+            (out / 'snapshots').mkdir(exist_ok=True)
+            save_policy(out / 'snapshots' / f'step_{global_step:09d}.pt', config, net, meta)
         if len(recent) == recent.maxlen and rolling > best['rolling_utilization']:
             best['rolling_utilization'] = rolling
             save_policy(out / 'best.pt', config, net, meta)

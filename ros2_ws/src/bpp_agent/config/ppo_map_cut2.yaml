@@ -1,17 +1,14 @@
-# ppo_map_rs125.yaml with a wider trunk (4 x 64 channels) and half the entropy bonus.
-# RS-125 setting 1 with an actor-critic over the whole position map (CDRL's action space):
-# every (orientation, x, y) is an action, the core's exact feasibility mask (stack rule) removes
-# the infeasible ones, a conv trunk reads the heightmap and the current / next box as planes.
-# Reward: the objective itself, 10 v_box / V per box, undiscounted (PCT's). PPO, CleanRL's
-# defaults otherwise. Train: ./bpp train --config <this> --out out/ppo/map_wide
+# ppo_map_rs125.yaml on the AAAI 2021 CUT-2 set (10x10x10 cut into items with edges 2..5, an
+# item arriving only after everything it rests on), no rotation and one visible item, as in
+# CDRL's table (66.9 %). Train: ./bpp train --config <this> --out out/ppo/cut2
 algorithm: ppo
 env:
-  dataset: rs125
+  dataset: cut-2
   grid: [10, 10]
   height: 10
   stability: stack
-  orientations: yaw
-  lookahead: 1
+  orientations: none
+  lookahead: 0
   candidates: grid
   sequence_length: 150
   train_files: 100000
@@ -20,7 +17,7 @@ env:
 network:
   channels: [64, 64, 64, 64]
   value_hidden: 256
-  next_boxes: 1
+  next_boxes: 0
 train:
   seed: 1
   total_steps: 1200000
