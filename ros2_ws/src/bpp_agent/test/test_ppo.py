@@ -212,3 +212,13 @@ def test_greedy_curve_evaluates_each_snapshot_once(tmp_path, monkeypatch):
                                           range(0, 2))
     with pytest.raises(FileNotFoundError, match='holds no policy snapshots'):
         learning_curve.greedy_curve(tmp_path / 'nothing')
+
+
+def test_decision_bench_times_every_learnt_policy(capsys):
+    from bpp_agent.dqn.bench import bench
+
+    results = bench(quick=True)
+    assert set(results) == {'10x10', '10x10 ppo', '120x80'}
+    for row in results.values():
+        assert row['decisions'] > 0 and row['median_ms'] > 0 and row['env_median_ms'] > 0
+    assert '10x10 ppo' in capsys.readouterr().out
