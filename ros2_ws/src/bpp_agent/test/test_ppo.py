@@ -222,3 +222,44 @@ def test_decision_bench_times_every_learnt_policy(capsys):
     for row in results.values():
         assert row['decisions'] > 0 and row['median_ms'] > 0 and row['env_median_ms'] > 0
     assert '10x10 ppo' in capsys.readouterr().out
+
+
+def test_every_committed_config_loads():
+    from pathlib import Path
+
+    from bpp_agent.dqn.config import load_config as load_dqn, read_yaml
+
+    folder = Path(__file__).resolve().parents[1] / 'config'
+    files = sorted(folder.glob('*.yaml'))
+    assert len(files) >= 10
+    kinds = set()
+    for path in files:
+        kind = 'ppo' if read_yaml(path).get('algorithm') == 'ppo' else 'dqn'
+        (load_config if kind == 'ppo' else load_dqn)(path)
+        kinds.add(kind)
+    assert kinds == {'dqn', 'ppo'}
+
+
+def test_bpp_train_runs_a_ppo_config_and_eval_and_plot_read_it(tmp_path):
+    import json
+
+    import yaml
+
+    from bpp_agent.cli.main import main
+
+    cfg = tmp_path / 'tiny.yaml'
+    cfg.write_text('algorithm: ppo\nnetwork:\n  channels: [8]\n  value_hidden: 16\n'
+                   'train:\n  num_envs: 2\n  num_steps: 8\n  num_minibatches: 2\n')
+    run = tmp_path / 'run'
+    assert main(['train', '--config', str(cfg), '--out', str(run), '--seed', '7',
+                 '--steps', '160', '--no-progress']) == 0
+    written = yaml.safe_load((run / 'config.yaml').read_text())
+    assert written['algorithm'] == 'ppo' and written['train']['seed'] == 7
+    assert (run / 'latest.pt').is_file() and list((run / 'snapshots').glob('*.pt'))
+    out = tmp_path / 'eval'
+    assert main(['eval', '--policy', 'ppo', 'dbl', '--ppo-checkpoint', str(run / 'latest.pt'),
+                 '--sequences', '2', '--candidates', 'grid', '--out', str(out)]) == 0
+    results = json.loads((out / 'eval.json').read_text())['results']['rs125']
+    assert results['ppo']['sequences'] == 2 and results['dbl']['sequences'] == 2
+    assert main(['plot', str(run), '--greedy', '2', '--out', str(tmp_path / 'c.png')]) == 0
+    assert (tmp_path / 'c.png').is_file() and (run / 'greedy.csv').is_file()
