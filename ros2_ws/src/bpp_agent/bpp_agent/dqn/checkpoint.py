@@ -25,23 +25,33 @@ def build_network(config: DQNConfig) -> QNetwork:
     return QNetwork(config.env.grid, config.env.height, config.network)
 
 
+def write_policy_file(path: str | Path, fmt: str, config: Any, model: torch.nn.Module,
+                      meta: dict[str, Any] | None = None) -> None:
+    """A policy file {format, config, model, meta}, written atomically."""
+    from bpp_agent.training_run import save_atomic
+
+    save_atomic({'format': fmt, 'config': config.to_dict(), 'model': model.state_dict(),
+                 'meta': dict(meta or {})}, Path(path))
+
+
+def read_policy_file(path: str | Path, fmt: str, kind: str, device: str = 'cpu') -> dict:
+    """A policy file's contents; FileNotFoundError / ValueError that name the file and kind."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f'{kind} checkpoint {path} does not exist')
+    data = torch.load(path, map_location=device, weights_only=False)
+    if not isinstance(data, dict) or data.get('format') != fmt:
+        raise ValueError(f'{path} is not a bpp {kind} checkpoint (format {fmt})')
+    return data
+
+
 def save_policy(path: str | Path, config: DQNConfig, q_net: QNetwork,
                 meta: dict[str, Any] | None = None) -> None:
-    """Write atomically (a crash mid-write never leaves a truncated checkpoint)."""
-    path = Path(path)
-    tmp = path.with_suffix(path.suffix + '.tmp')
-    torch.save({'format': FORMAT, 'config': config.to_dict(), 'model': q_net.state_dict(),
-                'meta': dict(meta or {})}, tmp)
-    os.replace(tmp, path)
+    write_policy_file(path, FORMAT, config, q_net, meta)
 
 
 def load_policy(path: str | Path, device: str = 'cpu') -> tuple[QNetwork, DQNConfig, dict]:
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f'DQN checkpoint {path} does not exist')
-    data = torch.load(path, map_location=device, weights_only=False)
-    if not isinstance(data, dict) or data.get('format') != FORMAT:
-        raise ValueError(f'{path} is not a bpp DQN checkpoint (format {FORMAT})')
+    data = read_policy_file(path, FORMAT, 'DQN', device)
     config = config_from_dict(data['config'])
     q_net = build_network(config).to(device)
     q_net.load_state_dict(data['model'])

@@ -12,11 +12,6 @@ are written every `checkpoint_every_s` seconds; every finished episode is a row 
 from __future__ import annotations
 
 import copy
-import csv
-import os
-import random
-import signal
-import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -33,6 +28,7 @@ from bpp_agent.dqn.learning import (gradient_step, linear_epsilon, n_step_return
                                     update_target)
 from bpp_agent.dqn.observation import CandidateObservation, DatasetEpisodes
 from bpp_agent.dqn.replay import ReplayMemory
+from bpp_agent.training_run import GracefulStop, open_log, save_atomic, seed_everything
 
 LOG_FIELDS = ('global_step', 'episode', 'wall_s', 'epsilon', 'utilization', 'items',
               'rolling_utilization', 'loss', 'q_mean')
@@ -122,12 +118,6 @@ def select_actions(q_net: torch.nn.Module, obs: dict[str, np.ndarray], epsilon: 
     return actions
 
 
-def _seed_everything(seed: int) -> None:
-    random.seed(seed)
-    np.random.seed(seed)
-    torch.manual_seed(seed)
-
-
 def train(config: DQNConfig, out_dir: str | Path, resume: bool = False,
           progress: bool = True, max_wall_s: float | None = None) -> dict[str, Any]:
     """Run Algorithm 1 for config.train.total_steps; returns the final figures.
@@ -139,7 +129,7 @@ def train(config: DQNConfig, out_dir: str | Path, resume: bool = False,
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(t.torch_threads)
-    _seed_everything(t.seed)
+    seed_everything(t.seed)
     rng = np.random.default_rng(t.seed)
 
     q_net = build_network(config)
@@ -166,13 +156,7 @@ def train(config: DQNConfig, out_dir: str | Path, resume: bool = False,
         rng.bit_generator.state = saved['rng']
     save_config(config, out / 'config.yaml')
 
-    log_path = out / 'train.csv'
-    new_log = not (resume and log_path.is_file())
-    log_file = open(log_path, 'w' if new_log else 'a', newline='', encoding='utf-8')
-    log = csv.writer(log_file)
-    if new_log:
-        log.writerow(LOG_FIELDS)
-
+    log_file, log = open_log(out / 'train.csv', LOG_FIELDS, resume)
     best = {'rolling_utilization': -1.0}
 
     def save_all() -> None:
@@ -186,23 +170,15 @@ def train(config: DQNConfig, out_dir: str | Path, resume: bool = False,
         if global_step >= decay_steps and rolling > best['rolling_utilization']:
             best['rolling_utilization'] = rolling
             save_policy(out / 'best.pt', config, q_net, meta)
-        torch.save({'q_net': q_net.state_dict(), 'target_net': target_net.state_dict(),
-                    'optimizer': optimizer.state_dict(), 'replay': replay.state_dict(),
-                    'global_step': global_step, 'episodes': episodes, 'wall_s': wall,
-                    'recent': list(recent), 'rng': rng.bit_generator.state},
-                   state_path.with_suffix('.tmp'))
-        os.replace(state_path.with_suffix('.tmp'), state_path)
+        save_atomic({'q_net': q_net.state_dict(), 'target_net': target_net.state_dict(),
+                     'optimizer': optimizer.state_dict(), 'replay': replay.state_dict(),
+                     'global_step': global_step, 'episodes': episodes, 'wall_s': wall,
+                     'recent': list(recent), 'rng': rng.bit_generator.state}, state_path)
         log_file.flush()
 
     # SIGTERM / SIGINT (kill, Ctrl-C) finish the current step, save everything and return,
     # so a background run stopped by hand loses nothing since its last checkpoint.
-    stop_requested: list[int] = []
-    previous_handlers = {}
-    if threading.current_thread() is threading.main_thread():
-        for signum in (signal.SIGTERM, signal.SIGINT):
-            previous_handlers[signum] = signal.signal(
-                signum, lambda number, _frame: stop_requested.append(number))
-
+    stop = GracefulStop().install()
     bar = None
     if progress:
         from tqdm import tqdm
@@ -270,12 +246,11 @@ def train(config: DQNConfig, out_dir: str | Path, resume: bool = False,
                 last_save = now
             if max_wall_s is not None and now - start >= max_wall_s:
                 break
-            if stop_requested:
+            if stop.requested:
                 break
         save_all()
     finally:
-        for signum, handler in previous_handlers.items():
-            signal.signal(signum, handler)
+        stop.restore()
         if bar is not None:
             bar.close()
         log_file.close()

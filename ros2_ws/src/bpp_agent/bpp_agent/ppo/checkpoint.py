@@ -3,13 +3,10 @@ load). The training state for resume is train.py's state.pt."""
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any
 
-import torch
-
-from bpp_agent.dqn.checkpoint import shipped_for_grid
+from bpp_agent.dqn.checkpoint import read_policy_file, shipped_for_grid, write_policy_file
 from bpp_agent.ppo.config import PPOConfig, config_from_dict
 from bpp_agent.ppo.network import PositionMapNet
 
@@ -30,22 +27,12 @@ def n_orientations(config: PPOConfig) -> int:
 
 def save_policy(path: str | Path, config: PPOConfig, net: PositionMapNet,
                 meta: dict[str, Any] | None = None) -> None:
-    """Write atomically (a crash mid-write never leaves a truncated checkpoint)."""
-    path = Path(path)
-    tmp = path.with_suffix(path.suffix + '.tmp')
-    torch.save({'format': FORMAT, 'config': config.to_dict(), 'model': net.state_dict(),
-                'meta': dict(meta or {})}, tmp)
-    os.replace(tmp, path)
+    write_policy_file(path, FORMAT, config, net, meta)
 
 
 def load_policy(path: str | Path, device: str = 'cpu'
                 ) -> tuple[PositionMapNet, PPOConfig, dict]:
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f'PPO checkpoint {path} does not exist')
-    data = torch.load(path, map_location=device, weights_only=False)
-    if not isinstance(data, dict) or data.get('format') != FORMAT:
-        raise ValueError(f'{path} is not a bpp position-map checkpoint (format {FORMAT})')
+    data = read_policy_file(path, FORMAT, 'PPO', device)
     config = config_from_dict(data['config'])
     net = build_network(config, n_orientations(config)).to(device)
     net.load_state_dict(data['model'])

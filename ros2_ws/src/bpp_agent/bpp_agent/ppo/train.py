@@ -10,11 +10,6 @@ seconds and at the end.
 
 from __future__ import annotations
 
-import csv
-import os
-import random
-import signal
-import threading
 import time
 from collections import deque
 from pathlib import Path
@@ -28,6 +23,7 @@ from torch import nn
 from bpp_agent.ppo.checkpoint import build_network, save_policy
 from bpp_agent.ppo.config import PPOConfig, save_config
 from bpp_agent.ppo.observation import PositionMapObservation
+from bpp_agent.training_run import GracefulStop, open_log, save_atomic, seed_everything
 
 LOG_FIELDS = ('global_step', 'episode', 'wall_s', 'utilization', 'items',
               'rolling_utilization', 'loss', 'entropy', 'approx_kl')
@@ -69,12 +65,6 @@ def gae(rewards: np.ndarray, values: np.ndarray, dones: np.ndarray, next_value: 
     return advantages, advantages + values
 
 
-def _seed_everything(seed: int) -> None:
-    random.seed(seed)
-    np.random.seed(seed)
-    torch.manual_seed(seed)
-
-
 def train(config: PPOConfig, out_dir: str | Path, resume: bool = False,
           progress: bool = True, max_wall_s: float | None = None) -> dict[str, Any]:
     """Run PPO for config.train.total_steps environment steps; returns the final figures."""
@@ -82,7 +72,7 @@ def train(config: PPOConfig, out_dir: str | Path, resume: bool = False,
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(t.torch_threads)
-    _seed_everything(t.seed)
+    seed_everything(t.seed)
 
     envs = make_vector_env(config)
     n_orientations = envs.single_action_space.n // (config.env.grid[0] * config.env.grid[1])
@@ -102,12 +92,7 @@ def train(config: PPOConfig, out_dir: str | Path, resume: bool = False,
         recent.extend(saved['recent'])
     save_config(config, out / 'config.yaml')
 
-    log_path = out / 'train.csv'
-    new_log = not (resume and log_path.is_file())
-    log_file = open(log_path, 'w' if new_log else 'a', newline='', encoding='utf-8')
-    log = csv.writer(log_file)
-    if new_log:
-        log.writerow(LOG_FIELDS)
+    log_file, log = open_log(out / 'train.csv', LOG_FIELDS, resume)
     best = {'rolling_utilization': -1.0}
 
     def save_all() -> None:
@@ -122,18 +107,12 @@ def train(config: PPOConfig, out_dir: str | Path, resume: bool = False,
         if len(recent) == recent.maxlen and rolling > best['rolling_utilization']:
             best['rolling_utilization'] = rolling
             save_policy(out / 'best.pt', config, net, meta)
-        torch.save({'net': net.state_dict(), 'optimizer': optimizer.state_dict(),
-                    'global_step': global_step, 'episodes': episodes, 'updates': updates,
-                    'wall_s': wall, 'recent': list(recent)}, state_path.with_suffix('.tmp'))
-        os.replace(state_path.with_suffix('.tmp'), state_path)
+        save_atomic({'net': net.state_dict(), 'optimizer': optimizer.state_dict(),
+                     'global_step': global_step, 'episodes': episodes, 'updates': updates,
+                     'wall_s': wall, 'recent': list(recent)}, state_path)
         log_file.flush()
 
-    stop_requested: list[int] = []
-    previous_handlers = {}
-    if threading.current_thread() is threading.main_thread():
-        for signum in (signal.SIGTERM, signal.SIGINT):
-            previous_handlers[signum] = signal.signal(
-                signum, lambda number, _frame: stop_requested.append(number))
+    stop = GracefulStop().install()  # SIGTERM / SIGINT: finish the rollout, save, return
     bar = None
     if progress:
         from tqdm import tqdm
@@ -235,12 +214,11 @@ def train(config: PPOConfig, out_dir: str | Path, resume: bool = False,
                 last_save = now
             if max_wall_s is not None and now - start >= max_wall_s:
                 break
-            if stop_requested:
+            if stop.requested:
                 break
         save_all()
     finally:
-        for signum, handler in previous_handlers.items():
-            signal.signal(signum, handler)
+        stop.restore()
         if bar is not None:
             bar.close()
         log_file.close()
