@@ -19,7 +19,7 @@ setup(
     maintainer='bpp cell maintainers',
     maintainer_email='maintainers@bpp-cell.dev',
     description=(
-        'The DQN placement agent of the bpp cell: Q-network, training and evaluation, '
+        'The placement agents of the bpp cell (DQN and position-map PPO): training, evaluation, '
         'baseline heuristics, the bpp command line and the agent node.'
     ),
     license='Apache-2.0',

@@ -263,3 +263,16 @@ def test_bpp_train_runs_a_ppo_config_and_eval_and_plot_read_it(tmp_path):
     assert results['ppo']['sequences'] == 2 and results['dbl']['sequences'] == 2
     assert main(['plot', str(run), '--greedy', '2', '--out', str(tmp_path / 'c.png')]) == 0
     assert (tmp_path / 'c.png').is_file() and (run / 'greedy.csv').is_file()
+
+
+def test_each_shipped_ppo_checkpoint_is_what_it_is_listed_as():
+    from bpp_agent.dqn.checkpoint import find_shipped
+    from bpp_agent.ppo.checkpoint import SHIPPED_BY_GRID, SHIPPED_DATASETS, default_checkpoint
+
+    for grid, name in SHIPPED_BY_GRID.items():
+        assert default_checkpoint(grid).name == name
+    for name, dataset in SHIPPED_DATASETS.items():
+        _, config, meta = load_policy(find_shipped(name))
+        assert config.env.dataset == dataset and tuple(config.env.grid) == (10, 10)
+        assert config.env.lookahead == 0 and config.network.next_boxes == 0  # BPP-1
+        assert meta['global_step'] > 0

@@ -15,6 +15,11 @@ FORMAT = 'bpp-ppo-1'
 SHIPPED_BY_GRID: dict[tuple[int, int], str] = {
     (10, 10): 'ppo_map_rs125_setting1.pt',  # RS-125 setting 1 (config/ppo_map_rs125.yaml)
 }
+# Every shipped file and the dataset it was trained on (the CUT-2 one is passed by name).
+SHIPPED_DATASETS: dict[str, str] = {
+    'ppo_map_rs125_setting1.pt': 'rs125',
+    'ppo_map_cut2.pt': 'cut-2',                # config/ppo_map_cut2.yaml
+}
 
 
 def build_network(config: PPOConfig, n_orientations: int) -> PositionMapNet:
