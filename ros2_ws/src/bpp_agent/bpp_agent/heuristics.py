@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from bpp_sim.packing.reward import window_sums
+
 _BIG = 1e9
 
 
@@ -85,14 +87,6 @@ class DBLPolicy(_Heuristic):
 
     def cost(self, obs, cands, idx):
         return dbl_cost(cands, idx) + _BIG * cands.container[idx]
-
-
-def window_sums(heightmap: np.ndarray, x: np.ndarray, y: np.ndarray, dx: np.ndarray,
-                dy: np.ndarray) -> np.ndarray:
-    """Sum of heightmap[x:x+dx, y:y+dy] for many windows at once (integral image)."""
-    s = np.zeros((heightmap.shape[0] + 1, heightmap.shape[1] + 1), dtype=np.int64)
-    s[1:, 1:] = heightmap.cumsum(0).cumsum(1)
-    return s[x + dx, y + dy] - s[x, y + dy] - s[x + dx, y] + s[x, y]
 
 
 class HeightmapMinPolicy(_Heuristic):

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from bpp_agent.heuristics import window_sums
 from bpp_agent.policy import LEARNT, Policy, make_policy, policy_names
 from bpp_sim.packing.candidates import heightmaps_after
 from bpp_sim.packing.env import PackingConfig, StructuredPacking
+from bpp_sim.packing.reward import window_sums
 
 HEURISTICS = [n for n in policy_names() if n not in LEARNT]
 

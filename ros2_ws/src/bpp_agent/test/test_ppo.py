@@ -128,6 +128,27 @@ def test_policy_packs_through_the_runner_and_over_other_candidates(tmp_path):
         assert len(record['placements']) + len(record['unplaced']) == len(seq.boxes)
 
 
+def test_hole_weight_charges_each_candidate_its_hole_volume(tmp_path):
+    from bpp_sim.packing.reward import hole_volumes
+
+    config = config_from_dict({'network': {'channels': [8]}})
+    save_policy(tmp_path / 'p.pt', config, build_network(config, 2))
+    env = _env()
+    obs, info = env.reset(options={'sequence': datasets.generate('rs125', seed=4)})
+    for _ in range(6):  # an uneven surface, so candidates differ in their holes
+        obs, _, _, _, info = env.step(int(np.flatnonzero(info['action_mask'])[-1]))
+    bare = MapPolicy(str(tmp_path / 'p.pt'), hole_weight=0).scores(obs, info)
+    charged = MapPolicy(str(tmp_path / 'p.pt'), hole_weight=2.0).scores(obs, info)
+    c, i = info['candidates'], np.flatnonzero(info['action_mask'])
+    holes = hole_volumes(obs['heightmaps'][0], c.x[i], c.y[i], c.z[i], c.size[i, 0],
+                         c.size[i, 1])
+    assert holes.max() > 0
+    np.testing.assert_allclose(charged[i], bare[i] - 2.0 * holes, rtol=1e-5, atol=1e-4)
+    assert np.isneginf(charged[~info['action_mask'][:len(c.x)]]).all()
+    with pytest.raises(ValueError, match='hole_weight must be >= 0'):
+        MapPolicy(str(tmp_path / 'p.pt'), hole_weight=-1)
+
+
 def test_policy_refuses_another_grid(tmp_path):
     config = config_from_dict({'network': {'channels': [8]}})
     save_policy(tmp_path / 'p.pt', config, build_network(config, 2))
@@ -261,6 +282,13 @@ def test_bpp_train_runs_a_ppo_config_and_eval_and_plot_read_it(tmp_path):
                  '--sequences', '2', '--candidates', 'grid', '--out', str(out)]) == 0
     results = json.loads((out / 'eval.json').read_text())['results']['rs125']
     assert results['ppo']['sequences'] == 2 and results['dbl']['sequences'] == 2
+    bare = tmp_path / 'bare'  # the bare actor is reported under its own name beside it
+    assert main(['eval', '--policy', 'ppo', '--ppo-checkpoint', str(run / 'latest.pt'),
+                 '--ppo-hole-weight', '0', '--sequences', '2', '--candidates', 'grid',
+                 '--include', str(out), '--out', str(bare)]) == 0
+    merged = json.loads((bare / 'eval.json').read_text())
+    assert {'ppo', 'ppo (hole 0)', 'dbl'} <= set(merged['results']['rs125'])
+    assert '--ppo-hole-weight 0' in merged['command']
     assert main(['plot', str(run), '--greedy', '2', '--out', str(tmp_path / 'c.png')]) == 0
     assert (tmp_path / 'c.png').is_file() and (run / 'greedy.csv').is_file()
 

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from bpp_sim.packing.reward import (reward_terms, shaped_reward, spread_terminal_reward,
-                                    terminal_reward)
+from bpp_sim.packing.reward import (hole_volumes, reward_terms, shaped_reward,
+                                    spread_terminal_reward, terminal_reward)
 
 
 def test_terms_on_a_hand_case():
@@ -20,6 +20,17 @@ def test_terms_on_a_hand_case():
     assert t['gradient'] == pytest.approx(0.75)
     r = shaped_reward(t, (1, 1, 0.01, 0.1))
     assert r == pytest.approx(4 / 64 - 6 / 64 + 0.01 * t['std'] - 0.075)
+
+
+def test_hole_volumes_of_many_placements_match_one_by_one():
+    rng = np.random.default_rng(3)
+    hm = rng.integers(0, 6, (7, 5))
+    x, y = rng.integers(0, 4, 40), rng.integers(0, 3, 40)
+    dx, dy = rng.integers(1, 4, 40), rng.integers(1, 3, 40)
+    z = np.array([hm[a:a + b, c:c + d].max() for a, b, c, d in zip(x, dx, y, dy)])
+    expected = [(z[i] - hm[x[i]:x[i] + dx[i], y[i]:y[i] + dy[i]]).sum() for i in range(40)]
+    got = hole_volumes(hm, x, y, z, dx, dy)
+    assert got.tolist() == expected and (got >= 0).all() and got.max() > 0
 
 
 def test_std_is_guarded_on_a_level_surface():

@@ -43,6 +43,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='DQN checkpoint (default: the shipped one)')
     parser.add_argument('--ppo-checkpoint', metavar='FILE',
                         help='position-map PPO checkpoint (default: the shipped one)')
+    parser.add_argument('--ppo-hole-weight', type=float, metavar='W',
+                        help='PPO score = logit - W * hole volume in cells (default: '
+                             'bpp_agent.ppo.policy.HOLE_WEIGHT; 0: the bare actor). Reported '
+                             'as "ppo (hole W)" when not the default')
     parser.add_argument('--stability', default='stack')
     parser.add_argument('--orientations', default='yaw', choices=['none', 'yaw', 'all'])
     parser.add_argument('--candidates', default='corners',
@@ -127,6 +131,7 @@ def run(args: argparse.Namespace) -> int:
 
     from bpp_agent.cli import CommandError
     from bpp_agent.policy import LEARNT, policy_names
+    from bpp_agent.ppo.policy import HOLE_WEIGHT
     from bpp_sim.packing import datasets
 
     unknown = [p for p in args.policy if p not in policy_names()]
@@ -138,6 +143,9 @@ def run(args: argparse.Namespace) -> int:
         raise CommandError(f'unknown dataset {", ".join(bad)}; '
                            f'choose from {", ".join(datasets.GENERATORS)}')
     baseline = args.baseline_sequences or args.sequences
+    hole_weight = HOLE_WEIGHT if args.ppo_hole_weight is None else args.ppo_hole_weight
+    if not hole_weight >= 0:
+        raise CommandError(f'--ppo-hole-weight must be >= 0, got {hole_weight}')
     if min(args.sequences, args.workers, baseline) <= 0:
         raise CommandError('--sequences, --baseline-sequences and --workers must be > 0')
     out = Path(args.out)
@@ -171,9 +179,14 @@ def run(args: argparse.Namespace) -> int:
                         seeds, dataset)
                 elif name == 'random':
                     kwargs = {'seed': 0}
+                label = name
+                if name == 'ppo':
+                    kwargs['hole_weight'] = hole_weight
+                    if hole_weight != HOLE_WEIGHT:
+                        label = f'ppo (hole {hole_weight:g})'
                 if skip:
-                    results[dataset][name] = {'skipped': skip}
-                    print(f'{dataset:10s} {name:14s} skipped: {skip}')
+                    results[dataset][label] = {'skipped': skip}
+                    print(f'{dataset:10s} {label:14s} skipped: {skip}')
                     continue
                 start = time.perf_counter()
                 todo = list(seeds) if name in LEARNT else list(seeds)[:baseline]
@@ -181,13 +194,13 @@ def run(args: argparse.Namespace) -> int:
                 jobs = [(name, kwargs, dataset, c, env_kwargs) for c in chunks if c]
                 rows = [r for part in run_jobs(_pack_chunk, jobs) for r in part]
                 util = np.array([r['utilization'] for r in rows])
-                results[dataset][name] = {
+                results[dataset][label] = {
                     'sequences': len(rows), 'utilization_mean': float(util.mean()),
                     'utilization_std': float(util.std()),
                     'placed_mean': float(np.mean([r['placed'] for r in rows])),
                     'decision_ms_median': float(np.median([r['decision_ms'] for r in rows])),
                     'utilization': util.tolist(), 'wall_s': time.perf_counter() - start}
-                print(f'{dataset:10s} {name:14s} {100 * util.mean():5.1f}% '
+                print(f'{dataset:10s} {label:14s} {100 * util.mean():5.1f}% '
                       f'+- {100 * util.std():4.1f}  ({len(rows)} seq, '
                       f'{time.perf_counter() - start:.0f} s)', flush=True)
     parts = [f'--policy {" ".join(args.policy)}', f'--dataset {" ".join(args.dataset)}',
@@ -201,6 +214,8 @@ def run(args: argparse.Namespace) -> int:
         parts.append(f'--checkpoint {args.checkpoint}')
     if args.ppo_checkpoint:
         parts.append(f'--ppo-checkpoint {args.ppo_checkpoint}')
+    if 'ppo' in args.policy:
+        parts.append(f'--ppo-hole-weight {hole_weight:g}')
     if args.include:
         parts.append(f'--include {" ".join(args.include)}')
     command = 'bpp eval ' + ' '.join(parts)

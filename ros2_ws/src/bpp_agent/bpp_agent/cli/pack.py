@@ -19,6 +19,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='random, first-fit, dbl, hm, best-fit, bin-first-fit, '
                              'bin-next-fit, bin-worst-fit, dqn, ppo')
     parser.add_argument('--checkpoint', help='model file for --policy dqn or ppo')
+    parser.add_argument('--ppo-hole-weight', type=float, metavar='W',
+                        help='--policy ppo: score = logit - W * hole volume in cells (default: '
+                             'bpp_agent.ppo.policy.HOLE_WEIGHT; 0: the bare actor)')
     parser.add_argument('--env', default='structured', choices=['structured', 'physics'])
     parser.add_argument('--orientations', default=d.orientations, choices=list(ORIENTATIONS))
     parser.add_argument('--stability', default=d.stability, choices=list(RULES))
@@ -95,6 +98,10 @@ def run(args: argparse.Namespace) -> int:
             kwargs['checkpoint'] = learnt_checkpoint(args.policy, args.checkpoint, grid)
         if args.policy == 'random':
             kwargs['seed'] = args.seed
+        if args.ppo_hole_weight is not None:
+            if args.policy != 'ppo':
+                raise ValueError('--ppo-hole-weight is for --policy ppo')
+            kwargs['hole_weight'] = args.ppo_hole_weight
         policy = make_policy(args.policy, **kwargs)
     except (ValueError, FileNotFoundError) as exc:
         raise CommandError(str(exc)) from None

@@ -2,7 +2,13 @@
 
 Greedy: each offered candidate is scored by the actor's logit at its (orientation, x, y) cell,
 so the policy runs over any candidate generator (with `grid`, the one it was trained on, that
-is every feasible cell of the map)."""
+is every feasible cell of the map).
+
+The score may also charge for the paper's hole term (bpp_sim.packing.reward): score = logit -
+hole_weight * v_hole, v_hole in cells, the empty volume the box would enclose under itself.
+The actor was trained on the volume reward alone; this prior, a ranking change at decision time
+only, gained about 1 point on held-out validation sequences of both shipped problems (docs/ppo.md),
+so HOLE_WEIGHT is the default and hole_weight=0 is the bare actor."""
 
 from __future__ import annotations
 
@@ -11,16 +17,25 @@ import torch
 
 from bpp_agent.ppo.checkpoint import default_checkpoint, load_policy
 from bpp_agent.ppo.observation import state_channels
+from bpp_sim.packing.reward import hole_volumes
+
+# Chosen on validation seeds 3,000,000-3,000,499 (never trained on, never evaluated on) among
+# 0, 0.25, 0.5, 1: the best on CUT-2 and within 0.1 point of the best on RS-125.
+HOLE_WEIGHT = 0.5
 
 
 class MapPolicy:
     name = 'ppo'
 
     def __init__(self, checkpoint: str | None = None, device: str = 'cpu',
-                 threads: int | None = 1) -> None:
+                 threads: int | None = 1, hole_weight: float = HOLE_WEIGHT) -> None:
         # One intra-op thread, as DQNPolicy: per-step batches are tiny.
         if threads is not None:
             torch.set_num_threads(threads)
+        if not hole_weight >= 0:
+            raise ValueError(f'hole_weight must be >= 0 (logit per cell of hole), got '
+                             f'{hole_weight}')
+        self.hole_weight = float(hole_weight)
         if checkpoint is None:
             checkpoint = str(default_checkpoint())
         self.checkpoint = str(checkpoint)
@@ -39,7 +54,8 @@ class MapPolicy:
                              ' cells')
 
     def scores(self, obs: dict, info: dict) -> np.ndarray:
-        """The actor's logit of every candidate; -inf where the mask is False."""
+        """The actor's logit of every candidate, less hole_weight * its hole volume (cells);
+        -inf where the mask is False."""
         heightmaps = np.asarray(obs['heightmaps'])
         if heightmaps.shape[0] != 1:
             raise ValueError(f'MapPolicy packs one container, the env has {heightmaps.shape[0]}')
@@ -63,6 +79,12 @@ class MapPolicy:
                 + np.asarray(cands.x)) * width + np.asarray(cands.y)
         out = np.full(len(cands.x), -np.inf, np.float32)
         out[mask] = logits[cell[mask]]
+        if self.hole_weight:
+            i = np.flatnonzero(mask)
+            size = np.asarray(cands.size)[i]
+            out[i] -= self.hole_weight * hole_volumes(
+                heightmaps[0], np.asarray(cands.x)[i], np.asarray(cands.y)[i],
+                np.asarray(cands.z)[i], size[:, 0], size[:, 1])
         return out
 
     def select(self, obs: dict, info: dict) -> tuple[int, float]:

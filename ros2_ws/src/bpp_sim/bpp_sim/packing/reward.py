@@ -31,8 +31,7 @@ def reward_terms(before: np.ndarray, after: np.ndarray, x: int, y: int, z: int, 
                  std_floor: float = DEFAULT_STD_FLOOR) -> dict[str, float]:
     """The four terms of r_t for one placement in one container's heightmap."""
     volume = float(before.size * height)
-    under = before[x:x + dx, y:y + dy]
-    v_hole = float((z - under).sum())
+    v_hole = float(hole_volumes(before, *(np.array([v]) for v in (x, y, z, dx, dy)))[0])
     std = float(np.std(after / height))
     top = z + dz
     steps = []
@@ -47,6 +46,22 @@ def reward_terms(before: np.ndarray, after: np.ndarray, x: int, y: int, z: int, 
     gradient = float(np.abs(top - np.concatenate(steps)).mean() / height) if steps else 0.0
     return {'box': dx * dy * dz / volume, 'hole': v_hole / volume,
             'std': 1.0 / max(std, std_floor), 'gradient': gradient}
+
+
+def window_sums(heightmap: np.ndarray, x: np.ndarray, y: np.ndarray, dx: np.ndarray,
+                dy: np.ndarray) -> np.ndarray:
+    """Sum of heightmap[x:x+dx, y:y+dy] for many windows at once (integral image)."""
+    s = np.zeros((heightmap.shape[0] + 1, heightmap.shape[1] + 1), dtype=np.int64)
+    s[1:, 1:] = heightmap.cumsum(0).cumsum(1)
+    return s[x + dx, y + dy] - s[x, y + dy] - s[x + dx, y] + s[x, y]
+
+
+def hole_volumes(heightmap: np.ndarray, x: np.ndarray, y: np.ndarray, z: np.ndarray,
+                 dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
+    """v_hole in cells for many placements at once: the empty volume a box resting at height z
+    on footprint [x, x+dx) x [y, y+dy) encloses between its bottom and the surface."""
+    heightmap = np.asarray(heightmap).astype(np.int64)
+    return dx * dy * np.asarray(z, np.int64) - window_sums(heightmap, x, y, dx, dy)
 
 
 def shaped_reward(terms: dict[str, float], betas: Seq[float] = DEFAULT_BETAS) -> float:
