@@ -228,7 +228,19 @@ def test_greedy_curve_evaluates_each_snapshot_once(tmp_path, monkeypatch):
     monkeypatch.setattr(learning_curve, 'greedy_utilization', fail)
     assert learning_curve.greedy_curve(tmp_path, sequences=2) == rows
     monkeypatch.undo()
-    with pytest.raises(ValueError, match='overlap the training seeds'):
+    bare = learning_curve.greedy_curve(tmp_path, sequences=2, hole_weight=0)
+    assert {r['variant'] for r in bare} == {'hole_weight=0'}
+    assert {r['variant'] for r in rows} == {'hole_weight=0.5'}
+    # A cache from before the variant column holds bare-policy rows: read as hole_weight=0.
+    cache = tmp_path / 'greedy.csv'
+    lines = cache.read_text().splitlines()
+    old = [','.join(f for i, f in enumerate(line.split(',')) if i != 1) for line in lines
+           if 'hole_weight=0.5' not in line]
+    cache.write_text('\n'.join(old) + '\n')
+    monkeypatch.setattr(learning_curve, 'greedy_utilization', fail)
+    assert learning_curve.greedy_curve(tmp_path, sequences=2, hole_weight=0) == bare
+    monkeypatch.undo()
+    with pytest.raises(ValueError, match="overlap the checkpoint's training seeds"):
         learning_curve.greedy_utilization(tmp_path / 'snapshots' / 'step_000000050.pt',
                                           range(0, 2))
     with pytest.raises(FileNotFoundError, match='holds no policy snapshots'):
@@ -289,8 +301,11 @@ def test_bpp_train_runs_a_ppo_config_and_eval_and_plot_read_it(tmp_path):
     merged = json.loads((bare / 'eval.json').read_text())
     assert {'ppo', 'ppo (hole 0)', 'dbl'} <= set(merged['results']['rs125'])
     assert '--ppo-hole-weight 0' in merged['command']
-    assert main(['plot', str(run), '--greedy', '2', '--out', str(tmp_path / 'c.png')]) == 0
-    assert (tmp_path / 'c.png').is_file() and (run / 'greedy.csv').is_file()
+    assert main(['plot', str(run), '--greedy', '2', '--ppo-hole-weight', '0', '0.5',
+                 '--out', str(tmp_path / 'c.png')]) == 0
+    assert (tmp_path / 'c.png').is_file()
+    cached = (run / 'greedy.csv').read_text()
+    assert 'hole_weight=0,' in cached and 'hole_weight=0.5,' in cached
 
 
 def test_each_shipped_ppo_checkpoint_is_what_it_is_listed_as():

@@ -111,11 +111,10 @@ def _check_learnt(name: str, checkpoint: str | None, seeds: range,
     problem = dqn_checkpoint.grid_mismatch(path, config, grid)
     if problem:
         return {}, problem
-    e = config.env
-    train = range(e.train_seed, e.train_seed + e.train_files)
-    if dataset == e.dataset and max(train.start, seeds.start) < min(train.stop, seeds.stop):
-        raise CommandError(f'evaluation seeds {seeds.start}..{seeds.stop - 1} overlap the '
-                           f'checkpoint\'s training seeds {train.start}..{train.stop - 1}')
+    try:
+        config.env.check_unseen(dataset, seeds)
+    except ValueError as exc:
+        raise CommandError(str(exc)) from None
     return {'checkpoint': path}, None
 
 

@@ -21,6 +21,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--greedy', type=int, default=0, metavar='N',
                         help='also plot each run\'s policy snapshots (RUN/snapshots/) packing '
                              'N held-out sequences greedily (cached in RUN/greedy.csv)')
+    parser.add_argument('--ppo-hole-weight', type=float, nargs='+', metavar='W',
+                        help='with --greedy, PPO snapshots score logit - W * hole volume; '
+                             'several W draw one greedy curve each (default: '
+                             'bpp_agent.ppo.policy.HOLE_WEIGHT)')
 
 
 def _load(path: Path) -> dict:
@@ -51,15 +55,19 @@ def run(args: argparse.Namespace) -> int:
         log = _load(path)
         x = log['wall_s'] / 3600 if args.x == 'hours' else log['global_step']
         line, = ax.plot(x, log['rolling_utilization'], label=label or path.name)
-        if args.greedy:
+        weights = (args.ppo_hole_weight or [None]) if args.greedy else []
+        for k, weight in enumerate(weights):
             from bpp_agent.learning_curve import greedy_curve
             try:
-                rows = greedy_curve(path if path.is_dir() else path.parent, args.greedy)
+                rows = greedy_curve(path if path.is_dir() else path.parent, args.greedy,
+                                    hole_weight=weight)
             except (FileNotFoundError, ValueError) as exc:
                 raise CommandError(str(exc)) from None
             gx = [r['wall_s'] / 3600 if args.x == 'hours' else r['global_step'] for r in rows]
-            ax.plot(gx, [r['utilization'] for r in rows], 'o--', color=line.get_color(),
-                    label=f'{label or path.name}, greedy on {args.greedy} held-out sequences')
+            variant = f', {rows[0]["variant"]}' if rows[0]['variant'] else ''
+            ax.plot(gx, [r['utilization'] for r in rows], ('o--', 's:', '^-.')[k % 3],
+                    color=line.get_color(), label=f'{label or path.name}, greedy on '
+                    f'{args.greedy} held-out sequences{variant}')
     if args.floor:
         ax.axhline(args.floor, color='grey', ls='--', lw=1, label=f'floor {args.floor:.0%}')
     ax.set_xlabel('wall-clock hours' if args.x == 'hours' else 'environment steps (boxes)')

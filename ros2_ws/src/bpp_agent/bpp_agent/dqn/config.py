@@ -50,6 +50,14 @@ class EnvSettings:
                 'max_candidates': self.max_candidates,
                 'placement_margin': self.placement_margin}
 
+    def check_unseen(self, dataset: str, seeds: range) -> None:
+        """ValueError if `seeds` of `dataset` overlap the sequences this run trained on."""
+        train = range(self.train_seed, self.train_seed + self.train_files)
+        overlap = max(train.start, seeds.start) < min(train.stop, seeds.stop)
+        if dataset == self.dataset and overlap:
+            raise ValueError(f'evaluation seeds {seeds.start}..{seeds.stop - 1} overlap the '
+                             f'checkpoint\'s training seeds {train.start}..{train.stop - 1}')
+
 
 @dataclass
 class NetworkSettings:
