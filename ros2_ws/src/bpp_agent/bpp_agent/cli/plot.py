@@ -54,7 +54,8 @@ def run(args: argparse.Namespace) -> int:
         path = Path(path)
         log = _load(path)
         x = log['wall_s'] / 3600 if args.x == 'hours' else log['global_step']
-        line, = ax.plot(x, log['rolling_utilization'], label=label or path.name)
+        suffix = ', training episodes (rolling mean)' if args.greedy else ''
+        line, = ax.plot(x, log['rolling_utilization'], label=f'{label or path.name}{suffix}')
         weights = (args.ppo_hole_weight or [None]) if args.greedy else []
         for k, weight in enumerate(weights):
             from bpp_agent.learning_curve import greedy_curve
