@@ -51,14 +51,23 @@ class FakeDriver(Node):
         self.create_timer(0.1, lambda: self.scaling_pub.publish(
             Float64(data=float(self.speed_percent))))
 
-    def _on_trajectory(self, msg: JointTrajectory) -> None:
+    def _on_trajectory(self, msg: JointTrajectory, info: dict) -> None:
+        """Plays from when the message was published (the middleware's source timestamp), not
+        from when this callback ran: sharing one Python process with the node, the callback
+        can run late, where a driver in its own process (the real one) starts within
+        milliseconds. rclpy passes `info` because the callback takes two arguments."""
+        now_ns = self.get_clock().now().nanoseconds
+        source_ns = info.get('source_timestamp', 0) if isinstance(info, dict) else 0
+        # The source stamp is the system clock, as this node's clock: a stamp more than 5 s
+        # off is another clock (simulated time), so start now.
+        start_ns = source_ns if 0 <= now_ns - source_ns <= 5_000_000_000 else now_ns
         with self.lock:
             self.trajectories.append(msg)
             order = [msg.joint_names.index(n) for n in JOINT_NAMES]
             t = [0.0] + [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec
                          for p in msg.points]
             q = [self.q.copy()] + [np.array(p.positions)[order] for p in msg.points]
-            self._active = (time.monotonic(), np.array(t), np.array(q))
+            self._active = (start_ns, np.array(t), np.array(q))
 
     def _on_suction(self, request, response):
         self.suction_calls.append(bool(request.data))
@@ -66,16 +75,19 @@ class FakeDriver(Node):
         return response
 
     def _tick(self) -> None:
+        # One clock reading for the position and its stamp: read apart, a thread switch
+        # between them (the GIL, shared with the node in tests) stamped positions 0.3 s late.
+        now = self.get_clock().now()
         with self.lock:
             if self._active is not None:
-                start, t, q = self._active
-                tau = (time.monotonic() - start) * self.speed_percent / 100.0
+                start_ns, t, q = self._active
+                tau = (now.nanoseconds - start_ns) * 1e-9 * self.speed_percent / 100.0
                 if self.freeze_at is not None:
                     tau = min(tau, self.freeze_at)
                 self.q = np.array([np.interp(tau, t, q[:, j]) for j in range(6)])
             q = self.q.copy()
         msg = JointState()
-        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.stamp = now.to_msg()
         msg.name = list(reversed(JOINT_NAMES)) + ['conveyor_belt_joint']
         msg.position = [float(v) for v in q[::-1]] + [0.0]
         self.pub.publish(msg)

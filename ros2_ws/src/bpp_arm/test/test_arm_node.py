@@ -76,12 +76,14 @@ def test_yaw_from_quaternion():
     assert yaw_from_quaternion(0, 0, math.sin(0.3), math.cos(0.3)) == pytest.approx(0.6)
 
 
-# Timing in one shared Python process (driver, node, client) can starve every callback for
-# up to 2 s (measured 2026-12-15, idle machine: about half the first attempts fail, the node's
-# monitor loop and the fake driver's trajectory subscription paused together, so the driver
-# starts the trajectory late while the node's plan clock started at publish). A real driver
-# runs in its own process; here a failure that repeats five times is real.
-@pytest.mark.flaky(reruns=4)
+# Driver, node and client share one Python process here (a real driver runs in its own).
+# Two artefacts of that made about half the first attempts fail (measured 2026-12-15): the
+# fake driver's trajectory callback running late while the node's plan clock started at
+# publish, and a thread switch between the driver reading its clock for a position and for the
+# position's stamp (states stamped 0.3 s late read as a 0.3-1.3 rad tracking error). The driver
+# now plays from the publish time and stamps with the reading it computed from: 14 runs of
+# this module, no failure. The reruns stay as a margin for a loaded machine.
+@pytest.mark.flaky(reruns=2)
 def test_placement_succeeds_and_follows_the_driver_contract(graph):
     cell, client = graph
     n_before = len(cell.trajectories)
