@@ -65,3 +65,25 @@ def test_pack_dqn_picks_the_shipped_checkpoint_of_the_containers_grid(tmp_path, 
                  '--out', str(tmp_path / 'o.json')]) == 2
     assert 'no shipped DQN checkpoint for a 70x30 grid' in capsys.readouterr().err
     assert not (tmp_path / 'o.json').exists()
+
+
+def test_pack_ppo_with_and_without_its_hole_prior(tmp_path, capsys):
+    src = tmp_path / 's.json'
+    src.write_text('{"container": {"size": [10, 10, 10]}, "boxes": ['
+                   + ', '.join(f'{{"id": "b{i}", "size": [{1 + i % 4}, {2 + i % 3}, 2]}}'
+                               for i in range(12)) + ']}')
+    for weight in ('0', '0.5'):
+        out = tmp_path / f'p{weight}.json'
+        assert main(['pack', '--sequence', str(src), '--policy', 'ppo', '--stability', 'stack',
+                     '--candidates', 'grid', '--ppo-hole-weight', weight,
+                     '--out', str(out)]) == 0
+        rec = json.loads(out.read_text())
+        assert len(rec['placements']) + len(rec['unplaced']) == 12
+    # The flag belongs to ppo; a negative weight is refused by name.
+    assert main(['pack', '--sequence', str(src), '--policy', 'dbl', '--ppo-hole-weight', '1',
+                 '--out', str(tmp_path / 'o.json')]) == 2
+    assert '--ppo-hole-weight is for --policy ppo' in capsys.readouterr().err
+    assert main(['pack', '--sequence', str(src), '--policy', 'ppo', '--candidates', 'grid',
+                 '--ppo-hole-weight', '-1', '--out', str(tmp_path / 'o.json')]) == 2
+    assert 'hole_weight must be >= 0' in capsys.readouterr().err
+    assert not (tmp_path / 'o.json').exists()

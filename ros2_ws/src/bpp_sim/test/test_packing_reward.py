@@ -31,6 +31,12 @@ def test_hole_volumes_of_many_placements_match_one_by_one():
     expected = [(z[i] - hm[x[i]:x[i] + dx[i], y[i]:y[i] + dy[i]]).sum() for i in range(40)]
     got = hole_volumes(hm, x, y, z, dx, dy)
     assert got.tolist() == expected and (got >= 0).all() and got.max() > 0
+    volume = hm.size * 10
+    for i in range(40):  # the same v_hole as the reward's term
+        after = hm.copy()
+        after[x[i]:x[i] + dx[i], y[i]:y[i] + dy[i]] = z[i] + 1
+        term = reward_terms(hm, after, x[i], y[i], z[i], dx[i], dy[i], 1, height=10)['hole']
+        assert term * volume == pytest.approx(got[i])
 
 
 def test_std_is_guarded_on_a_level_surface():

@@ -31,7 +31,8 @@ def reward_terms(before: np.ndarray, after: np.ndarray, x: int, y: int, z: int, 
                  std_floor: float = DEFAULT_STD_FLOOR) -> dict[str, float]:
     """The four terms of r_t for one placement in one container's heightmap."""
     volume = float(before.size * height)
-    v_hole = float(hole_volumes(before, *(np.array([v]) for v in (x, y, z, dx, dy)))[0])
+    under = before[x:x + dx, y:y + dy]
+    v_hole = float((z - under).sum())  # one placement: a slice beats hole_volumes' integral image
     std = float(np.std(after / height))
     top = z + dz
     steps = []
@@ -59,7 +60,8 @@ def window_sums(heightmap: np.ndarray, x: np.ndarray, y: np.ndarray, dx: np.ndar
 def hole_volumes(heightmap: np.ndarray, x: np.ndarray, y: np.ndarray, z: np.ndarray,
                  dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
     """v_hole in cells for many placements at once: the empty volume a box resting at height z
-    on footprint [x, x+dx) x [y, y+dy) encloses between its bottom and the surface."""
+    on footprint [x, x+dx) x [y, y+dy) encloses between its bottom and the surface (reward_terms'
+    v_hole, vectorised; a test holds the two equal)."""
     heightmap = np.asarray(heightmap).astype(np.int64)
     return dx * dy * np.asarray(z, np.int64) - window_sums(heightmap, x, y, dx, dy)
 
