@@ -115,3 +115,118 @@ def test_com_matches_brute_force_hull_of_all_cell_corners(seed, dx, dy):
         cells = np.argwhere(hm[xs[i]:xs[i] + dx, ys[i]:ys[i] + dy] == zs[i])
         pts = [(xs[i] + a + u, ys[i] + b + v) for a, b in cells for u in (0, 1) for v in (0, 1)]
         assert got[i] == strictly_inside((xs[i] + dx / 2, ys[i] + dy / 2), support_polygon(pts))
+
+
+# --- cdrl: CDRL's rule (the box rests on the highest cell under it; f = share of footprint
+# cells at that height, k = footprint corners at it; f > 0.95, or k = 3 and f > 0.85, or
+# k = 4 and f > 0.5). Each case is a footprint pattern: 1 = a cell at the drop height 3,
+# 0 = a cell at height 1 (below it).
+
+def _cdrl(pattern) -> bool:
+    top = np.asarray(pattern, dtype=np.int32)
+    dx, dy = top.shape
+    hm = np.zeros((dx + 2, dy + 2), dtype=np.int32)  # room around it: not part of the test
+    hm[1:1 + dx, 1:1 + dy] = np.where(top == 1, 3, 1)
+    return bool(heightmap_stable('cdrl', hm, np.array([1]), np.array([1]), np.array([3]),
+                                 dx, dy)[0])
+
+
+def _pattern(dx, dy, low=()):
+    p = np.ones((dx, dy), dtype=int)
+    for x, y in low:
+        p[x, y] = 0
+    return p
+
+
+CORNERS_5x4 = [(0, 0), (4, 0), (0, 3), (4, 3)]
+
+
+def test_cdrl_level_and_floor_are_accepted():
+    assert _cdrl(_pattern(3, 2))  # f = 1
+    hm = np.zeros((6, 6), dtype=np.int32)
+    assert heightmap_stable('cdrl', hm, np.array([0]), np.array([0]), np.array([0]), 3, 3)[0]
+
+
+def test_cdrl_four_corners_needs_more_than_half():
+    # 4x4 = 16 cells, the four corners at the top: 8 cells (f = 0.5) is not enough, 9 is.
+    half = _pattern(4, 4, [(1, 0), (2, 0), (1, 1), (2, 1), (1, 2), (2, 2), (1, 3), (2, 3)])
+    assert half.sum() == 8 and not _cdrl(half)
+    more = half.copy()
+    more[1, 1] = 1
+    assert _cdrl(more)  # f = 9/16
+
+
+def test_cdrl_three_corners_needs_more_than_85_percent():
+    # 5x4 = 20 cells, one corner below: 18/20 = 0.9 passes, 17/20 = 0.85 (exactly) does not.
+    assert _cdrl(_pattern(5, 4, [(0, 0), (2, 1)]))
+    assert not _cdrl(_pattern(5, 4, [(0, 0), (2, 1), (2, 2)]))
+    # 0.8 with three corners: no.
+    assert not _cdrl(_pattern(5, 4, [(4, 3), (1, 1), (2, 1), (3, 1)]))
+
+
+def test_cdrl_two_corners_needs_more_than_95_percent():
+    # Two corners below and f = 0.9 (5x4): neither corner branch applies.
+    assert not _cdrl(_pattern(5, 4, CORNERS_5x4[:2]))
+    # 8x5 = 40 cells with two corners below: f = 0.95 exactly, rejected; 7x7: 47/49 passes.
+    assert not _cdrl(_pattern(8, 5, [(0, 0), (7, 4)]))
+    assert _cdrl(_pattern(7, 7, [(0, 0), (6, 6)]))
+
+
+def test_cdrl_no_corner_at_the_top_needs_more_than_95_percent():
+    # 10x10 with its four corners below: f = 0.96 passes; one more cell below (0.95) fails.
+    corners = [(0, 0), (9, 0), (0, 9), (9, 9)]
+    assert _cdrl(_pattern(10, 10, corners))
+    assert not _cdrl(_pattern(10, 10, corners + [(5, 5)]))
+    # Only the interior at the top of a 4x4 (f = 0.25): no.
+    assert not _cdrl(_pattern(4, 4, [(x, y) for x in range(4) for y in range(4)
+                                     if x in (0, 3) or y in (0, 3)]))
+
+
+def test_cdrl_one_cell_wide_footprint_counts_each_end_twice():
+    # 1x5: the corner cells are the two ends, each counted as two corners.
+    assert _cdrl(_pattern(1, 5, [(0, 2)]))        # k = 4, f = 0.8
+    assert not _cdrl(_pattern(1, 5, [(0, 4)]))    # k = 2, f = 0.8
+    assert not _cdrl(_pattern(1, 5, [(0, 0), (0, 2), (0, 3)]))  # k = 2
+
+
+def test_cdrl_judges_the_highest_cells_only():
+    # A footprint resting on one high cell over a flat plateau: the plateau does not count.
+    hm = np.full((6, 6), 2, dtype=np.int32)
+    hm[0, 0] = 3
+    assert not heightmap_stable('cdrl', hm, np.array([0]), np.array([0]), np.array([3]),
+                                4, 4)[0]
+    assert heightmap_stable('cdrl', hm, np.array([1]), np.array([1]), np.array([2]), 4, 4)[0]
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), dx=st.integers(1, 6), dy=st.integers(1, 6))
+def test_cdrl_matches_a_cell_by_cell_count(seed, dx, dy):
+    from bpp_sim.packing.candidates import drop_heights
+    hm = np.random.default_rng(seed).integers(0, 3, (9, 8)).astype(np.int32)
+    z = drop_heights(hm, dx, dy)
+    xs, ys = (a.ravel() for a in np.indices(z.shape))
+    zs = z[xs, ys]
+    got = heightmap_stable('cdrl', hm, xs, ys, zs, dx, dy)
+    for i in range(len(xs)):
+        window = hm[xs[i]:xs[i] + dx, ys[i]:ys[i] + dy]
+        top = int(window.max())
+        f = sum(int(v == top) for v in window.ravel()) / (dx * dy)
+        k = sum(int(window[a, b] == top) for a in (0, dx - 1) for b in (0, dy - 1))
+        want = top == 0 or f > 0.95 or (k == 3 and f > 0.85) or (k == 4 and f > 0.5)
+        assert got[i] == want, (xs[i], ys[i], f, k)
+
+
+def test_pct_is_another_name_for_stack():
+    from bpp_sim.packing.stability import RULE_NAMES, check_rule
+    assert check_rule('pct') == 'stack' and check_rule('cdrl') == 'cdrl'
+    assert 'pct' in RULE_NAMES
+    assert PackingConfig(stability='pct').stability == 'stack'
+    boxes, placed, (x, y) = TIPPING
+    env, info = _build('pct', boxes, placed)
+    assert not info['action_mask'][_index(info, x, y)]  # the same answer as stack
+    try:
+        check_rule('pcd')
+    except ValueError as exc:
+        assert 'pcd' in str(exc) and 'pct' in str(exc)
+    else:
+        raise AssertionError('an unknown rule must be an error')

@@ -134,7 +134,7 @@ def candidates_for_box(heightmaps: np.ndarray, box: Seq[int], container_height: 
     hms = np.asarray(heightmaps)
     if hms.ndim == 2:
         hms = hms[None]
-    check_rule(rule)
+    rule = check_rule(rule)
     check_generator(generator)
     if rule == 'stack' and stack_check is None:
         raise ValueError("rule 'stack' needs the box structure: use StructuredPacking")
@@ -203,7 +203,7 @@ def heightmap_candidates(heightmaps: np.ndarray, box: Seq[int], container_height
                          max_candidates: int | None = None,
                          ) -> tuple[Candidates, np.ndarray]:
     """Stateless candidates + mask from an observed heightmap and a box alone (for the ROS
-    agent node): heightmap-only rules (flat, com, support-ratio, none), generators grid or
+    agent node): heightmap-only rules (flat, com, support-ratio, cdrl, none), generators grid or
     extreme."""
     if rule not in HEIGHTMAP_RULES:
         raise ValueError(f'rule {rule!r} cannot be judged from a heightmap alone; '

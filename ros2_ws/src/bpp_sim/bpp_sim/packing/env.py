@@ -44,7 +44,8 @@ class PackingConfig:
     resolution: metres per cell for metric sequences (`"unit": "m"`).
     placement_margin: metres added to a metric box's length and width before it is rounded up
     to cells (the clearance a real arm places with; the agent node's parameter of that name).
-    stability: flat | com | stack | support-ratio | none (`support_ratio` for the latter).
+    stability: flat | com | stack (alias pct) | support-ratio | cdrl | none (`support_ratio`
+    for support-ratio).
     orientations: none | yaw | all.  lookahead: k boxes visible after the current one.
     candidates: corners (the paper) | grid | extreme.  max_candidates: action-space size
     (None: every grid position for `grid`, else min(that, 256)).
@@ -79,7 +80,7 @@ class PackingConfig:
         if len(self.container_size) != 3 or min(self.container_size) <= 0:
             raise ValueError(f'container_size must be three positive cell counts, '
                              f'got {self.container_size}')
-        check_rule(self.stability)
+        self.stability = check_rule(self.stability)  # an alias (pct) becomes its rule
         check_orientations(self.orientations)
         check_generator(self.candidates)
         if not 0.0 < self.support_ratio <= 1.0:

@@ -10,6 +10,11 @@
   if the centre lies over that support's contact rectangle, lever rule between two, least
   squares among more), each support passing the same test, recursively, down to the floor.
   It needs the box structure, kept by `StackStructure`.
+- `cdrl`: CDRL's (Zhao et al., AAAI 2021) rule. The box rests on the highest cell under it;
+  with f the share of footprint cells at that height and k the number of the footprint's four
+  corner cells at it, it is accepted if f > 0.95, or k = 3 and f > 0.85, or k = 4 and f > 0.5.
+  (A footprint one cell wide has two corner cells, each counted twice.)
+- `pct`: another name for `stack` (PCT's setting 1), resolved by `check_rule`.
 
 A box on the floor (z = 0) is stable under every rule. The heightmap-only rules are evaluated
 for a batch of positions at once (`heightmap_stable`); `stack` one candidate at a time.
@@ -20,8 +25,11 @@ from __future__ import annotations
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
-RULES = ('flat', 'com', 'stack', 'support-ratio', 'none')
-HEIGHTMAP_RULES = ('flat', 'com', 'support-ratio', 'none')
+RULES = ('flat', 'com', 'stack', 'support-ratio', 'cdrl', 'none')
+HEIGHTMAP_RULES = ('flat', 'com', 'support-ratio', 'cdrl', 'none')
+# Other names of a rule: the paper that defines it. check_rule is the one place they resolve.
+ALIASES: dict[str, str] = {'pct': 'stack'}
+RULE_NAMES = RULES + tuple(ALIASES)  # what a user may type (CLI choices)
 HULL_SHRINK = 0.1
 _EPS = 1e-9
 _MATERIALISE_CELLS = 4000  # contact cells below which the com prefilter is not worth it
@@ -47,9 +55,12 @@ def _reduce_axis0(a: np.ndarray, w: int, op) -> np.ndarray:
 
 
 def check_rule(rule: str) -> str:
-    if rule not in RULES:
-        raise ValueError(f'unknown stability rule {rule!r}; choose from {", ".join(RULES)}')
-    return rule
+    """The rule's own name (an alias resolved); ValueError naming the choices if unknown."""
+    name = ALIASES.get(rule, rule)
+    if name not in RULES:
+        raise ValueError(f'unknown stability rule {rule!r}; choose from '
+                         f'{", ".join(RULE_NAMES)}')
+    return name
 
 
 def _cross(o, a, b) -> float:
@@ -147,7 +158,7 @@ def heightmap_stable(rule: str, heightmap: np.ndarray, xs: np.ndarray, ys: np.nd
                      zs: np.ndarray, dx: int, dy: int,
                      support_ratio: float = 0.8) -> np.ndarray:
     """Stability of a (dx, dy) footprint dropped at each (xs[i], ys[i]) to zs[i], judged from
-    the heightmap alone (rules flat, com, support-ratio, none). Returns bool (N,)."""
+    the heightmap alone (rules flat, com, support-ratio, cdrl, none). Returns bool (N,)."""
     n = len(xs)
     if rule == 'none' or n == 0:
         return np.ones(n, dtype=bool)
@@ -168,6 +179,13 @@ def heightmap_stable(rule: str, heightmap: np.ndarray, xs: np.ndarray, ys: np.nd
     if rule == 'support-ratio':
         contact = windows[rx, ry] == rz[:, None, None]
         out[raised] = contact.sum(axis=(1, 2)) >= support_ratio * dx * dy - _EPS
+        return out
+    if rule == 'cdrl':
+        contact = windows[rx, ry] == rz[:, None, None]
+        f = contact.sum(axis=(1, 2)) / (dx * dy)
+        k = (contact[:, 0, 0].astype(int) + contact[:, -1, 0] + contact[:, 0, -1]
+             + contact[:, -1, -1])
+        out[raised] = (f > 0.95) | ((k == 3) & (f > 0.85)) | ((k == 4) & (f > 0.5))
         return out
     # com (a level footprint holds its centre). The shrunk hull lies inside the contact's
     # bounding box: a centre not strictly inside that box fails without building the hull.
