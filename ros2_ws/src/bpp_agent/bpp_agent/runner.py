@@ -3,7 +3,10 @@
 `make_env(name, config)` builds `structured` (bpp_sim.packing.env.StructuredPacking) or
 `physics` (bpp_sim.physics.env.PhysicsPacking, imported lazily). `pack_sequence` is what
 `bpp pack` and evaluation use; the record is the env's `episode_record()` plus the policy's
-name and its decision times.
+name and its times per box: `decision_ms` from the observation to the action (the env's
+candidates and masks for the box, then the policy), `policy_ms` the policy's `select` alone.
+The literature's per-item times include the feasibility test, so `decision_ms` is the one to
+compare with them.
 """
 
 from __future__ import annotations
@@ -51,20 +54,42 @@ def pack_sequence(sequence: Sequence, policy, env_name: str = 'structured',
         env = make_env(env_name, (config or PackingConfig()).for_sequence(sequence))
     obs, info = env.reset(seed=seed, options={'sequence': sequence})
     policy.reset(seed)
-    times = []
+    policy_ms, decision_ms = [], []
     done = False
     while not done:
         if info['action_mask'].any():
             start = time.perf_counter()
             action, _ = policy.select(obs, info)
-            times.append((time.perf_counter() - start) * 1e3)
+            policy_ms.append((time.perf_counter() - start) * 1e3)
+            decision_ms.append(policy_ms[-1] + info.get('candidates_ms', 0.0))
         else:
             action = 0  # nothing fits the first box: the env ends the episode
         obs, _, done, _, info = env.step(action)
     record = env.episode_record()
     record['policy'] = policy.name
-    record['decision_ms'] = {
-        'median': float(np.median(times)) if times else 0.0,
-        'p95': float(np.percentile(times, 95)) if times else 0.0,
-    }
+    record['decision_ms'] = _spread(decision_ms)
+    record['policy_ms'] = _spread(policy_ms)
     return record
+
+
+def _spread(times: list[float]) -> dict[str, float]:
+    return {'median': float(np.median(times)) if times else 0.0,
+            'p95': float(np.percentile(times, 95)) if times else 0.0}
+
+
+def utilization_summary(utilizations) -> dict[str, float]:
+    """Mean, standard error (of the mean), std, min, median and max of a set of episodes'
+    utilizations (fractions): the one summary `bpp pack` and `bpp eval` both print."""
+    u = np.asarray(list(utilizations), dtype=float)
+    if len(u) == 0:
+        raise ValueError('no utilizations to summarise')
+    sem = float(u.std(ddof=1) / np.sqrt(len(u))) if len(u) > 1 else 0.0
+    return {'sequences': len(u), 'mean': float(u.mean()), 'sem': sem, 'std': float(u.std()),
+            'min': float(u.min()), 'median': float(np.median(u)), 'max': float(u.max())}
+
+
+def summary_text(s: dict[str, float]) -> tuple[str, str]:
+    """('mean +- s.e.', 'min / median / max') in %, two decimals: the same strings in the pack
+    summary and the eval table, so the two agree digit for digit on the same files."""
+    return (f'{100 * s["mean"]:.2f} +- {100 * s["sem"]:.2f}',
+            f'{100 * s["min"]:.2f} / {100 * s["median"]:.2f} / {100 * s["max"]:.2f}')

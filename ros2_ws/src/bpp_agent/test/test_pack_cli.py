@@ -63,7 +63,7 @@ def test_pack_dqn_picks_the_shipped_checkpoint_of_the_containers_grid(tmp_path, 
     odd.write_text('# container: 0.7 0.3 0.5\n# unit: m\nid,l,w,h\na,0.2,0.2,0.2\n')
     assert main(['pack', '--sequence', str(odd), '--policy', 'dqn',
                  '--out', str(tmp_path / 'o.json')]) == 2
-    assert 'no shipped DQN checkpoint for a 70x30 grid' in capsys.readouterr().err
+    assert 'no shipped DQN checkpoint was trained for grid 70x30' in capsys.readouterr().err
     assert not (tmp_path / 'o.json').exists()
 
 
@@ -84,6 +84,7 @@ def test_pack_ppo_with_and_without_its_hole_prior(tmp_path, capsys):
                  '--out', str(tmp_path / 'o.json')]) == 2
     assert '--ppo-hole-weight is for --policy ppo' in capsys.readouterr().err
     assert main(['pack', '--sequence', str(src), '--policy', 'ppo', '--candidates', 'grid',
-                 '--ppo-hole-weight', '-1', '--out', str(tmp_path / 'o.json')]) == 2
+                 '--stability', 'stack', '--ppo-hole-weight', '-1',
+                 '--out', str(tmp_path / 'o.json')]) == 2
     assert 'hole_weight must be >= 0' in capsys.readouterr().err
     assert not (tmp_path / 'o.json').exists()

@@ -19,6 +19,8 @@ SHIPPED_BY_GRID: dict[tuple[int, int], str] = {
     (10, 10): DEFAULT_CHECKPOINT,      # RS-125 setting 1 (config/dqn_multi_volume.yaml)
     (120, 80): 'dqn_metric_cut.pt',    # the 1.2 x 0.8 m container at 1 cm (dqn_metric_cut.yaml)
 }
+# The files bpp_agent.policy.resolve_checkpoint chooses among, first preferred.
+SHIPPED: tuple[str, ...] = tuple(SHIPPED_BY_GRID.values())
 
 
 def build_network(config: DQNConfig) -> QNetwork:

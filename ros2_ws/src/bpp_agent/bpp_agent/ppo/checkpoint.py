@@ -20,6 +20,8 @@ SHIPPED_DATASETS: dict[str, str] = {
     'ppo_map_rs125_setting1.pt': 'rs125',
     'ppo_map_cut2.pt': 'cut-2',                # config/ppo_map_cut2.yaml
 }
+# The files bpp_agent.policy.resolve_checkpoint chooses among, first preferred.
+SHIPPED: tuple[str, ...] = tuple(SHIPPED_DATASETS)
 
 
 def build_network(config: PPOConfig, n_orientations: int) -> PositionMapNet:

@@ -18,6 +18,7 @@ Subclass hooks (bpp_sim.physics.env.PhysicsPacking overrides them):
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+import time
 from typing import Any
 
 import gymnasium as gym
@@ -210,6 +211,7 @@ class StructuredPacking(gym.Env):
         self._done = False
         self._cands = Candidates.empty(self.n_actions)
         self._mask = np.zeros(self.n_actions, dtype=bool)
+        self._candidates_ms = 0.0
 
     def step(self, action: int) -> tuple[dict, float, bool, bool, dict]:
         if self._done:
@@ -238,10 +240,17 @@ class StructuredPacking(gym.Env):
         return self._observe(), float(reward), self._done, False, info
 
     def _advance_to_placeable(self) -> None:
-        """Compute the current box's candidates; open containers / skip / end as configured."""
+        """Compute the current box's candidates; open containers / skip / end as configured.
+
+        info['candidates_ms'] is the time spent on the current box's candidates and masks
+        (every container tried for it): the part of a decision the policy does not see."""
         cfg = self.config
+        spent = 0.0
         while self.index < len(self.cells):
+            start = time.perf_counter()
             self._compute_candidates()
+            spent += time.perf_counter() - start
+            self._candidates_ms = spent * 1e3
             if self._mask.any():
                 return
             if cfg.multi_container in ('sequential', 'on-demand') and \
@@ -251,6 +260,7 @@ class StructuredPacking(gym.Env):
             if cfg.on_unplaceable == 'skip':
                 self._record(self.index, 'unplaced')
                 self.index += 1
+                spent = 0.0  # a rejected box is no decision
                 continue
             break
         self._finish()
@@ -349,8 +359,8 @@ class StructuredPacking(gym.Env):
 
     def _info(self) -> dict:
         info = {'action_mask': self._mask.copy(), 'candidates': self._cands,
-                'box_index': self.index, 'utilization': self.utilization(),
-                'containers_used': self.containers_used()}
+                'candidates_ms': self._candidates_ms, 'box_index': self.index,
+                'utilization': self.utilization(), 'containers_used': self.containers_used()}
         if self._done:
             info['terminal_reward'] = info['utilization']
         return info
