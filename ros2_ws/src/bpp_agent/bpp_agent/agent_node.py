@@ -1,7 +1,9 @@
 """The agent node: from the depth camera and the conveyor queue to a placement the arm executes.
 
-Closed loop: every decision starts from the latest observed heightmap (a depth image received
-after the previous box was settled and the arm had left), never from the agent's own belief.
+Closed loop: every decision starts from the latest observed heightmap (a depth image stamped
+after the previous box had settled and the arm was done), never from the agent's own belief.
+Freshness is judged by the images' stamps on the node's clock: simulated time with the
+simulated cell (use_sim_time), wall time with a real camera.
 The believed heightmap (the observed one with the chosen box added) is published beside the
 observed one so the gap can be measured.
 
@@ -25,6 +27,7 @@ from bpp_msgs.action import ExecutePlacement
 from bpp_msgs.msg import BoxQueue, Placement, PlacementOutcome
 import numpy as np
 from rclpy.action import ActionClient
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.qos import (DurabilityPolicy, qos_profile_sensor_data, QoSProfile,
@@ -65,6 +68,19 @@ def pose_matrix(pose7: list[float]) -> np.ndarray:
     return t
 
 
+def fresh_after(now: float, outcome_stamp: float | None, settle_margin: float) -> float:
+    """The earliest stamp of a depth image the next decision may start from, once the box
+    before is done (the arm's result in and, with a cell that reports outcomes, its outcome).
+
+    With an outcome: settle_margin after it, by its stamp (the simulated cell renders no image
+    while the arm or a held parcel is in a camera's view, so a fresh image shows the settled
+    container). Without one (a lab cell): settle_margin after now, the arm's result. Stamps
+    and now are on one clock (simulated with the simulated cell)."""
+    if outcome_stamp is None:
+        return now + settle_margin
+    return outcome_stamp + settle_margin
+
+
 class AgentNode(Node):
     def __init__(self) -> None:
         super().__init__('agent_node')
@@ -73,7 +89,11 @@ class AgentNode(Node):
             description='policy name for bpp_agent.policy.make_policy (dqn, ppo or a '
                         'heuristic)'))
         d('checkpoint', '', ParameterDescriptor(
-            description='dqn / ppo checkpoint; empty: the shipped one for the grid'))
+            description='dqn / ppo checkpoint; empty: the shipped one trained for this '
+                        'node\'s grid, rule, orientations and generator'))
+        d('allow_mismatch', False, ParameterDescriptor(
+            description='run a checkpoint trained for another rule, orientations or '
+                        'generator (the grid must always be its own)'))
         d('container_size', [1.2, 0.8, 0.8], ParameterDescriptor(
             description='inner container length, width, height (m)'))
         d('cell_size', 0.01, ParameterDescriptor(
@@ -146,17 +166,21 @@ class AgentNode(Node):
         self.state = IDLE
         self.current: str | None = None
         self.outcome_seen = False  # the cell's outcome for current came before the arm's result
+        self.outcome_stamp: float | None = None   # its stamp (s), when it came
         self.fresh_after = 0.0     # depth images stamped after this (ROS time, s) are fresh
         # A goal sent before the action server is discovered is lost (as after a restart of
         # this node): it waits here until the server is ready, or arm_wait runs out.
         self.pending_goal: tuple[ExecutePlacement.Goal, float] | None = None
-        self.create_timer(0.1, self._send_pending_goal)
-        self.create_timer(0.05, self._tick)
+        # Polling runs on the steady clock: in simulation the world may wait for this node's
+        # decision, and a timer on the simulated clock would wait with it.
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(0.1, self._send_pending_goal, clock=steady)
+        self.create_timer(0.05, self._tick, clock=steady)
         self.get_logger().info(f'policy {self.policy.name}, grid {self.spec.shape} x '
                                f'{self.spec.height}, rule {self.rule}')
 
     def _configure(self, p) -> None:
-        from bpp_agent.policy import LEARNT, learnt_checkpoint, make_policy
+        from bpp_agent.policy import LEARNT, make_policy, resolve_checkpoint
         from bpp_sim.packing.container import ContainerSpec
 
         self.cell_size = float(p('cell_size'))
@@ -179,47 +203,50 @@ class AgentNode(Node):
         self.wait_for_outcome = bool(p('wait_for_outcome'))
         kwargs = {}
         if p('policy') in LEARNT:
-            kwargs['checkpoint'] = learnt_checkpoint(p('policy'), p('checkpoint'),
-                                                     self.spec.shape)
+            # The checkpoint trained for this node's grid, rule, orientations and candidates
+            # (an error listing the shipped ones otherwise, unless allow_mismatch).
+            kwargs['checkpoint'] = resolve_checkpoint(
+                p('policy'), p('checkpoint') or None, self.spec.shape, rule=self.rule,
+                orientations=self.orientations, candidates=self.generator,
+                allow_mismatch=bool(p('allow_mismatch')))
+            self.get_logger().info(f'{p("policy")} checkpoint {kwargs["checkpoint"]}')
         self.policy = make_policy(p('policy'), **kwargs)
         self.policy.reset()
         if p('policy') in LEARNT:
-            self._check_checkpoint(self.policy.config.env)
-
-    def _check_checkpoint(self, trained) -> None:
-        """The network reads this node's heightmap, so the grid must be the checkpoint's; a
-        different rule or candidate generator only changes what it is offered: a warning."""
-        self.policy.require_grid(self.spec.shape)
-        for name, mine, theirs in (('rule', self.rule, trained.stability),
-                                   ('generator', self.generator, trained.candidates),
-                                   ('orientations', self.orientations, trained.orientations),
-                                   ('placement_margin', self.margin, trained.placement_margin)):
-            if mine != theirs:
-                self.get_logger().warning(f'{name} is {mine!r}; the checkpoint was '
-                                          f'trained with {theirs!r}')
+            self.policy.require_grid(self.spec.shape)
+            trained = self.policy.config.env
+            if getattr(trained, 'placement_margin', self.margin) != self.margin:
+                self.get_logger().warning(f'placement_margin is {self.margin}; the checkpoint '
+                                          f'was trained with {trained.placement_margin}')
 
     # -- inputs ------------------------------------------------------------------------------
 
     def _on_depth(self, k: int, msg: Image) -> None:
         # Freshness by the image's own stamp: a render may have started before the outcome.
         self.depth[k] = (msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9, msg)
+        self._tick()
 
     def _on_info(self, k: int, msg: CameraInfo) -> None:
         self.info[k] = msg
 
     def _on_queue(self, msg: BoxQueue) -> None:
         self.queue = msg
+        self._tick()
 
     def _on_outcome(self, msg: PlacementOutcome) -> None:
-        if msg.box_id == self.current and self.state == WAIT_OUTCOME:
+        if msg.box_id != self.current:
+            return
+        self.outcome_stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        if self.state == WAIT_OUTCOME:
             self._done()
-        elif msg.box_id == self.current:
+        else:
             self.outcome_seen = True
 
     def _done(self) -> None:
         self.current = None
         self.state = IDLE
-        self.fresh_after = self._now() + self.settle_margin
+        self.fresh_after = fresh_after(self._now(), self.outcome_stamp, self.settle_margin)
+        self.outcome_stamp = None
 
     # -- the loop ----------------------------------------------------------------------------
 

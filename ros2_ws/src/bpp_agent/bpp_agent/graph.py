@@ -45,10 +45,16 @@ BAG_TOPICS: dict[str, str] = {
     '/agent/heightmap/believed': 'sensor_msgs/msg/Image',
     '/agent/decision_ms': 'std_msgs/msg/Float64',
     '/clock': 'rosgraph_msgs/msg/Clock',
+    '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
     '/speed_scaling_state_broadcaster/speed_scaling': 'std_msgs/msg/Float64',
 }
 STATUS_NAMES = ('placed', 'rejected_no_fit', 'rejected_invalid', 'fell', 'toppled',
                 'arm_failed')
+
+
+# The agent node's decision setting in the demo and the launch file (its parameters rule,
+# orientations, generator): what a learnt policy's checkpoint must have been trained for.
+AGENT_SETTING = {'rule': 'com', 'orientations': 'yaw', 'candidates': 'extreme'}
 
 
 class GraphError(RuntimeError):
@@ -130,6 +136,7 @@ class EpisodeLog:
     observed: list[np.ndarray] = field(default_factory=list)
     placements: dict[str, dict] = field(default_factory=dict)
     clock: list[tuple[float, float]] = field(default_factory=list)    # (wall, sim) s
+    cell_time: dict[str, str] = field(default_factory=dict)  # the cell's time diagnostics
     depth_times: list[float] = field(default_factory=list)
     last_depth: object = None
     last_info: object = None
@@ -214,6 +221,7 @@ class Observer:
                                  'status': STATUS_NAMES[msg.status]
                                  if msg.status < len(STATUS_NAMES) else str(msg.status),
                                  'reason': msg.reason, 'wall_time': now,
+                                 'sim_time': seconds_from_stamp(msg.header.stamp),
                                  'settled_pose': _pose_list(msg.settled_pose),
                                  'planned_pose': _pose_list(msg.planned_pose),
                                  'displacement': msg.displacement, 'tilt': msg.tilt})
@@ -236,6 +244,10 @@ class Observer:
                 'container': msg.container_id}
         elif topic == '/clock':
             log.clock.append((now, seconds_from_stamp(msg.clock)))
+        elif topic == '/diagnostics':
+            for status in msg.status:
+                if status.name == 'cell_node: time':
+                    log.cell_time = {kv.key: kv.value for kv in status.values}
         elif topic.endswith('/depth/image'):
             log.depth_times.append(now)
             log.last_depth = msg
@@ -286,8 +298,13 @@ class DemoConfig:
     timeout_s: float = 1200.0
     record_bag: bool = True
     bag_image_period: float = 1.0
-    time_scale: float = 1.0
-    stop_on_no_fit: bool = True
+    # 'sync' (reproducible), 'max' or a number of simulated seconds per wall second.
+    time_scale: str = 'sync'
+    # Depth images besides the one per decision (simulated Hz); None: 0, or 6 when watching
+    # at a numeric time scale.
+    depth_rate: float | None = None
+    stop_on_no_fit: bool = False       # True: the literature's protocol
+    max_consecutive_no_fit: int = 10   # go on past no-fit boxes until this many in a row
     container_size: tuple[float, float, float] = (1.2, 0.8, 0.8)
     cell_size: float = 0.01
     extra_params: dict[str, dict] = field(default_factory=dict)
@@ -296,16 +313,26 @@ class DemoConfig:
 
 
 def node_params(cfg: DemoConfig) -> dict[str, dict]:
+    from bpp_sim.sim_time import TimeMode
+
     container = [float(v) for v in cfg.container_size]
+    mode = TimeMode.parse(cfg.time_scale)
+    depth_rate = cfg.depth_rate if cfg.depth_rate is not None else (
+        0.0 if mode.free_running else 6.0)
+    # The cell owns the clock (/clock); every other node follows it.
+    sim = {'use_sim_time': True}
     params = {
-        'cell_node': {'container_size': container, 'time_scale': float(cfg.time_scale)},
-        # The arm node's own defaults: it compares each joint state with its plan at the
-        # state's stamp, so late messages on a loaded machine are not tracking errors.
-        'arm_node': {},
-        'agent_node': {'policy': cfg.policy, 'checkpoint': cfg.checkpoint,
-                       'container_size': container, 'cell_size': float(cfg.cell_size)},
-        'conveyor_node': {'sequence_file': str(cfg.sequence_file),
-                          'stop_on_no_fit': bool(cfg.stop_on_no_fit)},
+        'cell_node': {'container_size': container, 'time_scale': str(mode),
+                      'depth_rate': float(depth_rate)},
+        'arm_node': dict(sim),
+        'agent_node': {**sim, 'policy': cfg.policy, 'checkpoint': cfg.checkpoint,
+                       'container_size': container, 'cell_size': float(cfg.cell_size),
+                       'rule': AGENT_SETTING['rule'],
+                       'orientations': AGENT_SETTING['orientations'],
+                       'generator': AGENT_SETTING['candidates']},
+        'conveyor_node': {**sim, 'sequence_file': str(cfg.sequence_file),
+                          'stop_on_no_fit': bool(cfg.stop_on_no_fit),
+                          'max_consecutive_no_fit': int(cfg.max_consecutive_no_fit)},
     }
     for node, values in cfg.extra_params.items():
         params.setdefault(node, {}).update(values)
@@ -431,12 +458,15 @@ def summarise(log: EpisodeLog, cfg: DemoConfig, wall_s: float, domain: int) -> d
     seq = seqio.load(cfg.sequence_file) if cfg.sequence_file.suffix != '.json' else None
     n_seq = len(seq.boxes) if seq is not None else len(
         json.loads(cfg.sequence_file.read_text())['boxes'])
+    fill = sequence_fill(cfg)
     counts = {name: sum(o['status'] == name for o in log.outcomes) for name in STATUS_NAMES}
     ids = [o['id'] for o in log.outcomes]
     state = log.packing_state.get(0, {})
     arrived = int(state.get('arrived', len(ids)))
     placed_times = sorted(o['wall_time'] for o in log.outcomes)
     cycles = np.diff(placed_times) if len(placed_times) > 1 else np.zeros(0)
+    sim_times = sorted(o.get('sim_time', 0.0) for o in log.outcomes)
+    sim_cycles = np.diff(sim_times) if len(sim_times) > 1 else np.zeros(0)
     final = final_heightmap(log, cfg)
     errors = height_errors_mm(log.believed, log.observed, final)
     rtf = None
@@ -462,7 +492,16 @@ def summarise(log: EpisodeLog, cfg: DemoConfig, wall_s: float, domain: int) -> d
         'outcomes': len(ids),
         'all_accounted': len(ids) == arrived == len(set(ids)),
         'utilization': float(state.get('utilization', math.nan)),
-        'cycle_time_s_mean': float(np.mean(cycles)) if len(cycles) else None,
+        'sequence_fill': fill,
+        'utilization_of_optimum': (float(state.get('utilization', math.nan)) / fill
+                                   if fill else None),
+        'reject_lane': counts['rejected_no_fit'],
+        # Simulated seconds between consecutive outcomes (the cell's cycle), and wall seconds.
+        'cycle_time_s_mean': float(np.mean(sim_cycles)) if len(sim_cycles) else None,
+        'cycle_wall_s_mean': float(np.mean(cycles)) if len(cycles) else None,
+        'time_mode': log.cell_time.get('time_mode', cfg.time_scale),
+        'realtime_factor_arm_moving': _float_or_none(
+            log.cell_time.get('realtime_factor_arm_moving')),
         'decision_ms_median': float(np.median(log.decision_ms)) if log.decision_ms else None,
         'height_error_mm_mean': float(np.mean(errors)) if errors else None,
         'realtime_factor': rtf,
@@ -471,6 +510,23 @@ def summarise(log: EpisodeLog, cfg: DemoConfig, wall_s: float, domain: int) -> d
         'ros_domain_id': domain,
         'packing_state': state,
     }
+
+
+def _float_or_none(text: str | None) -> float | None:
+    try:
+        return float(text)
+    except (TypeError, ValueError):
+        return None
+
+
+def sequence_fill(cfg: DemoConfig) -> float | None:
+    """The sequence's volume over the container's (1.0 for a cut of the container): the best
+    utilization it allows. Bad boxes count for nothing."""
+    sizes = box_sizes(cfg.sequence_file)
+    volume = sum(s[0] * s[1] * s[2] for s in sizes.values()
+                 if len(s) == 3 and all(math.isfinite(v) and v > 0 for v in s))
+    container = cfg.container_size[0] * cfg.container_size[1] * cfg.container_size[2]
+    return volume / container if container > 0 and volume > 0 else None
 
 
 def box_sizes(sequence_file: Path) -> dict[str, list[float]]:

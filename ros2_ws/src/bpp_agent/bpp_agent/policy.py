@@ -61,20 +61,6 @@ def _factory(name: str) -> Callable[..., Policy]:
 LEARNT = ('dqn', 'ppo')  # the policies that load a checkpoint
 
 
-def learnt_checkpoint(name: str, checkpoint: str | None, grid: tuple[int, ...]) -> str:
-    """The checkpoint a learnt policy runs on a container of grid (L, W) cells: `checkpoint`
-    if given, else the shipped one for that grid (FileNotFoundError naming what is shipped).
-
-    Grid only; `resolve_checkpoint` also matches the rule, orientations and candidates and
-    supersedes this once every caller passes its setting."""
-    if name not in LEARNT:
-        raise ValueError(f'policy {name!r} loads no checkpoint (learnt: {", ".join(LEARNT)})')
-    if checkpoint:
-        return str(checkpoint)
-    module = importlib.import_module(f'bpp_agent.{name}.checkpoint')
-    return str(module.default_checkpoint(tuple(grid[:2])))
-
-
 class CheckpointError(ValueError):
     """No checkpoint fits the requested setting (the message lists the shipped ones)."""
 

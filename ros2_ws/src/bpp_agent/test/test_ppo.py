@@ -196,17 +196,6 @@ def test_short_training_run_beats_random_and_resumes(tmp_path, monkeypatch):
     assert again['global_step'] >= 12_800 and again['episodes'] > result['episodes']
 
 
-def test_learnt_checkpoint_names_what_is_shipped():
-    from bpp_agent.policy import learnt_checkpoint
-
-    assert learnt_checkpoint('ppo', 'mine.pt', (7, 3)) == 'mine.pt'
-    with pytest.raises(FileNotFoundError, match=r'no shipped PPO checkpoint for a 7x3 grid '
-                                                r'\(shipped: 10x10'):
-        learnt_checkpoint('ppo', None, (7, 3))
-    with pytest.raises(ValueError, match="policy 'dbl' loads no checkpoint"):
-        learnt_checkpoint('dbl', None, (10, 10))
-
-
 def test_greedy_curve_evaluates_each_snapshot_once(tmp_path, monkeypatch):
     from bpp_agent import learning_curve
 

@@ -2,13 +2,23 @@
 
 For each goal it converts the pick and place poses to the UR `base` frame, plans with
 bpp_arm.planning (a failure ends the goal with its reason before anything moves), publishes one
-trajectory_msgs/JointTrajectory, follows /joint_states by joint name against the plan (the
-trajectory clock advances by the driver's speed scaling; each state is compared with the plan
-at its header stamp, so a late message is not an error: the driver and the simulated cell stamp
-with the ROS clock, as this node reads it), switches the suction at the planned
-times, and ends the goal with success, reason, cycle time and the largest tracking error. A
-tracking error, a suction failure or a timeout holds the arm (a trajectory to where it is) and
-fails the goal.
+trajectory_msgs/JointTrajectory, follows /joint_states by joint name against the plan, switches
+the suction at the planned times, and ends the goal with success, reason, cycle time and the
+largest tracking error. A tracking error, a suction failure or a timeout holds the arm (a
+trajectory to where it is) and fails the goal.
+
+Two clocks, one code path each:
+- wall time (`use_sim_time` false: the real UR driver): the trajectory starts on arrival (stamp
+  0); the node checks the states at monitor_rate, its trajectory clock advances by the driver's
+  speed scaling, and each state is compared with the plan at its header stamp, so a late
+  message is not an error.
+- simulated time (`use_sim_time` true: the simulated cell owns /clock): the trajectory is
+  stamped trajectory_lead ahead and starts then; the node acts on each joint state as it
+  comes, at the simulated time of its stamp, and acknowledges it on [lockstep_topic]
+  (rosgraph_msgs/Clock). The cell waits at the trajectory's barriers (the start of each dwell,
+  where the suction is switched) for that acknowledgement, so the suction acts at the same
+  simulated instant whatever the machine's load. Timeouts about motion are in simulated time;
+  the joint-state and service timeouts stay on the wall clock (is the peer alive?).
 
 Interfaces (parameters in brackets):
   action      /execute_placement (bpp_msgs/action/ExecutePlacement) [action_name]
@@ -42,6 +52,7 @@ from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import SetBool
@@ -140,7 +151,10 @@ class ArmNode(Node):
         d('joint_state_timeout', 2.0)
         d('service_timeout', 2.0)
         d('monitor_rate', 50.0)
+        d('lockstep_topic', '/arm/processed_time')
+        d('trajectory_lead', 0.1)
         p = self._p
+        self.sim_time = bool(p('use_sim_time'))
         self.robot = robot_params(p('robot')).name
         self.joint_names = robot_params(self.robot).joint_names(p('joint_prefix'))
         self.frames = self._frames(list(p('frame_ids')), list(p('frame_poses')))
@@ -156,9 +170,15 @@ class ArmNode(Node):
         self.joint_velocities: dict[str, float] = {}
         self.joint_stamp = 0.0          # monotonic time the latest state arrived
         self.joint_measured = 0.0       # its header stamp (ROS clock, s; 0: unstamped)
+        self.joint_count = 0            # states received (the simulated-time loop waits on it)
+        self.new_state = threading.Condition(self.lock)
         self.speed_scaling = 1.0
         self.busy = False
         self.traj_pub = self.create_publisher(JointTrajectory, p('trajectory_topic'), 10)
+        self.ack_pub = self.create_publisher(
+            Clock, p('lockstep_topic'), QoSProfile(depth=10,
+                                                   reliability=ReliabilityPolicy.RELIABLE)) \
+            if self.sim_time and p('lockstep_topic') else None
         # Only the newest joint state matters: best effort, depth 1, so a busy executor never
         # works through a backlog of old states (they would read as tracking error).
         self.create_subscription(JointState, p('joint_states_topic'), self._on_joints,
@@ -235,6 +255,16 @@ class ArmNode(Node):
                 self.joint_velocities[name] = float(value)
             self.joint_stamp = time.monotonic()
             self.joint_measured = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+            self.joint_count += 1
+            self.new_state.notify_all()
+            idle = not self.busy
+        if idle:
+            self._ack(msg.header.stamp)   # nothing to act on between goals
+
+    def _ack(self, stamp) -> None:
+        """Simulated time: tell the cell this state has been acted on (its barriers wait)."""
+        if self.ack_pub is not None:
+            self.ack_pub.publish(Clock(clock=stamp))
 
     def measurement_age(self) -> float | None:
         """Seconds since the latest joint state was measured (its stamp), None if unstamped."""
@@ -249,17 +279,20 @@ class ArmNode(Node):
         if math.isfinite(value) and value >= 0:
             self.speed_scaling = value
 
+    def _joint_vector(self, values: dict[str, float]) -> np.ndarray | None:
+        """values in the plan's joint order (None unless every joint is there); hold the
+        lock."""
+        if not all(n in values for n in self.joint_names):
+            return None
+        return np.array([values[n] for n in self.joint_names])
+
     def current_velocity(self) -> np.ndarray | None:
         with self.lock:
-            if not all(n in self.joint_velocities for n in self.joint_names):
-                return None
-            return np.array([self.joint_velocities[n] for n in self.joint_names])
+            return self._joint_vector(self.joint_velocities)
 
     def current_q(self) -> np.ndarray | None:
         with self.lock:
-            if not all(n in self.joint_positions for n in self.joint_names):
-                return None
-            return np.array([self.joint_positions[n] for n in self.joint_names])
+            return self._joint_vector(self.joint_positions)
 
     # --- goals ---------------------------------------------------------------------
     def _on_goal(self, _goal) -> GoalResponse:
@@ -289,8 +322,13 @@ class ArmNode(Node):
             return -math.inf
         return max(float(self.frames[f][2, 3]) + wall for f in chosen)
 
+    def _now(self) -> float:
+        """The node's clock (simulated with use_sim_time), seconds."""
+        return self.get_clock().now().nanoseconds * 1e-9
+
     def _execute(self, handle):
         started = time.monotonic()
+        self._goal_started = self._now()
         try:
             return self._run(handle, started)
         finally:
@@ -298,8 +336,9 @@ class ArmNode(Node):
                 self.busy = False
 
     def _finish(self, handle, success: bool, reason: str, started: float, error: float):
+        # Cycle time on the node's clock: simulated seconds in simulation.
         result = ExecutePlacement.Result(success=success, reason=reason,
-                                         cycle_time=time.monotonic() - started,
+                                         cycle_time=max(0.0, self._now() - self._goal_started),
                                          max_tracking_error=float(error))
         if success:
             handle.succeed()
@@ -339,7 +378,10 @@ class ArmNode(Node):
     def _hold(self) -> None:
         q = self.current_q()
         if q is not None:
-            self.traj_pub.publish(hold_trajectory(q, self.joint_names))
+            msg = hold_trajectory(q, self.joint_names)
+            if self.sim_time:
+                msg.header.stamp = duration_to_time(self._now())
+            self.traj_pub.publish(msg)
 
     def _run(self, handle, started: float):
         goal = handle.request
@@ -368,7 +410,10 @@ class ArmNode(Node):
         tracker = ExecutionTracker(plan, float(self._p('tracking_tolerance')),
                                    float(self._p('settle_tolerance')), timeout,
                                    self.config.limits(), lag_window=float(self._p('lag_window')))
-        self.traj_pub.publish(to_joint_trajectory(plan.trajectory, self.joint_names))
+        msg = to_joint_trajectory(plan.trajectory, self.joint_names)
+        if self.sim_time:
+            return self._follow_sim(handle, plan, tracker, msg, started)
+        self.traj_pub.publish(msg)
         period = 1.0 / float(self._p('monitor_rate'))
         last = time.monotonic()
         reported: list[str] = []
@@ -378,29 +423,78 @@ class ArmNode(Node):
             q = self.current_q()
             stale = now - self.joint_stamp
             if q is None or stale > float(self._p('joint_state_timeout')):
-                self._hold()
-                return self._finish(handle, False, f'joint states stopped ({stale:.1f} s '
-                                    f'without {self._p("joint_states_topic")})', started,
-                                    tracker.max_error)
+                return self._stopped(handle, stale, started, tracker)
             status = tracker.update(now - last, self.speed_scaling, q,
                                     self.current_velocity(), self.measurement_age())
             last = now
-            if handle.is_cancel_requested:
+            outcome = self._act(handle, plan, tracker, status, reported, started)
+            if outcome is not None:
+                return outcome
+
+    def _follow_sim(self, handle, plan, tracker: ExecutionTracker, msg: JointTrajectory,
+                    started: float):
+        """Simulated time: the trajectory starts trajectory_lead ahead of now; every joint
+        state is acted on at its stamp and acknowledged (the cell's barriers wait for it)."""
+        start = self._now() + float(self._p('trajectory_lead'))
+        msg.header.stamp = duration_to_time(start)
+        self.traj_pub.publish(msg)
+        timeout = float(self._p('joint_state_timeout'))
+        reported: list[str] = []
+        with self.lock:
+            seen = self.joint_count
+        elapsed = 0.0
+        while True:
+            with self.new_state:
+                # A wall-clock watchdog: are joint states still coming at all?
+                if not self.new_state.wait_for(lambda: self.joint_count > seen, timeout):
+                    stale = time.monotonic() - self.joint_stamp
+                    return self._stopped(handle, stale, started, tracker)
+                seen = self.joint_count
+                # Positions, velocities and stamp of one and the same state.
+                stamp_s = self.joint_measured
+                q = self._joint_vector(self.joint_positions)
+                qd = self._joint_vector(self.joint_velocities)
+            if q is None:
+                continue
+            now = max(0.0, stamp_s - start)
+            status = tracker.update(now - elapsed, 1.0, q, qd, 0.0)
+            elapsed = max(elapsed, now)
+            outcome = self._act(handle, plan, tracker, status, reported, started)
+            self._ack(duration_to_time(stamp_s))
+            if outcome is not None:
+                return outcome
+
+    def _stopped(self, handle, stale: float, started: float, tracker: ExecutionTracker):
+        self._hold()
+        return self._finish(handle, False, f'joint states stopped ({stale:.1f} s without '
+                            f'{self._p("joint_states_topic")})', started, tracker.max_error)
+
+    def _act(self, handle, plan, tracker: ExecutionTracker, status, reported: list[str],
+             started: float):
+        """Act on one tracker status: cancel, failure, suction, feedback, done. Returns the
+        goal's result when it ends, else None."""
+        if handle.is_cancel_requested:
+            self._hold()
+            return self._finish(handle, False, 'canceled', started, tracker.max_error)
+        if status.failure:
+            self._hold()
+            return self._finish(handle, False, status.failure, started, tracker.max_error)
+        if status.suction is not None and self.suction is not None:
+            problem = self.suction(status.suction)
+            if problem:
                 self._hold()
-                return self._finish(handle, False, 'canceled', started, tracker.max_error)
-            if status.failure:
-                self._hold()
-                return self._finish(handle, False, status.failure, started,
-                                    tracker.max_error)
-            if status.suction is not None and self.suction is not None:
-                problem = self.suction(status.suction)
-                if problem:
-                    self._hold()
-                    return self._finish(handle, False, problem, started,
-                                        tracker.max_error)
-            self._phase_feedback(handle, plan, reported, status.phase, status.progress)
-            if status.done:
-                return self._finish(handle, True, '', started, tracker.max_error)
+                return self._finish(handle, False, problem, started, tracker.max_error)
+        self._phase_feedback(handle, plan, reported, status.phase, status.progress)
+        if status.done:
+            return self._finish(handle, True, '', started, tracker.max_error)
+        return None
+
+
+def duration_to_time(seconds: float):
+    from builtin_interfaces.msg import Time
+
+    total = int(round(seconds * 1e9))
+    return Time(sec=total // 1_000_000_000, nanosec=total % 1_000_000_000)
 
 
 def main(args=None) -> None:

@@ -250,3 +250,16 @@ def check_limits(trajectory: SampledTrajectory, limits: MotionLimits,
     if np.any(np.abs(tr.velocities[-1]) > 1e-9):
         problems.append('the last point does not have zero velocity')
     return LimitReport(float(vel_use.max()), float(acc_use.max()), problems)
+
+
+def barrier_times(t: np.ndarray, qd: np.ndarray, rest: float = 1e-6) -> np.ndarray:
+    """Times at which a trajectory (point times t (N,), velocities qd (N, J)) comes to rest:
+    the first point of every run of points whose joint velocities are all zero, after the
+    start. The arm dwells there, and the arm node switches the suction at the start of a dwell,
+    so a simulated cell stops at each of these until the arm node has seen the joint state
+    there: the suction then acts at the same simulated instant whatever the machine's load."""
+    t = np.asarray(t, float)
+    still = np.all(np.abs(np.asarray(qd, float)) <= rest, axis=1)
+    starts = still & ~np.concatenate([[True], still[:-1]])
+    starts[0] = False
+    return t[starts]

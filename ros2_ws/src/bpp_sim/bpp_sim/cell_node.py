@@ -1,21 +1,31 @@
 """The cell node: the PyBullet packing cell in `arm` mode, speaking the real cell's interfaces.
 
-It steps bpp_sim.physics' Cell (arm mode: the UR10, its suction cup, the conveyor) against the
-wall clock (time_scale simulated seconds per second), tracks JointTrajectory messages on the UR
-driver's topic with the arm's joint servos, and is the one place that accounts for every box:
-each box that arrives through the spawn service gets exactly one PlacementOutcome (placed,
-rejected invalid / no fit, fell, toppled, arm failed), and PackingState carries the counts.
-A spawned box rides the belt (conveyor_length m) to the pick station.
+It owns the graph's clock. It steps bpp_sim.physics' Cell (arm mode: the UR10, its suction cup,
+the conveyor) in one of three time modes (bpp_sim.sim_time: a number of simulated seconds per
+wall second, `max`, or `sync`), publishes the simulated time on /clock, and stamps everything
+it publishes with it; the other nodes run with use_sim_time. It tracks JointTrajectory messages
+on the UR driver's topic with the arm's joint servos against simulated time, and is the one
+place that accounts for every box: each box that arrives through the spawn service gets exactly
+one PlacementOutcome (placed, rejected invalid / no fit, fell, toppled, arm failed), and
+PackingState carries the counts. A spawned box rides the belt (conveyor_length m) to the pick
+station.
+
+Depth: the image the agent decides from is rendered once per parcel, when the parcel waits at
+the pick station, the arm stands still out of the camera's view and nothing settles; other
+images go out at depth_rate (simulated Hz, 0: none).
 
 Topics (all remappable):
-  publishes   /joint_states (sensor_msgs/JointState, reliable like the UR driver's broadcaster),
-              /cell/container_<k>/depth/image (32FC1) and .../camera_info (sensor QoS),
-              /cell/parcel_states (sensor QoS), /cell/placement_outcome (reliable),
-              /cell/packing_state (reliable, latched), /clock (simulated time),
-              /speed_scaling_state_broadcaster/speed_scaling (std_msgs/Float64, percent: the
-              simulated seconds per wall second achieved, as the driver's speed scaling)
+  publishes   /clock (simulated time), /joint_states (sensor_msgs/JointState, reliable like
+              the UR driver's broadcaster), /cell/container_<k>/depth/image (32FC1) and
+              .../camera_info (sensor QoS), /cell/parcel_states (sensor QoS),
+              /cell/placement_outcome (reliable), /cell/packing_state (reliable, latched),
+              /speed_scaling_state_broadcaster/speed_scaling (std_msgs/Float64: 100 %, the
+              simulated controller runs at nominal speed in simulated time), /diagnostics
+              (the time mode and the real-time factor achieved)
   subscribes  /scaled_joint_trajectory_controller/joint_trajectory, /agent/placement (the
-              planned pose of each box), /agent/rejected (boxes the agent will not place)
+              planned pose of each box), /agent/rejected (boxes the agent will not place),
+              /conveyor/queue (sync mode waits for the feed), /arm/processed_time (the arm
+              node's acknowledgement of the joint states it has acted on, for the barriers)
   services    /cell/spawn_box (bpp_msgs/SpawnBox), /cell/reset (bpp_msgs/ResetCell),
               /cell/suction (std_srvs/SetBool)
 """
@@ -26,24 +36,38 @@ from dataclasses import replace
 import math
 import time
 
-from bpp_msgs.msg import (PackingState, ParcelState, ParcelStates, Placement,
+from bpp_msgs.msg import (BoxQueue, PackingState, ParcelState, ParcelStates, Placement,
                           PlacementOutcome)
 from bpp_msgs.srv import ResetCell, SpawnBox
 from bpp_arm.ros_main import spin_node
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
+from rclpy.clock import Clock as RclpyClock, ClockType
 from rclpy.node import Node
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.qos import (DurabilityPolicy, qos_profile_sensor_data, QoSProfile,
                        ReliabilityPolicy)
 from rosgraph_msgs.msg import Clock
+from builtin_interfaces.msg import Time
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import SetBool
 from trajectory_msgs.msg import JointTrajectory
 
+from bpp_sim.sim_time import Barriers, barrier_times, Pacer, TimeMode, world_moving
+
 EVENTS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED_QOS = QoSProfile(depth=8, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+QUEUE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# Wall seconds between re-publications while the world waits (so late joiners and lost
+# best-effort messages are covered, and the graph sees the clock is alive).
+HOLD_REPUBLISH = 0.1
+DECISION_REPUBLISH = 1.0
+# Arm settled at the end of a trajectory: within this of its last point (rad), this slow.
+SETTLED_Q, SETTLED_QD = 0.005, 0.02
+SETTLE_CAP = 2.0   # simulated s after a trajectory's end it counts as running at most
 STATUS = {'placed': PlacementOutcome.PLACED, 'toppled': PlacementOutcome.TOPPLED,
           'fallen': PlacementOutcome.FELL}
 COUNT_FIELDS = {PlacementOutcome.PLACED: 'placed',
@@ -51,6 +75,11 @@ COUNT_FIELDS = {PlacementOutcome.PLACED: 'placed',
                 PlacementOutcome.REJECTED_INVALID: 'rejected_invalid',
                 PlacementOutcome.FELL: 'fell', PlacementOutcome.TOPPLED: 'toppled',
                 PlacementOutcome.ARM_FAILED: 'arm_failed'}
+
+
+def time_msg(seconds: float) -> Time:
+    ns = int(round(seconds * 1e9))
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
 def check_box(box_id: str, size: tuple[float, float, float], mass: float,
@@ -82,6 +111,8 @@ class TrajectoryTracker:
         self.names = list(joint_names)
         self.t = None
         self.q = None
+        self.finished = False
+        self.barriers, self.late = Barriers(), 0.0
 
     def load(self, msg: JointTrajectory, now: float, current: np.ndarray) -> str:
         """Take a new trajectory (replacing the current one); '' or why it was refused, with
@@ -103,23 +134,43 @@ class TrajectoryTracker:
         else:
             qd = np.gradient(q, t, axis=0) if len(t) > 1 else np.zeros_like(q)
         qd[-1] = 0.0
-        start = now
+        # Stamp 0: start now. A stamp ahead: start then (the arm node stamps its trajectories
+        # a little ahead in simulated time). A stamp behind (it was in flight while the world
+        # ran): follow it as of its stamp, as the real controller does, so the cell and the
+        # arm node agree on where the trajectory is.
+        start, self.late = now, 0.0
         stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         if stamp > 0:
-            start = max(now, stamp)  # sim and ROS time share nothing: start now at the latest
+            self.late = max(0.0, now - stamp)
+            start = stamp
         # Interpolate from where the arm is to the first point when it starts later than 0.
         if t[0] > 0:
             t = np.concatenate([[0.0], t])
             q = np.vstack([current, q])
             qd = np.vstack([np.zeros(len(self.names)), qd])
         self.t, self.q, self.qd = t + start, q, qd
-        self.max_error, self.warned, self.reported = 0.0, False, False
+        self.barriers = Barriers(barrier_times(self.t, self.qd))
+        self.max_error, self.warned, self.reported, self.finished = 0.0, False, False, False
         return ''
 
     def hold(self, q: np.ndarray, now: float) -> None:
         self.t, self.q = np.array([now]), np.asarray(q, float)[None]
         self.qd = np.zeros_like(self.q)
-        self.max_error, self.warned, self.reported = 0.0, False, False
+        self.barriers, self.late = Barriers(), 0.0
+        self.max_error, self.warned, self.reported, self.finished = 0.0, False, False, False
+
+    def active(self, now: float, q: np.ndarray, qd: np.ndarray) -> bool:
+        """The arm is following the trajectory: before its end, or after it until the joints
+        have settled on its last point (at most SETTLE_CAP s)."""
+        if self.t is None or self.finished:
+            return False
+        if now <= self.t[-1]:
+            return True
+        settled = float(np.max(np.abs(np.asarray(q) - self.q[-1]))) < SETTLED_Q and \
+            float(np.max(np.abs(qd))) < SETTLED_QD
+        if settled or now > self.t[-1] + SETTLE_CAP:
+            self.finished = True
+        return not self.finished
 
     def target(self, now: float) -> tuple[np.ndarray, np.ndarray] | None:
         """Joint positions and velocities the trajectory asks for at time now."""
@@ -142,20 +193,40 @@ class CellNode(Node):
         d('n_containers', 1, ParameterDescriptor(
             description='containers in a row', integer_range=[
                 IntegerRange(from_value=1, to_value=8, step=1)]))
-        d('time_scale', 1.0, ParameterDescriptor(
-            description='simulated seconds per wall second the cell aims for',
-            floating_point_range=[FloatingPointRange(from_value=0.05, to_value=20.0)]))
+        d('time_scale', 'sync', ParameterDescriptor(
+            description='time mode: a number of simulated seconds per wall second (1.0 is '
+                        'real time), max (as fast as the CPU allows) or sync (max, and the '
+                        'world waits for the graph: decisions, goals, the next parcel)',
+            dynamic_typing=True))
         d('control_rate', 100.0, ParameterDescriptor(
-            description='Hz of the stepping loop (physics runs at its own 240 Hz inside)',
+            description='Hz (wall) of the stepping loop in scaled mode; max and sync step '
+                        'continuously',
             floating_point_range=[FloatingPointRange(from_value=5.0, to_value=500.0)]))
+        d('clock_rate', 20.0, ParameterDescriptor(
+            description='simulated Hz of /clock (every node with use_sim_time wakes for each; '
+                        'joint states and outcomes carry their own stamps)',
+            floating_point_range=[FloatingPointRange(from_value=1.0, to_value=1000.0)]))
         d('joint_state_rate', 100.0, ParameterDescriptor(
-            description='Hz of /joint_states',
+            description='simulated Hz of /joint_states',
             floating_point_range=[FloatingPointRange(from_value=1.0, to_value=500.0)]))
-        d('depth_rate', 6.0, ParameterDescriptor(
-            description='Hz of each container\'s depth image and camera_info',
-            floating_point_range=[FloatingPointRange(from_value=0.1, to_value=60.0)]))
+        d('depth_rate', 0.0, ParameterDescriptor(
+            description='simulated Hz of each container\'s depth images besides the one per '
+                        'parcel the agent decides from (0: none)',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=60.0)]))
+        d('decision_delay', 0.5, ParameterDescriptor(
+            description='simulated seconds after the latest outcome before the decision image '
+                        'is rendered (above the agent\'s settle_margin)',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=10.0)]))
+        d('lockstep_topic', '/arm/processed_time', ParameterDescriptor(
+            description='where the arm node acknowledges the joint states it acted on; the '
+                        'world waits at each trajectory barrier (a dwell\'s start) for it. '
+                        'Empty: no barriers'))
+        d('lockstep_timeout', 5.0, ParameterDescriptor(
+            description='wall seconds a barrier or a sync wait for the feed may last before '
+                        'the world goes on with a warning (a watchdog: is the peer alive?)',
+            floating_point_range=[FloatingPointRange(from_value=0.1, to_value=600.0)]))
         d('parcel_state_rate', 10.0, ParameterDescriptor(
-            description='Hz of /cell/parcel_states',
+            description='simulated Hz of /cell/parcel_states',
             floating_point_range=[FloatingPointRange(from_value=0.5, to_value=100.0)]))
         d('camera_width', 320, ParameterDescriptor(
             description='depth image width (px)',
@@ -179,20 +250,27 @@ class CellNode(Node):
             description='let the UR10\'s links collide with the containers and parcels; off '
                         'by default because the arm planner has no collision model of the '
                         'arm (the held parcel always collides)'))
-        d('seed', 0, ParameterDescriptor(description='seed of the camera noise stream'))
+        d('seed', 0, ParameterDescriptor(
+            description='seed of the camera noise (each image\'s noise is drawn from it and '
+                        'its stamp)'))
         self._p = lambda name: self.get_parameter(name).value
-        self.time_scale = float(self._p('time_scale'))
+        self.mode = TimeMode.parse(self._p('time_scale'))
+        self.decision_delay = float(self._p('decision_delay'))
+        self.rates = {key: float(self._p(name)) for key, name in (
+            ('clock', 'clock_rate'), ('joints', 'joint_state_rate'),
+            ('parcels', 'parcel_state_rate'), ('depth', 'depth_rate'))}
+        self.lockstep_timeout = float(self._p('lockstep_timeout'))
         self.settle_timeout = float(self._p('settle_timeout'))
         self.container_size = tuple(float(v) for v in self._p('container_size'))
         self._build_cell(int(self._p('seed')))
 
         self.joint_pub = self.create_publisher(JointState, '/joint_states', 10)
         self.clock_pub = self.create_publisher(Clock, '/clock', 10)
-        # As the UR driver: the share (percent) of nominal speed trajectories run at; here the
-        # simulated seconds per wall second actually achieved.
+        # As the UR driver: the share (percent) of nominal speed trajectories run at. The
+        # simulated controller runs at nominal speed in simulated time: always 100.
         self.scaling_pub = self.create_publisher(
             Float64, '/speed_scaling_state_broadcaster/speed_scaling', 10)
-        self._rate_window = (time.monotonic(), 0.0)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.parcels_pub = self.create_publisher(ParcelStates, '/cell/parcel_states',
                                                  qos_profile_sensor_data)
         self.outcome_pub = self.create_publisher(PlacementOutcome, '/cell/placement_outcome',
@@ -212,19 +290,48 @@ class CellNode(Node):
         self.create_subscription(Placement, '/agent/placement', self._on_placement, EVENTS_QOS)
         self.create_subscription(PlacementOutcome, '/agent/rejected', self._on_rejected,
                                  EVENTS_QOS)
+        self.create_subscription(BoxQueue, '/conveyor/queue', self._on_queue, QUEUE_QOS)
+        self.lockstep_topic = str(self._p('lockstep_topic'))
+        if self.lockstep_topic:
+            self.create_subscription(Clock, self.lockstep_topic, self._on_ack,
+                                     QoSProfile(depth=10,
+                                                reliability=ReliabilityPolicy.RELIABLE))
         self.create_service(SpawnBox, '/cell/spawn_box', self._on_spawn)
         self.create_service(ResetCell, '/cell/reset', self._on_reset)
         self.create_service(SetBool, '/cell/suction', self._on_suction)
 
-        self.wall0 = time.monotonic()
-        self.sim0 = self.cell.world.sim_time
         self.step_cpu = 0.0       # CPU seconds spent stepping (for the headroom figure)
         self.publish_cpu = 0.0
-        self._due = {'joints': 0.0, 'depth': 0.0, 'parcels': 0.0, 'state': 0.0}
-        self.create_timer(1.0 / float(self._p('control_rate')), self._tick)
-        self.create_timer(10.0, self._report)
+        self._start_clock()
+        # The stepping loop runs on the steady clock: it is what makes simulated time.
+        steady = RclpyClock(clock_type=ClockType.STEADY_TIME)
+        period = 0.002 if self.mode.free_running else 1.0 / float(self._p('control_rate'))
+        self.create_timer(period, self._tick, clock=steady)
+        self.create_timer(10.0, self._report, clock=steady)
+        self.create_timer(1.0, self._publish_diagnostics, clock=steady)
         self.get_logger().info(f'cell ready: {len(self.cell.containers)} container(s) '
-                               f'{list(self.container_size)} m, time scale {self.time_scale}')
+                               f'{list(self.container_size)} m, time mode {self.mode}')
+
+    def _start_clock(self) -> None:
+        """(Re)start the bookkeeping of simulated time: pacing, schedules, waits, figures."""
+        sim, wall = self.cell.world.sim_time, time.monotonic()
+        self.pacer = Pacer(self.mode, sim, wall)
+        self._sim_due = {'clock': sim, 'joints': sim, 'parcels': sim, 'depth': sim}
+        self._wall_due = {'hold': 0.0, 'decision': 0.0, 'state': 0.0, 'scaling': 0.0}
+        self.acked = -math.inf          # latest joint-state stamp the arm node acted on
+        self.wait_since: float | None = None   # wall time the current wait began
+        self.waiting = ''
+        self.feed_open = True           # the conveyor's queue is not (yet) empty
+        self.awaiting_feed = False      # sync: an outcome went out, the next spawn is due
+        self.last_outcome_time = -math.inf
+        self.decision_for: str | None = None    # station box the decision image was made for
+        self.decision_msgs: list[tuple[Image, CameraInfo]] = []
+        self.decision_images_with_arm = 0
+        # Real-time factor figures: (simulated, wall) seconds in all and while the arm moves.
+        self.rtf_total = [0.0, 0.0]
+        self.rtf_moving = [0.0, 0.0]
+        self.hold_wall: dict[str, float] = {}
+        self.first_wall = wall
 
     # -- world -------------------------------------------------------------------------------
 
@@ -248,9 +355,12 @@ class CellNode(Node):
         self.cell = Cell(cfg)
         self.renderer = DepthRenderer(self.cell, seed)
         self.depth_skipped = 0
+        self.depth_arm_in_view = 0   # periodic images not taken: the arm was in view
         self.tracker = TrajectoryTracker(self.cell.arm_joint_names)
         self.tracker.hold(ready_q(), self.cell.world.sim_time)
         self.station_box: str | None = None   # at (or on its way to) the pick station
+        self.goal_pending: str | None = None  # its placement came, its trajectory not yet
+        self.trajectory_box: str | None = None  # the station box when a trajectory came
         self.settling: dict[str, float] = {}  # released box -> sim time of release
         self.planned: dict[str, Placement] = {}
         self.done: set[str] = set()
@@ -261,37 +371,156 @@ class CellNode(Node):
     def _sim_now(self) -> float:
         return self.cell.world.sim_time
 
+    def _stamp(self) -> Time:
+        return time_msg(self.cell.world.sim_time)
+
+    # -- stepping ----------------------------------------------------------------------------
+
     def _tick(self) -> None:
+        """Advance the world as far as the time mode allows and nothing makes it wait."""
         world = self.cell.world
         dt = world.params.time_step
-        sim_due = self.sim0 + (time.monotonic() - self.wall0) * self.time_scale
-        # At most 0.25 s of simulation per tick: a slow machine falls behind real time (the
-        # speed scaling says so) instead of stalling.
-        n = min(int((sim_due - world.sim_time) / dt), int(0.25 / dt))
-        target = None
-        started = time.process_time()
-        for _ in range(max(n, 0)):
+        wall_start = time.monotonic()
+        due = self.pacer.due(world.sim_time, wall_start)
+        _, q, qd = self.cell.joint_states()
+        moving_arm = self.tracker.active(world.sim_time, q, qd)
+        sim_start, cpu_start = world.sim_time, time.process_time()
+        wait = ''
+        while True:
+            wait = self._wait_reason()
+            if wait or world.sim_time + dt > due + 1e-9:
+                break
+            # Free running: come up for air (services, acknowledgements) every 20 ms.
+            if time.monotonic() - wall_start > 0.02:
+                break
             target = self.tracker.target(world.sim_time)
             if target is not None:
                 self.cell.set_joint_targets(*target)
             self.cell.step(dt)
-        if target is not None:
-            self._track_error(target[0])
-        self.step_cpu += time.process_time() - started
-        if n > 0:
-            self._check_station()
-            self._check_settling()
+            self._after_step(target)
+        self.step_cpu += time.process_time() - cpu_start
+        wall_end = time.monotonic()
+        for figure in (self.rtf_total,) + ((self.rtf_moving,) if moving_arm else ()):
+            figure[0] += world.sim_time - sim_start
+            figure[1] += wall_end - wall_start
+        self._waiting(wait, wall_end)
         self._collect_depth()
-        now = time.monotonic()
-        for key, rate in (('joints', 'joint_state_rate'), ('depth', 'depth_rate'),
-                          ('parcels', 'parcel_state_rate')):
-            if now >= self._due[key]:
-                # Keep the average rate: the next one is due a period after this one was.
-                self._due[key] = max(self._due[key] + 1.0 / float(self._p(rate)), now - 0.05)
-                getattr(self, f'_publish_{key}')()
-        if now >= self._due['state']:
-            self._due['state'] = now + 1.0
+        if wall_end >= self._wall_due['state']:
+            self._wall_due['state'] = wall_end + 1.0
             self._publish_state()
+        if wall_end >= self._wall_due['scaling']:
+            self._wall_due['scaling'] = wall_end + 0.5
+            self.scaling_pub.publish(Float64(data=100.0))
+
+    def _wait_reason(self) -> str:
+        """Why the world may not advance now ('' when it may)."""
+        now = self.cell.world.sim_time
+        barrier = self.tracker.barriers.blocking(now, self.acked)
+        if barrier is not None:
+            if self._peer_alive('barrier'):
+                return 'barrier'
+            self.tracker.barriers.times.pop(0)
+        if self.goal_pending is not None:
+            if self.goal_pending == self.station_box and self._peer_alive('goal'):
+                return 'goal'
+            self.goal_pending = None
+        if self.mode.kind != 'sync':
+            return ''
+        if self.awaiting_feed and self._peer_alive('feed'):
+            return 'feed'
+        _, q, qd = self.cell.joint_states()
+        # The decision image waits for decision_delay after the latest outcome: time must run.
+        image_due = self.station_box is not None and self.decision_for != self.station_box \
+            and now < self.last_outcome_time + self.decision_delay
+        if not (image_due or world_moving(self.cell.belt_moving(), bool(self.settling),
+                                          self.tracker.active(now, q, qd))):
+            return 'graph'   # a decision, a goal or a spawn: nothing moves until one comes
+        return ''
+
+    def _peer_alive(self, why: str) -> bool:
+        """Watchdog of a wait on another node: after lockstep_timeout wall seconds it is given
+        up with a warning (the peer may be gone), so the cell never hangs."""
+        if self.waiting != why or self.wait_since is None:
+            return True
+        if time.monotonic() - self.wait_since < self.lockstep_timeout:
+            return True
+        peer = {'barrier': 'the arm node at a barrier', 'feed': 'the conveyor',
+                'goal': 'the trajectory of the goal for ' + str(self.goal_pending)}[why]
+        self.get_logger().warning(f'waited {self.lockstep_timeout:g} s (wall) for {peer} at '
+                                  f't={self.cell.world.sim_time:.3f} s; going on')
+        if why == 'feed':
+            self.awaiting_feed = False
+        if why == 'goal':
+            self.goal_pending = None
+        self.wait_since = time.monotonic()
+        return False
+
+    def _after_step(self, target) -> None:
+        """What happens at simulated times: publications, the station, settling, images."""
+        now = self.cell.world.sim_time
+        if self.tracker.barriers.blocking(now, self.acked) is not None:
+            self._publish_joints()   # the state at the barrier: the arm node acts on it
+        for key, hz in self.rates.items():
+            if hz > 0 and now >= self._sim_due[key] - 1e-9:
+                self._sim_due[key] = max(self._sim_due[key] + 1.0 / hz, now)
+                getattr(self, f'_publish_{key}')()
+                if key == 'joints':
+                    if target is not None:
+                        self._track_error(target[0])
+                    self._check_station()
+                    self._check_settling()
+                    self._maybe_decision_image()
+
+    def _waiting(self, why: str, wall: float) -> None:
+        """Bookkeeping of the world's waits; while it waits, the clock, the joint states and
+        the parcels are re-published (and the decision image now and then)."""
+        if why != self.waiting:
+            if self.waiting and self.wait_since is not None:
+                self.hold_wall[self.waiting] = self.hold_wall.get(self.waiting, 0.0) + \
+                    wall - self.wait_since
+            self.waiting, self.wait_since = why, (wall if why else None)
+            if why:
+                self._publish_clock()
+                self._publish_joints()
+                self._publish_parcels()
+                self._maybe_decision_image()
+            self.pacer.anchor(self.cell.world.sim_time, wall)
+        if not why:
+            return
+        self.pacer.anchor(self.cell.world.sim_time, wall)
+        if wall >= self._wall_due['hold']:
+            self._wall_due['hold'] = wall + HOLD_REPUBLISH
+            self._publish_clock()
+            self._publish_joints()
+            self._publish_parcels()
+        if self.decision_msgs and wall >= self._wall_due['decision']:
+            self._wall_due['decision'] = wall + DECISION_REPUBLISH
+            for k, (image, info) in enumerate(self.decision_msgs):
+                self.depth_pubs[k].publish(image)
+                self.info_pubs[k].publish(info)
+
+    def _maybe_decision_image(self) -> None:
+        """Render the image the agent decides from, once per parcel: the parcel waits at the
+        pick station, the arm stands still out of every camera's view, nothing settles, and
+        the latest outcome is decision_delay old."""
+        box = self.station_box
+        if box is None or box == self.decision_for or self.cell.at_pick_station() != box:
+            return
+        now = self.cell.world.sim_time
+        _, q, qd = self.cell.joint_states()
+        if self.settling or self.tracker.active(now, q, qd) or \
+                now < self.last_outcome_time + self.decision_delay:
+            return
+        in_view = [k for k in range(len(self.cell.containers)) if self.cell.arm_in_view(k)]
+        if in_view:
+            # At rest in view: it stopped there (a failed goal holds the arm where it is) and
+            # will not leave before the next goal, which needs this image.
+            self.decision_images_with_arm += 1
+            self.get_logger().warning(f'the arm stands still in the view of camera(s) '
+                                      f'{in_view}; the decision image for {box} shows it')
+        self.decision_for = box
+        self.decision_msgs = []
+        self.renderer.request(self._stamp(), decision=True)
 
     def _track_error(self, target: np.ndarray) -> None:
         """Largest joint error of the trajectory in progress, logged when it ends."""
@@ -318,40 +547,64 @@ class CellNode(Node):
         return self.cell.arm.contacts(names)
 
     def _report(self) -> None:
-        wall = time.monotonic() - self.wall0
-        sim = self.cell.world.sim_time - self.sim0
+        sim, wall = self.rtf_total
+        moving_sim, moving_wall = self.rtf_moving
         self.get_logger().info(
-            f'sim {sim:.1f} s in {wall:.1f} s wall: real time factor {sim / max(wall, 1e-9):.2f}'
-            f'; stepping used {self.step_cpu:.1f} s CPU ({sim / max(self.step_cpu, 1e-9):.1f}x '
-            f'real time capacity); depth images skipped (renderer busy): {self.depth_skipped}')
+            f'time mode {self.mode}: sim {sim:.1f} s stepped in {wall:.1f} s wall '
+            f'(real time factor {sim / max(wall, 1e-9):.2f}; while the arm moves '
+            f'{moving_sim / max(moving_wall, 1e-9):.2f}); stepping used {self.step_cpu:.1f} s '
+            f'CPU ({sim / max(self.step_cpu, 1e-9):.1f}x real time capacity); waits (wall s) '
+            f'{ {k: round(v, 1) for k, v in self.hold_wall.items()} }; depth images skipped '
+            f'(renderer busy): {self.depth_skipped}')
+
+    def _publish_diagnostics(self) -> None:
+        """The time mode and the real-time factors achieved, on /diagnostics."""
+        sim, _ = self.rtf_total
+        wall = time.monotonic() - self.first_wall
+        values = {'time_mode': str(self.mode), 'sim_time': f'{self.cell.world.sim_time:.3f}',
+                  'sim_s': f'{sim:.3f}', 'wall_s': f'{wall:.3f}',
+                  'realtime_factor': f'{sim / max(wall, 1e-9):.3f}',
+                  'arm_moving_sim_s': f'{self.rtf_moving[0]:.3f}',
+                  'arm_moving_wall_s': f'{self.rtf_moving[1]:.3f}',
+                  'realtime_factor_arm_moving':
+                      f'{self.rtf_moving[0] / max(self.rtf_moving[1], 1e-9):.3f}',
+                  'step_cpu_s': f'{self.step_cpu:.3f}', 'waiting': self.waiting or 'no',
+                  'decision_images_with_arm': str(self.decision_images_with_arm),
+                  **{f'wait_wall_s_{k}': f'{v:.3f}' for k, v in self.hold_wall.items()}}
+        msg = DiagnosticArray()
+        msg.header.stamp = self._stamp()
+        msg.status = [DiagnosticStatus(level=DiagnosticStatus.OK, name='cell_node: time',
+                                       hardware_id='bpp_sim', message=f'time mode {self.mode}',
+                                       values=[KeyValue(key=k, value=v)
+                                               for k, v in values.items()])]
+        self.diag_pub.publish(msg)
 
     # -- publishing --------------------------------------------------------------------------
 
+    def _publish_clock(self) -> None:
+        self.clock_pub.publish(Clock(clock=self._stamp()))
+
     def _publish_joints(self) -> None:
         names, q, qd = self.cell.joint_states()
+        stamp = self._stamp()
         msg = JointState(name=names)
-        # Stamped with the ROS clock (wall time, as the trajectories' start): the arm node
-        # compares each state with its plan at this stamp.
-        msg.header.stamp = self.get_clock().now().to_msg()
+        # Stamped with the simulated time the positions were read at: the arm node compares
+        # each state with its plan at this stamp.
+        msg.header.stamp = stamp
         msg.position, msg.velocity = [float(v) for v in q], [float(v) for v in qd]
         self.joint_pub.publish(msg)
-        clock = Clock()
-        sim = self.cell.world.sim_time
-        wall = time.monotonic()
-        wall0, sim0 = self._rate_window
-        if wall - wall0 >= 0.5:
-            self.scaling_pub.publish(Float64(data=100.0 * (sim - sim0) / (wall - wall0)))
-            self._rate_window = (wall, sim)
-        clock.clock.sec = int(sim)
-        clock.clock.nanosec = int((sim - int(sim)) * 1e9)
-        self.clock_pub.publish(clock)
 
     def _publish_depth(self) -> None:
-        """Snapshot the world for the render process (the images follow in _collect_depth)."""
+        """A periodic image (depth_rate): skipped while the renderer is busy, and while the arm
+        or a held parcel is in a camera's view (as a triggered capture would be), so no image
+        the agent can take shows them over the container."""
         if self.renderer.busy():
             self.depth_skipped += 1
             return
-        self.renderer.request(self.get_clock().now().to_msg())
+        if any(self.cell.arm_in_view(k) for k in range(len(self.cell.containers))):
+            self.depth_arm_in_view += 1
+            return
+        self.renderer.request(self._stamp())
 
     def _collect_depth(self) -> None:
         from bpp_sim.ros_conversions import camera_info_msg, depth_to_image_msg
@@ -359,22 +612,28 @@ class CellNode(Node):
         done = self.renderer.poll()
         if done is None:
             return
-        stamp, images = done
+        stamp, images, decision = done
         started = time.process_time()
+        msgs = []
         for k, depth in enumerate(images):
             info = self.cell.camera_info(k)
             frame = info['frame_id']
-            self.depth_pubs[k].publish(depth_to_image_msg(depth, stamp, frame))
-            self.info_pubs[k].publish(camera_info_msg(info['k'], info['width'],
-                                                      info['height'], stamp, frame,
-                                                      p=info['p']))
+            image = depth_to_image_msg(depth, stamp, frame)
+            info_msg = camera_info_msg(info['k'], info['width'], info['height'], stamp, frame,
+                                       p=info['p'])
+            self.depth_pubs[k].publish(image)
+            self.info_pubs[k].publish(info_msg)
+            msgs.append((image, info_msg))
+        if decision:
+            self.decision_msgs = msgs
+            self._wall_due['decision'] = time.monotonic() + DECISION_REPUBLISH
         self.publish_cpu += time.process_time() - started
 
     def _publish_parcels(self) -> None:
         from bpp_sim.ros_conversions import pose_msg
 
         msg = ParcelStates()
-        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.stamp = self._stamp()
         msg.header.frame_id = 'world'
         ids, pos, quat = self.cell.box_poses(conveyor=True)
         for i, box_id in enumerate(ids):
@@ -395,7 +654,7 @@ class CellNode(Node):
     def _publish_state(self) -> None:
         for k, geom in enumerate(self.cell.containers):
             msg = PackingState(container_id=k, arrived=self.arrived, **self.counts)
-            msg.header.stamp = self.get_clock().now().to_msg()
+            msg.header.stamp = self._stamp()
             msg.header.frame_id = f'container_{k}'
             parcels = self.cell.parcels
             inside = [i for i in self.done if i in parcels and parcels[i].container == k]
@@ -412,9 +671,14 @@ class CellNode(Node):
             return
         self.done.add(box_id)
         self.counts[COUNT_FIELDS[status]] += 1
+        self.last_outcome_time = self._sim_now()
+        # Sync: the conveyor feeds the next box in answer to this outcome; the world waits for
+        # it, so the next box starts its ride at the same simulated instant in every run.
+        self.awaiting_feed = self.mode.kind == 'sync' and self.feed_open and \
+            self.count_publishers('/conveyor/queue') > 0
         msg = PlacementOutcome(box_id=box_id, container_id=max(container, 0), status=status,
                                reason=reason)
-        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.stamp = self._stamp()
         msg.header.frame_id = f'container_{max(container, 0)}'
         plan = self.planned.get(box_id)
         if plan is not None:
@@ -435,6 +699,7 @@ class CellNode(Node):
 
     def _on_spawn(self, request: SpawnBox.Request, response: SpawnBox.Response):
         box = request.box
+        self.awaiting_feed = False
         if box.id and box.id == self.station_box:
             # A repeated request (its first answer was lost).
             response.success, response.status = True, SpawnBox.Response.ACCEPTED
@@ -466,6 +731,10 @@ class CellNode(Node):
 
     def _on_placement(self, msg: Placement) -> None:
         self.planned[msg.box_id] = msg
+        if msg.box_id == self.station_box and msg.box_id != self.trajectory_box:
+            # Its goal is on the way to the arm: the world waits for the trajectory, so it
+            # starts where the arm node believes (every time mode; sync waits anyway).
+            self.goal_pending = msg.box_id
 
     def _on_rejected(self, msg: PlacementOutcome) -> None:
         """The agent will not place this box: take it out of the cell and account for it."""
@@ -557,7 +826,7 @@ class CellNode(Node):
         self.renderer.close()
         self.cell.close()
         self._build_cell(int(request.seed) or int(self._p('seed')))
-        self.wall0, self.sim0 = time.monotonic(), self.cell.world.sim_time
+        self._start_clock()
         self._publish_state()
         response.success = True
         response.message = (f'cell reset; {len(pending)} box(es) without an outcome were '
@@ -565,15 +834,31 @@ class CellNode(Node):
         self.get_logger().info(response.message)
         return response
 
-    def _on_trajectory(self, msg: JointTrajectory, info: dict) -> None:
-        # The real controller starts a trajectory on arrival, a millisecond after it was sent;
-        # this loop may have been busy: start it as of when it was published.
-        delay = max(0.0, time.time() - info['source_timestamp'] * 1e-9) \
-            if info.get('source_timestamp') else 0.0
+    def _on_trajectory(self, msg: JointTrajectory) -> None:
         _, q, _ = self.cell.joint_states()
-        why = self.tracker.load(msg, self._sim_now() - min(delay, 0.5) * self.time_scale, q)
+        now = self._sim_now()
+        why = self.tracker.load(msg, now, q)
         if why:
             self.get_logger().error(f'trajectory refused: {why}')
+            return
+        self.goal_pending = None
+        self.trajectory_box = self.station_box   # its placement may come after it
+        if self.tracker.late > 0.05:
+            self.get_logger().warning(
+                f'trajectory arrived {self.tracker.late * 1e3:.0f} ms (simulated) after its '
+                f'stamp; followed as of its stamp')
+        if not (self.lockstep_topic and self.count_publishers(self.lockstep_topic) > 0):
+            self.tracker.barriers = Barriers()   # nobody acknowledges: no barriers
+
+    def _on_ack(self, msg: Clock) -> None:
+        self.acked = max(self.acked, msg.clock.sec + msg.clock.nanosec * 1e-9)
+        if self.waiting == 'barrier':
+            self._tick()   # step on at once: the arm node is waiting for the next state
+
+    def _on_queue(self, msg: BoxQueue) -> None:
+        self.feed_open = bool(msg.boxes)
+        if not self.feed_open:
+            self.awaiting_feed = False
 
     def destroy_node(self) -> None:
         self._report()
@@ -598,13 +883,15 @@ def _render_worker(conn, cell_config, urdf: str, arm_base: tuple[list, list],
     arm = pb.loadURDF(urdf, *arm_base, useFixedBase=True, physicsClientId=c)
     joints = {pb.getJointInfo(arm, j, physicsClientId=c)[1].decode(): j
               for j in range(pb.getNumJoints(arm, physicsClientId=c))}
-    rng = np.random.default_rng(seed or None)
     bodies: dict[str, int] = {}
     while True:
         request = conn.recv()
         if request is None:
             break
-        parcels, arm_q = request
+        parcels, arm_q, noise_key = request
+        # Each image's noise from the seed and its stamp: the same image for the same scene
+        # at the same simulated instant, whatever was rendered (or skipped) before it.
+        rng = np.random.default_rng([seed, noise_key])
         for box_id in set(bodies) - set(parcels):
             pb.removeBody(bodies.pop(box_id), physicsClientId=c)
         for box_id, (size, pos, quat) in parcels.items():
@@ -620,7 +907,8 @@ def _render_worker(conn, cell_config, urdf: str, arm_base: tuple[list, list],
 
 
 class DepthRenderer:
-    """Asks the render process for the depth images of a snapshot; picks them up when ready."""
+    """Asks the render process for the depth images of snapshots (in order); picks them up
+    when ready."""
 
     def __init__(self, cell, seed: int) -> None:
         import multiprocessing as mp
@@ -636,31 +924,34 @@ class DepthRenderer:
             target=_render_worker, daemon=True,
             args=(child, cell.config, collision_visual_urdf(arm.urdf_path), base, seed))
         self.process.start()
-        self.pending = None   # stamp of the snapshot being rendered
+        self.pending: list[tuple[object, bool]] = []   # (stamp, decision) being rendered
 
     def busy(self) -> bool:
-        return self.pending is not None
+        return bool(self.pending)
 
-    def request(self, stamp) -> None:
+    def request(self, stamp, decision: bool = False) -> None:
+        """Snapshot the world now; its images come back from poll() stamped `stamp`."""
         ids, pos, quat = self.cell.box_poses(conveyor=True)
         parcels = {i: (tuple(self.cell.spec(i).size), pos[n].tolist(), quat[n].tolist())
                    for n, i in enumerate(ids)}
         names, q, _ = self.cell.joint_states()
-        self.conn.send((parcels, dict(zip(names, q.tolist()))))
-        self.pending = stamp
+        key = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+        self.conn.send((parcels, dict(zip(names, q.tolist())), key))
+        self.pending.append((stamp, decision))
 
     def poll(self):
-        """(stamp, [depth per container]) once the pending render is done, else None."""
-        if self.pending is None:
+        """(stamp, [depth per container], decision) of the oldest pending render once done,
+        else None."""
+        if not self.pending:
             return None
         if not self.process.is_alive():
             raise RuntimeError(f'the depth render process died (exit code '
                                f'{self.process.exitcode})')
         if not self.conn.poll():
             return None
-        images, stamp = self.conn.recv(), self.pending
-        self.pending = None
-        return stamp, images
+        images = self.conn.recv()
+        stamp, decision = self.pending.pop(0)
+        return stamp, images, decision
 
     def close(self) -> None:
         try:

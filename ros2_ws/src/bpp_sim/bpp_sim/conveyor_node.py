@@ -15,11 +15,13 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+import time
 
 from bpp_arm.ros_main import spin_node
 from bpp_msgs.msg import Box, BoxQueue, ParcelState, ParcelStates, PlacementOutcome
 from bpp_msgs.srv import SpawnBox
 import rclpy
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor)
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -102,12 +104,18 @@ class ConveyorNode(Node):
         self.declare_parameter('stop_on_no_fit', True, ParameterDescriptor(
             description='end the feed at the first box no container can take (the '
                         "literature's protocol); false: go on with the next box"))
+        self.declare_parameter('max_consecutive_no_fit', 0, ParameterDescriptor(
+            description='with stop_on_no_fit false: end the feed after this many boxes in a '
+                        'row fit nowhere (0: never; the sequence runs to its end)',
+            integer_range=[IntegerRange(from_value=0, to_value=100000, step=1)]))
         self.declare_parameter('retry_period', 1.0, ParameterDescriptor(
             description='seconds before a refused spawn (station busy) is tried again',
             floating_point_range=[FloatingPointRange(from_value=0.05, to_value=60.0)]))
         p = self.get_parameter
         self.lookahead = p('lookahead').value
         self.stop_on_no_fit = p('stop_on_no_fit').value
+        self.max_no_fit = p('max_consecutive_no_fit').value
+        self.no_fit_run = 0   # boxes in a row that fitted nowhere
         self.retry_period = p('retry_period').value
         self.feed = load_feed(p('sequence_file').value or None, p('dataset').value,
                               p('seed').value, p('cell_size').value)
@@ -127,10 +135,12 @@ class ConveyorNode(Node):
         self.finished = False
         self.at_station = False
         self.station_pose = None
-        self.create_timer(0.05, self._tick)
+        # Retries and lost answers are watchdogs on the steady clock: in simulation the world
+        # may wait for this node's spawn, and the simulated clock would wait with it.
+        self.create_timer(0.05, self._tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def _now(self) -> float:
-        return self.get_clock().now().nanoseconds * 1e-9
+        return time.monotonic()
 
     def _tick(self) -> None:
         if self.pending is not None and self._now() - self.pending_since > self.retry_period * 5:
@@ -179,8 +189,15 @@ class ConveyorNode(Node):
         self.next_index += 1
         self.spawned = False
         self.at_station = False
-        if msg.status == PlacementOutcome.REJECTED_NO_FIT and self.stop_on_no_fit:
+        no_fit = msg.status == PlacementOutcome.REJECTED_NO_FIT
+        self.no_fit_run = self.no_fit_run + 1 if no_fit else 0
+        if no_fit and self.stop_on_no_fit:
             self._finish(f'box {msg.box_id} fits nowhere ({msg.reason})')
+        elif no_fit and self.max_no_fit and self.no_fit_run >= self.max_no_fit:
+            self._finish(f'{self.no_fit_run} boxes in a row fit nowhere (the last '
+                         f'{msg.box_id})')
+        else:
+            self._tick()   # the next box at once: in sync mode the world waits for it
 
     def _on_parcels(self, msg: ParcelStates) -> None:
         if not self.spawned or self.next_index >= len(self.feed):

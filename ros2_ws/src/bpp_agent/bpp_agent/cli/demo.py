@@ -13,68 +13,85 @@ from pathlib import Path
 
 HELP = 'run the packing cell node graph end to end on one sequence and print the summary'
 
-DEFAULT_BOXES = 30
 DEFAULT_SEED = 7
+DEFAULT_MAX_NO_FIT = 10
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--sequence', metavar='FILE',
-                        help=f'sequence file (.json/.csv); default: a {DEFAULT_BOXES}-parcel '
-                             f'metric cut sequence (seed {DEFAULT_SEED}) written under --out')
+                        help=f'sequence file (.json/.csv); default: a whole metric cut of the '
+                             f'container (seed {DEFAULT_SEED}, known optimum 100%%) written '
+                             f'under --out')
     parser.add_argument('--policy', default=None,
-                        help='dqn or a heuristic (default: dqn when a checkpoint is shipped, '
-                             'else dbl)')
-    parser.add_argument('--checkpoint', default='', help='DQN checkpoint (default: shipped)')
+                        help='dqn, ppo or a heuristic (default: dqn when a shipped checkpoint '
+                             'was trained for the cell, else dbl)')
+    parser.add_argument('--checkpoint', default='',
+                        help='learnt policy checkpoint (default: the shipped one trained for '
+                             'the cell\'s grid, rule, orientations and candidates)')
     parser.add_argument('--out', required=True, metavar='DIR', help='output directory')
-    parser.add_argument('--timeout', type=float, default=1200.0,
-                        help='seconds before the episode is given up (default 1200)')
+    parser.add_argument('--timeout', type=float, default=1800.0,
+                        help='wall seconds before the episode is given up (default 1800)')
     parser.add_argument('--domain-id', type=int, default=None,
                         help='ROS_DOMAIN_ID for the graph (default: one from the pid)')
-    parser.add_argument('--time-scale', type=float, default=1.0,
-                        help='simulated seconds per wall second the cell aims for (default 1)')
+    parser.add_argument('--time-scale', default='sync', type=_time_mode,
+                        help='sync (default: the world waits for every decision, goal and '
+                             'parcel; reproducible), max (as fast as the CPU allows) or a '
+                             'number of simulated seconds per wall second (1 = real time, '
+                             'for watching)')
+    parser.add_argument('--depth-rate', type=float, default=None, metavar='HZ',
+                        help='depth images per simulated second besides the one per decision '
+                             '(default: 0 in sync and max, 6 at a numeric time scale)')
     parser.add_argument('--no-bag', action='store_true', help='do not record the bag')
-    parser.add_argument('--go-on', action='store_true',
-                        help='a box that fits nowhere does not end the episode')
+    parser.add_argument('--stop-on-no-fit', action='store_true',
+                        help="end at the first box that fits nowhere (the literature's "
+                             'protocol); default: send it to the reject lane and go on')
+    parser.add_argument('--max-no-fit', type=int, default=DEFAULT_MAX_NO_FIT, metavar='N',
+                        help=f'end after N boxes in a row fit nowhere (default '
+                             f'{DEFAULT_MAX_NO_FIT}; 0: run the sequence to its end)')
+
+
+def _time_mode(text: str) -> str:
+    from bpp_sim.sim_time import TimeMode
+
+    try:
+        return str(TimeMode.parse(text))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def default_sequence(out: Path) -> Path:
-    """The first DEFAULT_BOXES parcels of a metric cut (support order), saved under out."""
+    """A whole metric cut of the default container (support order), saved under out."""
     from bpp_sim.packing import datasets, sequence as seqio
 
-    full = datasets.generate('metric-cut', DEFAULT_SEED)
-    seq = seqio.Sequence(full.container, full.boxes[:DEFAULT_BOXES], full.unit,
-                         {**full.meta, 'seed': DEFAULT_SEED,
-                          'note': f'first {DEFAULT_BOXES} of {len(full.boxes)} parcels'})
+    seq = datasets.generate('metric-cut', DEFAULT_SEED)
+    seq = seqio.Sequence(seq.container, seq.boxes, seq.unit,
+                         {**seq.meta, 'seed': DEFAULT_SEED})
     path = out / 'sequence.json'
     seqio.save(seq, path)
     return path
 
 
-def dqn_grid_problem(checkpoint: str, grid: tuple[int, int]) -> str:
-    """Why the DQN checkpoint cannot drive this container ('' when it can): the Q-network's
-    input is the heightmap, so its grid must be the container's."""
-    try:
-        from bpp_agent.dqn.checkpoint import default_checkpoint, grid_mismatch, load_policy
-        path = checkpoint or default_checkpoint(grid)
-        _, config, _ = load_policy(path)
-    except Exception as exc:  # no torch, no shipped checkpoint, unreadable file
-        return f'no usable DQN checkpoint ({exc})'
-    return grid_mismatch(path, config, grid)
-
-
-def choose_policy(requested: str | None, checkpoint: str, grid: tuple[int, int]) -> str:
-    """The policy to run: as asked; by default dqn when its checkpoint fits, else dbl."""
+def choose_policy(requested: str | None, checkpoint: str, grid: tuple[int, int]
+                  ) -> tuple[str, str]:
+    """(policy, checkpoint) to run, decided before any node starts: as asked, a learnt policy
+    with the checkpoint trained for the agent node's setting (CommandError naming the shipped
+    ones otherwise); by default dqn when one fits, else dbl."""
     from bpp_agent.cli import CommandError
+    from bpp_agent.graph import AGENT_SETTING
+    from bpp_agent.policy import LEARNT, resolve_checkpoint
 
-    if requested and requested != 'dqn':
-        return requested
-    problem = dqn_grid_problem(checkpoint, grid)
-    if not problem:
-        return 'dqn'
-    if requested == 'dqn':
-        raise CommandError(problem)
-    print(f'demo: {problem}; using the dbl heuristic instead')
-    return 'dbl'
+    name = requested or 'dqn'
+    if name not in LEARNT:
+        return name, ''
+    try:
+        path = resolve_checkpoint(name, checkpoint or None, grid, **AGENT_SETTING)
+    except (ValueError, FileNotFoundError) as exc:   # CheckpointError is a ValueError
+        if requested:
+            raise CommandError(str(exc)) from None
+        print(f'demo: no usable DQN checkpoint ({exc}); using the dbl heuristic instead')
+        return 'dbl', ''
+    print(f'demo: {name} checkpoint {path}')
+    return name, path
 
 
 def run(args: argparse.Namespace) -> int:
@@ -103,11 +120,13 @@ def run(args: argparse.Namespace) -> int:
     from bpp_sim.packing.container import ContainerSpec
 
     grid = ContainerSpec.from_metres(tuple(float(c) for c in container), 0.01).shape
-    policy = choose_policy(args.policy, args.checkpoint, grid)
+    policy, checkpoint = choose_policy(args.policy, args.checkpoint, grid)
     cfg = DemoConfig(out_dir=out, sequence_file=path.resolve(), policy=policy,
-                     checkpoint=args.checkpoint, domain_id=args.domain_id,
+                     checkpoint=checkpoint, domain_id=args.domain_id,
                      timeout_s=args.timeout, record_bag=not args.no_bag,
-                     time_scale=args.time_scale, stop_on_no_fit=not args.go_on,
+                     time_scale=args.time_scale, depth_rate=args.depth_rate,
+                     stop_on_no_fit=args.stop_on_no_fit,
+                     max_consecutive_no_fit=max(0, args.max_no_fit),
                      container_size=tuple(float(c) for c in container))
     print(f'demo: {path} with policy {policy}')
     try:
@@ -116,9 +135,11 @@ def run(args: argparse.Namespace) -> int:
         print(f'demo: FAILED: {exc}')
         print(f'demo: partial results in {out}')
         return 1
-    keys = ('arrived', 'placed', 'rejected', 'fallen', 'toppled', 'arm_failed', 'not_arrived',
-            'all_accounted', 'utilization', 'cycle_time_s_mean', 'decision_ms_median',
-            'height_error_mm_mean', 'realtime_factor', 'depth_rate_hz', 'wall_time_s')
+    keys = ('time_mode', 'sequence_boxes', 'arrived', 'placed', 'rejected', 'reject_lane',
+            'fallen', 'toppled', 'arm_failed', 'not_arrived', 'all_accounted', 'utilization',
+            'sequence_fill', 'utilization_of_optimum', 'cycle_time_s_mean',
+            'cycle_wall_s_mean', 'decision_ms_median', 'height_error_mm_mean',
+            'realtime_factor', 'realtime_factor_arm_moving', 'depth_rate_hz', 'wall_time_s')
     width = max(len(k) for k in keys)
     for k in keys:
         v = summary.get(k)

@@ -109,13 +109,16 @@ def compare(dataset: str, rule: str, sequences: list, policy_name: str = 'dbl',
             options: PhysicsOptions | None = None, packing: dict | None = None,
             **policy_kw) -> dict:
     """Structured and physics runs of one policy on the same sequences (`packing`: more
-    PackingConfig fields, e.g. candidates, placement_margin). A `dqn` policy without a
-    `checkpoint` takes the shipped one of the container's grid."""
-    from bpp_agent.policy import LEARNT, learnt_checkpoint, make_policy
+    PackingConfig fields, e.g. candidates, placement_margin). A learnt policy without a
+    `checkpoint` takes the shipped one of the container's grid closest to the setting (the
+    comparison may run it under rules it was not trained for)."""
+    from bpp_agent.policy import LEARNT, make_policy, resolve_checkpoint
     packing = dict(packing or {})
     cfg = PackingConfig(stability=rule, **packing).for_sequence(sequences[0])
     if policy_name in LEARNT and 'checkpoint' not in policy_kw:
-        policy_kw['checkpoint'] = learnt_checkpoint(policy_name, None, cfg.container_size)
+        policy_kw['checkpoint'] = resolve_checkpoint(
+            policy_name, None, cfg.container_size, rule=cfg.stability,
+            orientations=cfg.orientations, candidates=cfg.candidates, allow_mismatch=True)
     structured = StructuredPacking(cfg)
     physics = PhysicsPacking(cfg, physics=options)
     su, pu, boxes, bad, moved, accepted, gaps = [], [], 0, 0, 0, 0, []

@@ -95,6 +95,7 @@ class Cell:
         self.on_conveyor: dict[str, tuple[ParcelSpec, int]] = {}
         self.arm = None
         self.conveyor = None
+        self._view_bodies: dict[int, int] = {}   # container -> its camera's view (arm_in_view)
         self._build()
 
     # -- world -------------------------------------------------------------------------------
@@ -110,6 +111,7 @@ class Cell:
     def reset(self) -> None:
         """Empty the cell: every parcel removed, the arm at home."""
         self.world.reset()
+        self._view_bodies.clear()
         self.parcels.clear()
         self.on_conveyor.clear()
         self._build()
@@ -319,6 +321,41 @@ class Cell:
         for body in self.conveyor.advance(dt):
             spec = next(s for b, s in self.conveyor.queue if b == body)
             self.on_conveyor[spec.id] = (spec, body)
+
+    def belt_moving(self) -> bool:
+        """A parcel is on its way along the belt (fed, or riding and not at the station)."""
+        self._need_arm()
+        conveyor = self.conveyor
+        if conveyor.pending:
+            return True
+        if not conveyor.queue:
+            return False
+        return conveyor.at_station() is None or len(conveyor.queue) > 1
+
+    def arm_in_view(self, container: int) -> bool:
+        """True when a link of the arm (its collision meshes) or the held parcel is inside the
+        container camera's view of the container: the pyramid from the camera to the
+        container's inner floor, where it would stand between the camera and the heightmap."""
+        self._need_arm()
+        c = self.world.client
+        if container not in self._view_bodies:
+            geom, apex = self.containers[container], np.asarray(
+                self.cameras[container].position, dtype=float)
+            o = geom.origin_array
+            corners = [o, o + [geom.length, 0, 0], o + [geom.length, geom.width, 0],
+                       o + [0, geom.width, 0]]
+            # A convex hull of its vertices; it collides with nothing (mask 0) and is queried
+            # with getClosestPoints only.
+            shape = pb.createCollisionShape(
+                pb.GEOM_MESH, vertices=[(v - apex).tolist() for v in corners] + [[0, 0, 0]],
+                physicsClientId=c)
+            body = pb.createMultiBody(0.0, shape, -1, basePosition=apex.tolist(),
+                                      physicsClientId=c)
+            pb.setCollisionFilterGroupMask(body, -1, 0, 0, physicsClientId=c)
+            self._view_bodies[container] = body
+        view = self._view_bodies[container]
+        bodies = [self.arm.body] + ([self.arm.held] if self.arm.held is not None else [])
+        return any(pb.getClosestPoints(b, view, 0.0, physicsClientId=c) for b in bodies)
 
     def joint_states(self) -> tuple[list[str], np.ndarray, np.ndarray]:
         self._need_arm()
