@@ -113,10 +113,30 @@ def test_generated_feed_is_repeatable():
 
 
 def test_height_error_pairs_each_belief_with_the_next_observation():
-    observed = [np.zeros((2, 2)), np.full((2, 2), 0.1)]
-    believed = [np.full((2, 2), 0.102), np.full((2, 2), 0.2)]
+    observed = [(1.0, np.zeros((2, 2))), (2.0, np.full((2, 2), 0.1))]
+    believed = [(1.0, np.full((2, 2), 0.102)), (2.0, np.full((2, 2), 0.2))]
     errors = height_errors_mm(believed, observed, final=np.full((2, 2), 0.19))
     assert errors == pytest.approx([2.0, 10.0])
+
+
+def test_height_error_skips_nothing_after_a_no_fit_decision():
+    # Decisions at 1 (placed), 2 (no fit: observed, no belief), 3 (placed).
+    observed = [(1.0, np.zeros((2, 2))), (2.0, np.full((2, 2), 0.1)),
+                (3.0, np.full((2, 2), 0.1))]
+    believed = [(1.0, np.full((2, 2), 0.101)), (3.0, np.full((2, 2), 0.3))]
+    errors = height_errors_mm(believed, observed, final=np.full((2, 2), 0.29))
+    assert errors == pytest.approx([1.0, 10.0])
+
+
+def test_fresh_after_is_the_settle_margin_past_the_outcome_or_past_now():
+    from bpp_agent.agent_node import fresh_after
+
+    # Simulated cell: by the outcome's stamp, whatever the node's clock reads when the arm's
+    # result comes (a loaded machine makes it late).
+    assert fresh_after(now=12.0, outcome_stamp=10.0, settle_margin=0.3) == pytest.approx(10.3)
+    assert fresh_after(now=10.1, outcome_stamp=10.0, settle_margin=0.3) == pytest.approx(10.3)
+    # A lab cell without outcomes: from when the arm was done.
+    assert fresh_after(now=5.0, outcome_stamp=None, settle_margin=0.3) == pytest.approx(5.3)
 
 
 def test_camera_pose_matrix_of_the_simulated_camera():

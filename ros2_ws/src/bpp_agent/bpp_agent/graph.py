@@ -132,12 +132,16 @@ class EpisodeLog:
     outcomes: list[dict] = field(default_factory=list)
     packing_state: dict[int, dict] = field(default_factory=dict)
     decision_ms: list[float] = field(default_factory=list)
-    believed: list[np.ndarray] = field(default_factory=list)
-    observed: list[np.ndarray] = field(default_factory=list)
+    # (stamp s, heightmap m) of each decision's observation and of each placement's belief.
+    believed: list[tuple[float, np.ndarray]] = field(default_factory=list)
+    observed: list[tuple[float, np.ndarray]] = field(default_factory=list)
     placements: dict[str, dict] = field(default_factory=dict)
     clock: list[tuple[float, float]] = field(default_factory=list)    # (wall, sim) s
     cell_time: dict[str, str] = field(default_factory=dict)  # the cell's time diagnostics
     depth_times: list[float] = field(default_factory=list)
+    depth_stamps: list[float] = field(default_factory=list)   # simulated s
+    # (stamp s, {joint: position}) of every joint state: where the arm was at a stamp.
+    joint_states: list[tuple[float, dict[str, float]]] = field(default_factory=list)
     last_depth: object = None
     last_info: object = None
     feed_ended: bool = False
@@ -235,9 +239,11 @@ class Observer:
         elif topic == '/agent/decision_ms':
             log.decision_ms.append(float(msg.data))
         elif topic == '/agent/heightmap/believed':
-            log.believed.append(image_msg_to_heightmap(msg))
+            log.believed.append((seconds_from_stamp(msg.header.stamp),
+                                 image_msg_to_heightmap(msg)))
         elif topic == '/agent/heightmap/observed':
-            log.observed.append(image_msg_to_heightmap(msg))
+            log.observed.append((seconds_from_stamp(msg.header.stamp),
+                                 image_msg_to_heightmap(msg)))
         elif topic == '/agent/placement':
             log.placements[msg.box_id] = {
                 'extents': [msg.extents.x, msg.extents.y, msg.extents.z],
@@ -250,7 +256,11 @@ class Observer:
                     log.cell_time = {kv.key: kv.value for kv in status.values}
         elif topic.endswith('/depth/image'):
             log.depth_times.append(now)
+            log.depth_stamps.append(seconds_from_stamp(msg.header.stamp))
             log.last_depth = msg
+        elif topic == '/joint_states':
+            log.joint_states.append((seconds_from_stamp(msg.header.stamp),
+                                     dict(zip(msg.name, msg.position))))
         elif topic.endswith('/depth/camera_info'):
             log.last_info = msg
 
@@ -425,13 +435,18 @@ def _wait_episode(procs: list[NodeProcess], observer: Observer, timeout_s: float
         time.sleep(0.2)
 
 
-def height_errors_mm(believed: list[np.ndarray], observed: list[np.ndarray],
+def height_errors_mm(believed: list[tuple[float, np.ndarray]],
+                     observed: list[tuple[float, np.ndarray]],
                      final: np.ndarray | None) -> list[float]:
-    """Mean |believed - observed| (mm) per decision: the belief after box n against the
-    observation the next decision (or the end) started from."""
-    after = list(observed[1:]) + ([final] if final is not None else [])
-    return [float(np.mean(np.abs(b - o)) * 1e3) for b, o in zip(believed, after)
-            if b.shape == o.shape]
+    """Mean |believed - observed| (mm) per placement: the belief after a box (stamped at its
+    decision) against the first observation stamped after it (the next decision's, a no-fit
+    one included), else the final one."""
+    errors = []
+    for stamp, belief in believed:
+        after = next((o for t, o in sorted(observed, key=lambda x: x[0]) if t > stamp), final)
+        if after is not None and after.shape == belief.shape:
+            errors.append(float(np.mean(np.abs(belief - after)) * 1e3))
+    return errors
 
 
 def final_heightmap(log: EpisodeLog, cfg: DemoConfig) -> np.ndarray | None:
@@ -502,6 +517,8 @@ def summarise(log: EpisodeLog, cfg: DemoConfig, wall_s: float, domain: int) -> d
         'time_mode': log.cell_time.get('time_mode', cfg.time_scale),
         'realtime_factor_arm_moving': _float_or_none(
             log.cell_time.get('realtime_factor_arm_moving')),
+        'decision_images_with_arm': _float_or_none(
+            log.cell_time.get('decision_images_with_arm')),
         'decision_ms_median': float(np.median(log.decision_ms)) if log.decision_ms else None,
         'height_error_mm_mean': float(np.mean(errors)) if errors else None,
         'realtime_factor': rtf,
@@ -510,6 +527,35 @@ def summarise(log: EpisodeLog, cfg: DemoConfig, wall_s: float, domain: int) -> d
         'ros_domain_id': domain,
         'packing_state': state,
     }
+
+
+def arm_in_view_at_images(log: EpisodeLog, n_containers: int = 1, max_gap: float = 0.011
+                          ) -> tuple[list[float], list[float]]:
+    """(checked, in view): stamps of the depth images the run published that could be
+    checked, and of those taken while, by the joint states, the arm stood in a camera's view
+    (bpp_sim.physics.Cell.arm_in_view with the arm at the latest joint state stamped at or
+    before the image, at most max_gap s before it: the observer's best-effort subscription may
+    miss some). An independent check of the cell's rule."""
+    from bpp_sim.physics.cell import Cell, CellConfig
+
+    states = sorted(log.joint_states, key=lambda x: x[0])
+    times = np.array([t for t, _ in states])
+    cell = Cell(CellConfig(with_arm=True, n_containers=n_containers))
+    try:
+        names = cell.arm_joint_names
+        checked, bad = [], []
+        for stamp in sorted(set(log.depth_stamps)):
+            i = int(np.searchsorted(times, stamp + 1e-9, side='right')) - 1
+            if i < 0 or stamp - times[i] > max_gap:
+                continue
+            joints = states[i][1]
+            cell.arm.reset_joints(np.array([joints[n] for n in names]))
+            checked.append(stamp)
+            if any(cell.arm_in_view(k) for k in range(n_containers)):
+                bad.append(stamp)
+        return checked, bad
+    finally:
+        cell.close()
 
 
 def _float_or_none(text: str | None) -> float | None:
@@ -597,7 +643,7 @@ def save_pngs(out: Path, log: EpisodeLog, final: np.ndarray | None, cfg: DemoCon
     if final is not None:
         panels.append(('observed at the end (m)', final))
     if log.believed:
-        panels.append(('believed after the last placement (m)', log.believed[-1]))
+        panels.append(('believed after the last placement (m)', log.believed[-1][1]))
     if log.last_depth is not None:
         panels.append(('last depth image (m)', image_msg_to_depth(log.last_depth)))
     if not panels:

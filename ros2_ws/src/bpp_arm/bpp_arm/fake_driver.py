@@ -6,6 +6,12 @@ reversed order, plus a foreign joint, as a reminder that consumers index by name
 speed scaling in percent and serves the std_srvs/SetBool suction service. `freeze_at` stops the
 arm at a trajectory time (a stuck arm). `measure_node_cycles` runs the arm node against it in
 one process and returns what each ExecutePlacement goal reported.
+
+With `sim_speed` it is a simulator instead: it owns a simulated clock (/clock) that runs
+sim_speed simulated seconds per wall second, stamps the joint states with it, starts each
+trajectory at its header stamp and stops the clock at each of the trajectory's barriers until
+the arm node acknowledges the joint state there (as the simulated cell does), and records the
+simulated time of every suction call.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ import time
 from bpp_msgs.action import ExecutePlacement
 import numpy as np
 from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import SetBool
@@ -25,13 +32,26 @@ from trajectory_msgs.msg import JointTrajectory
 
 from bpp_arm.kinematics import JOINT_NAMES
 from bpp_arm.layout import CellLayout
+from bpp_arm.timing import barrier_times
+
+SIM_START = 100.0   # simulated seconds on the clock when a simulating FakeDriver starts
 
 
 class FakeDriver(Node):
     def __init__(self, speed_percent: float = 100.0, q0: np.ndarray | None = None,
-                 suction_service: str = '/cell/suction') -> None:
+                 suction_service: str = '/cell/suction', sim_speed: float | None = None,
+                 lockstep_topic: str = '/arm/processed_time') -> None:
         super().__init__('fake_driver')
         self.speed_percent = speed_percent
+        self.sim_speed = sim_speed
+        self.sim = SIM_START
+        self.acked = -math.inf
+        self.barriers: list[float] = []
+        self.suction_times: list[float] = []   # simulated time of each suction call
+        self.barrier_waits = 0                 # ticks the clock stood at a barrier
+        if sim_speed is not None:
+            self.clock_pub = self.create_publisher(Clock, '/clock', 10)
+            self.create_subscription(Clock, lockstep_topic, self._on_ack, 10)
         self.q = CellLayout().ready_q() if q0 is None else np.asarray(q0, float)
         self.lock = threading.Lock()
         self.trajectories: list[JointTrajectory] = []
@@ -56,11 +76,15 @@ class FakeDriver(Node):
         from when this callback ran: sharing one Python process with the node, the callback
         can run late, where a driver in its own process (the real one) starts within
         milliseconds. rclpy passes `info` because the callback takes two arguments."""
-        now_ns = self.get_clock().now().nanoseconds
-        source_ns = info.get('source_timestamp', 0) if isinstance(info, dict) else 0
-        # The source stamp is the system clock, as this node's clock: a stamp more than 5 s
-        # off is another clock (simulated time), so start now.
-        start_ns = source_ns if 0 <= now_ns - source_ns <= 5_000_000_000 else now_ns
+        now_ns = self._now_ns()
+        if self.sim_speed is not None:
+            stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            start_ns = stamp_ns or now_ns   # simulated time: the stamp says when
+        else:
+            source_ns = info.get('source_timestamp', 0) if isinstance(info, dict) else 0
+            # The source stamp is the system clock, as this node's clock: a stamp more than
+            # 5 s off is another clock, so start now.
+            start_ns = source_ns if 0 <= now_ns - source_ns <= 5_000_000_000 else now_ns
         with self.lock:
             self.trajectories.append(msg)
             order = [msg.joint_names.index(n) for n in JOINT_NAMES]
@@ -68,26 +92,63 @@ class FakeDriver(Node):
                          for p in msg.points]
             q = [self.q.copy()] + [np.array(p.positions)[order] for p in msg.points]
             self._active = (start_ns, np.array(t), np.array(q))
+            if self.sim_speed is not None and all(len(p.velocities) == 6 for p in msg.points):
+                qd = [np.zeros(6)] + [np.array(p.velocities) for p in msg.points]
+                self.barriers = sorted(start_ns * 1e-9 + barrier_times(np.array(t),
+                                                                       np.array(qd)))
+
+    def _now_ns(self) -> int:
+        if self.sim_speed is None:
+            return self.get_clock().now().nanoseconds
+        return int(round(self.sim * 1e9))
+
+    def _on_ack(self, msg: Clock) -> None:
+        self.acked = max(self.acked, msg.clock.sec + msg.clock.nanosec * 1e-9)
 
     def _on_suction(self, request, response):
         self.suction_calls.append(bool(request.data))
+        self.suction_times.append(self.sim)
         response.success = True
         return response
 
+    def _advance_sim(self) -> None:
+        """One tick of the simulated clock, unless it stands at a barrier not yet acked."""
+        step = 0.01 * self.sim_speed
+        with self.lock:
+            while self.barriers and self.acked >= self.barriers[0]:
+                self.barriers.pop(0)
+            if self.barriers and self.sim + step > self.barriers[0]:
+                if self.sim < self.barriers[0]:
+                    self.sim = self.barriers[0] + 1e-6   # the state at the barrier goes out
+                else:
+                    self.barrier_waits += 1
+                    return
+            else:
+                self.sim += step
+        self.clock_pub.publish(Clock(clock=self._time_msg()))
+
+    def _time_msg(self):
+        from builtin_interfaces.msg import Time
+
+        ns = self._now_ns()
+        return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
     def _tick(self) -> None:
+        if self.sim_speed is not None:
+            self._advance_sim()
         # One clock reading for the position and its stamp: read apart, a thread switch
         # between them (the GIL, shared with the node in tests) stamped positions 0.3 s late.
-        now = self.get_clock().now()
+        now_ns = self._now_ns()
         with self.lock:
             if self._active is not None:
                 start_ns, t, q = self._active
-                tau = (now.nanoseconds - start_ns) * 1e-9 * self.speed_percent / 100.0
+                tau = max(0.0, (now_ns - start_ns) * 1e-9 * self.speed_percent / 100.0)
                 if self.freeze_at is not None:
                     tau = min(tau, self.freeze_at)
                 self.q = np.array([np.interp(tau, t, q[:, j]) for j in range(6)])
             q = self.q.copy()
         msg = JointState()
-        msg.header.stamp = now.to_msg()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(now_ns, 1_000_000_000)
         msg.name = list(reversed(JOINT_NAMES)) + ['conveyor_belt_joint']
         msg.position = [float(v) for v in q[::-1]] + [0.0]
         self.pub.publish(msg)

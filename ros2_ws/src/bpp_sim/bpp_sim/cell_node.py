@@ -32,7 +32,6 @@ Topics (all remappable):
 
 from __future__ import annotations
 
-from dataclasses import replace
 import math
 import time
 
@@ -353,6 +352,8 @@ class CellNode(Node):
                          conveyor=ConveyorParams(length=float(self._p('conveyor_length')),
                                                  speed=float(self._p('conveyor_speed'))))
         self.cell = Cell(cfg)
+        from bpp_sim.physics.render_process import DepthRenderer
+
         self.renderer = DepthRenderer(self.cell, seed)
         self.depth_skipped = 0
         self.depth_arm_in_view = 0   # periodic images not taken: the arm was in view
@@ -373,6 +374,9 @@ class CellNode(Node):
 
     def _stamp(self) -> Time:
         return time_msg(self.cell.world.sim_time)
+
+    def _stamp_ns(self) -> int:
+        return int(round(self.cell.world.sim_time * 1e9))
 
     # -- stepping ----------------------------------------------------------------------------
 
@@ -520,7 +524,7 @@ class CellNode(Node):
                                       f'{in_view}; the decision image for {box} shows it')
         self.decision_for = box
         self.decision_msgs = []
-        self.renderer.request(self._stamp(), decision=True)
+        self.renderer.request(self._stamp(), self._stamp_ns(), decision=True)
 
     def _track_error(self, target: np.ndarray) -> None:
         """Largest joint error of the trajectory in progress, logged when it ends."""
@@ -604,7 +608,7 @@ class CellNode(Node):
         if any(self.cell.arm_in_view(k) for k in range(len(self.cell.containers))):
             self.depth_arm_in_view += 1
             return
-        self.renderer.request(self._stamp())
+        self.renderer.request(self._stamp(), self._stamp_ns())
 
     def _collect_depth(self) -> None:
         from bpp_sim.ros_conversions import camera_info_msg, depth_to_image_msg
@@ -865,102 +869,6 @@ class CellNode(Node):
         self.renderer.close()
         self.cell.close()
         super().destroy_node()
-
-
-def _render_worker(conn, cell_config, urdf: str, arm_base: tuple[list, list],
-                   seed: int) -> None:
-    """The depth cameras in a process of their own: a mirror of the cell's world (containers,
-    parcels, the arm) posed from each snapshot, so a render never stalls the control loop."""
-    import pybullet as pb
-
-    from bpp_sim.physics.cell import Cell
-    from bpp_sim.physics.parcels import ParcelSpec, spawn_parcel
-
-    # Containers and cameras only: the arm is drawn from its collision meshes (see
-    # robot.collision_visual_urdf), the conveyor is out of the cameras' view.
-    cell = Cell(replace(cell_config, with_arm=False))
-    c = cell.world.client
-    arm = pb.loadURDF(urdf, *arm_base, useFixedBase=True, physicsClientId=c)
-    joints = {pb.getJointInfo(arm, j, physicsClientId=c)[1].decode(): j
-              for j in range(pb.getNumJoints(arm, physicsClientId=c))}
-    bodies: dict[str, int] = {}
-    while True:
-        request = conn.recv()
-        if request is None:
-            break
-        parcels, arm_q, noise_key = request
-        # Each image's noise from the seed and its stamp: the same image for the same scene
-        # at the same simulated instant, whatever was rendered (or skipped) before it.
-        rng = np.random.default_rng([seed, noise_key])
-        for box_id in set(bodies) - set(parcels):
-            pb.removeBody(bodies.pop(box_id), physicsClientId=c)
-        for box_id, (size, pos, quat) in parcels.items():
-            if box_id not in bodies:
-                spec = ParcelSpec.from_size(box_id, size, 1.0)
-                bodies[box_id] = spawn_parcel(cell.world, spec, pos, quat)
-            pb.resetBasePositionAndOrientation(bodies[box_id], pos, quat, physicsClientId=c)
-        for name, q in arm_q.items():
-            pb.resetJointState(arm, joints[name], q, physicsClientId=c)
-        images = [cell.render_depth(k, rng=rng)[0] for k in range(len(cell.containers))]
-        conn.send(images)
-    cell.close()
-
-
-class DepthRenderer:
-    """Asks the render process for the depth images of snapshots (in order); picks them up
-    when ready."""
-
-    def __init__(self, cell, seed: int) -> None:
-        import multiprocessing as mp
-
-        from bpp_sim.physics.robot import collision_visual_urdf
-
-        self.cell = cell
-        arm = cell.arm
-        ctx = mp.get_context('spawn')  # no fork of a process that runs DDS threads
-        self.conn, child = ctx.Pipe()
-        base = ([float(v) for v in arm.base_position], [float(v) for v in arm.base_quat])
-        self.process = ctx.Process(
-            target=_render_worker, daemon=True,
-            args=(child, cell.config, collision_visual_urdf(arm.urdf_path), base, seed))
-        self.process.start()
-        self.pending: list[tuple[object, bool]] = []   # (stamp, decision) being rendered
-
-    def busy(self) -> bool:
-        return bool(self.pending)
-
-    def request(self, stamp, decision: bool = False) -> None:
-        """Snapshot the world now; its images come back from poll() stamped `stamp`."""
-        ids, pos, quat = self.cell.box_poses(conveyor=True)
-        parcels = {i: (tuple(self.cell.spec(i).size), pos[n].tolist(), quat[n].tolist())
-                   for n, i in enumerate(ids)}
-        names, q, _ = self.cell.joint_states()
-        key = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
-        self.conn.send((parcels, dict(zip(names, q.tolist())), key))
-        self.pending.append((stamp, decision))
-
-    def poll(self):
-        """(stamp, [depth per container], decision) of the oldest pending render once done,
-        else None."""
-        if not self.pending:
-            return None
-        if not self.process.is_alive():
-            raise RuntimeError(f'the depth render process died (exit code '
-                               f'{self.process.exitcode})')
-        if not self.conn.poll():
-            return None
-        images = self.conn.recv()
-        stamp, decision = self.pending.pop(0)
-        return stamp, images, decision
-
-    def close(self) -> None:
-        try:
-            self.conn.send(None)
-        except (BrokenPipeError, OSError):
-            pass
-        self.process.join(timeout=3.0)
-        if self.process.is_alive():
-            self.process.terminate()
 
 
 def main(args: list[str] | None = None) -> None:
