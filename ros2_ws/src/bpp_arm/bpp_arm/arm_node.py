@@ -18,7 +18,9 @@ Two clocks, one code path each:
   (rosgraph_msgs/Clock). The cell waits at the trajectory's barriers (the start of each dwell,
   where the suction is switched) for that acknowledgement, so the suction acts at the same
   simulated instant whatever the machine's load. Timeouts about motion are in simulated time;
-  the joint-state and service timeouts stay on the wall clock (is the peer alive?).
+  the joint-state and service timeouts stay on the wall clock (is the peer alive?). The
+  simulator echoes on [trajectory_start_topic] when it started each trajectory (on arrival if
+  it came after its stamp), and the node follows it from there.
 
 Interfaces (parameters in brackets):
   action      /execute_placement (bpp_msgs/action/ExecutePlacement) [action_name]
@@ -152,6 +154,7 @@ class ArmNode(Node):
         d('service_timeout', 2.0)
         d('monitor_rate', 50.0)
         d('lockstep_topic', '/arm/processed_time')
+        d('trajectory_start_topic', '/cell/trajectory_start')
         d('trajectory_lead', 0.1)
         p = self._p
         self.sim_time = bool(p('use_sim_time'))
@@ -179,6 +182,12 @@ class ArmNode(Node):
             Clock, p('lockstep_topic'), QoSProfile(depth=10,
                                                    reliability=ReliabilityPolicy.RELIABLE)) \
             if self.sim_time and p('lockstep_topic') else None
+        self.started_at: float | None = None   # the simulator's echo of a trajectory's start
+        if self.sim_time and p('trajectory_start_topic'):
+            self.create_subscription(Clock, p('trajectory_start_topic'), self._on_started,
+                                     QoSProfile(depth=10,
+                                                reliability=ReliabilityPolicy.RELIABLE),
+                                     callback_group=self.group)
         # Only the newest joint state matters: best effort, depth 1, so a busy executor never
         # works through a backlog of old states (they would read as tracking error).
         self.create_subscription(JointState, p('joint_states_topic'), self._on_joints,
@@ -260,6 +269,11 @@ class ArmNode(Node):
             idle = not self.busy
         if idle:
             self._ack(msg.header.stamp)   # nothing to act on between goals
+
+    def _on_started(self, msg: Clock) -> None:
+        with self.lock:
+            self.started_at = msg.clock.sec + msg.clock.nanosec * 1e-9
+            self.new_state.notify_all()
 
     def _ack(self, stamp) -> None:
         """Simulated time: tell the cell this state has been acted on (its barriers wait)."""
@@ -437,8 +451,19 @@ class ArmNode(Node):
         state is acted on at its stamp and acknowledged (the cell's barriers wait for it)."""
         start = self._now() + float(self._p('trajectory_lead'))
         msg.header.stamp = duration_to_time(start)
-        self.traj_pub.publish(msg)
         timeout = float(self._p('joint_state_timeout'))
+        with self.lock:
+            self.started_at = None
+        self.traj_pub.publish(msg)
+        if self._p('trajectory_start_topic'):
+            # The simulator says when it started it (on arrival when it came after its stamp).
+            with self.new_state:
+                if self.new_state.wait_for(lambda: self.started_at is not None, timeout):
+                    start = self.started_at
+                else:
+                    self.get_logger().warning(f'no start echoed on '
+                                              f'{self._p("trajectory_start_topic")} in '
+                                              f'{timeout:g} s; following from its stamp')
         reported: list[str] = []
         with self.lock:
             seen = self.joint_count

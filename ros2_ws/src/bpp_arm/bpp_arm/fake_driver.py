@@ -9,7 +9,8 @@ one process and returns what each ExecutePlacement goal reported.
 
 With `sim_speed` it is a simulator instead: it owns a simulated clock (/clock) that runs
 sim_speed simulated seconds per wall second, stamps the joint states with it, starts each
-trajectory at its header stamp and stops the clock at each of the trajectory's barriers until
+trajectory at its header stamp (on arrival if later; the start is echoed on
+/cell/trajectory_start) and stops the clock at each of the trajectory's barriers until
 the arm node acknowledges the joint state there (as the simulated cell does), and records the
 simulated time of every suction call.
 """
@@ -48,9 +49,11 @@ class FakeDriver(Node):
         self.acked = -math.inf
         self.barriers: list[float] = []
         self.suction_times: list[float] = []   # simulated time of each suction call
+        self.starts: list[float] = []          # simulated time each trajectory started
         self.barrier_waits = 0                 # ticks the clock stood at a barrier
         if sim_speed is not None:
             self.clock_pub = self.create_publisher(Clock, '/clock', 10)
+            self.start_pub = self.create_publisher(Clock, '/cell/trajectory_start', 10)
             self.create_subscription(Clock, lockstep_topic, self._on_ack, 10)
         self.q = CellLayout().ready_q() if q0 is None else np.asarray(q0, float)
         self.lock = threading.Lock()
@@ -79,7 +82,9 @@ class FakeDriver(Node):
         now_ns = self._now_ns()
         if self.sim_speed is not None:
             stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-            start_ns = stamp_ns or now_ns   # simulated time: the stamp says when
+            start_ns = max(stamp_ns, now_ns)   # the stamp says when; late: now
+            self.starts.append(start_ns * 1e-9)
+            self.start_pub.publish(Clock(clock=self._time_msg(start_ns)))
         else:
             source_ns = info.get('source_timestamp', 0) if isinstance(info, dict) else 0
             # The source stamp is the system clock, as this node's clock: a stamp more than
@@ -127,10 +132,10 @@ class FakeDriver(Node):
                 self.sim += step
         self.clock_pub.publish(Clock(clock=self._time_msg()))
 
-    def _time_msg(self):
+    def _time_msg(self, ns: int | None = None):
         from builtin_interfaces.msg import Time
 
-        ns = self._now_ns()
+        ns = self._now_ns() if ns is None else ns
         return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
     def _tick(self) -> None:

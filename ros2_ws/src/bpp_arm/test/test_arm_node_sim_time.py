@@ -90,8 +90,8 @@ def test_suction_switches_at_the_barrier_instant_in_simulated_time(sim_graph):
     assert result.success, result.reason
     assert driver.suction_calls == [True, False]
     msg = driver.trajectories[-1]
-    start = _stamp(msg)
-    assert start > sim0, 'a trajectory on simulated time is stamped ahead (when it starts)'
+    assert _stamp(msg) > sim0, 'a trajectory on simulated time is stamped ahead (its start)'
+    start = driver.starts[-1]
     t = np.array([0.0] + [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec
                           for p in msg.points])
     qd = np.array([np.zeros(6)] + [p.velocities for p in msg.points])

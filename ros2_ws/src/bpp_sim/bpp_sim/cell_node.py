@@ -22,6 +22,7 @@ Topics (all remappable):
               /speed_scaling_state_broadcaster/speed_scaling (std_msgs/Float64: 100 %, the
               simulated controller runs at nominal speed in simulated time), /diagnostics
               (the time mode and the real-time factor achieved)
+              /cell/trajectory_start (rosgraph_msgs/Clock: when each trajectory started)
   subscribes  /scaled_joint_trajectory_controller/joint_trajectory, /agent/placement (the
               planned pose of each box), /agent/rejected (boxes the agent will not place),
               /conveyor/queue (sync mode waits for the feed), /arm/processed_time (the arm
@@ -135,13 +136,13 @@ class TrajectoryTracker:
         qd[-1] = 0.0
         # Stamp 0: start now. A stamp ahead: start then (the arm node stamps its trajectories
         # a little ahead in simulated time). A stamp behind (it was in flight while the world
-        # ran): follow it as of its stamp, as the real controller does, so the cell and the
-        # arm node agree on where the trajectory is.
+        # ran): start now, from rest, and say so (the cell node echoes the start).
         start, self.late = now, 0.0
         stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         if stamp > 0:
             self.late = max(0.0, now - stamp)
-            start = stamp
+            start = max(stamp, now)
+        self.start = start
         # Interpolate from where the arm is to the first point when it starts later than 0.
         if t[0] > 0:
             t = np.concatenate([[0.0], t])
@@ -220,6 +221,10 @@ class CellNode(Node):
             description='where the arm node acknowledges the joint states it acted on; the '
                         'world waits at each trajectory barrier (a dwell\'s start) for it. '
                         'Empty: no barriers'))
+        d('trajectory_start_topic', '/cell/trajectory_start', ParameterDescriptor(
+            description='where the simulated time each trajectory started at is echoed (a '
+                        'late one starts on arrival, not at its stamp); the arm node follows '
+                        'it from there'))
         d('lockstep_timeout', 5.0, ParameterDescriptor(
             description='wall seconds a barrier or a sync wait for the feed may last before '
                         'the world goes on with a warning (a watchdog: is the peer alive?)',
@@ -270,6 +275,9 @@ class CellNode(Node):
         self.scaling_pub = self.create_publisher(
             Float64, '/speed_scaling_state_broadcaster/speed_scaling', 10)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.start_pub = self.create_publisher(
+            Clock, str(self._p('trajectory_start_topic')),
+            QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
         self.parcels_pub = self.create_publisher(ParcelStates, '/cell/parcel_states',
                                                  qos_profile_sensor_data)
         self.outcome_pub = self.create_publisher(PlacementOutcome, '/cell/placement_outcome',
@@ -847,10 +855,12 @@ class CellNode(Node):
             return
         self.goal_pending = None
         self.trajectory_box = self.station_box   # its placement may come after it
-        if self.tracker.late > 0.05:
-            self.get_logger().warning(
+        # When it starts, for the arm node (a late one starts now, not at its stamp).
+        self.start_pub.publish(Clock(clock=time_msg(self.tracker.start)))
+        if self.tracker.late > 0:
+            self.get_logger().info(
                 f'trajectory arrived {self.tracker.late * 1e3:.0f} ms (simulated) after its '
-                f'stamp; followed as of its stamp')
+                f'stamp; started on arrival')
         if not (self.lockstep_topic and self.count_publishers(self.lockstep_topic) > 0):
             self.tracker.barriers = Barriers()   # nobody acknowledges: no barriers
 

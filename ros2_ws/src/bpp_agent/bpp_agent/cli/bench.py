@@ -11,13 +11,14 @@ import importlib
 import json
 import time
 
-HELP = 'print speed and quality benchmarks (core, physics, arm, dqn)'
+HELP = 'print speed and quality benchmarks (core, physics, arm, dqn, graph)'
 
 SECTIONS: dict[str, str] = {
     'core': 'bpp_sim.packing.bench',
     'physics': 'bpp_sim.physics.bench',
     'arm': 'bpp_arm.bench',
     'dqn': 'bpp_agent.dqn.bench',
+    'graph': 'bpp_agent.graph_bench',
 }
 
 
