@@ -136,6 +136,15 @@ class AgentNode(Node):
             description='seconds a goal waits for the arm\'s action server to be discovered '
                         'before the box is reported ARM_FAILED',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=600.0)]))
+        d('depth_reliability', 'reliable', ParameterDescriptor(
+            description='QoS reliability of the depth and camera_info subscriptions: reliable '
+                        '(the simulated cell, the RealSense and Zivid drivers\' default: lost '
+                        'fragments are sent again) or best_effort (a camera that publishes with '
+                        'sensor-data QoS)'))
+        d('depth_wait_warning', 5.0, ParameterDescriptor(
+            description='wall seconds a box may wait for a fresh depth image before the node '
+                        'says so (and again every as many seconds)',
+            floating_point_range=[FloatingPointRange(from_value=0.1, to_value=600.0)]))
         d('settle_margin', 0.3, ParameterDescriptor(
             description='seconds after the outcome before a depth image counts as fresh',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=10.0)]))
@@ -151,14 +160,18 @@ class AgentNode(Node):
         self.arm = ActionClient(self, ExecutePlacement, '/execute_placement')
         self.depth: list[tuple[float, Image] | None] = [None] * self.n_containers
         self.info: list[CameraInfo | None] = [None] * self.n_containers
+        reliability = self.get_parameter('depth_reliability').value
+        if reliability not in ('reliable', 'best_effort'):
+            raise ValueError(f'depth_reliability must be reliable or best_effort, got '
+                             f'{reliability!r}')
+        depth_qos = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE) \
+            if reliability == 'reliable' else qos_profile_sensor_data
         for k in range(self.n_containers):
             base = f'/cell/container_{k}/depth'
             self.create_subscription(Image, f'{base}/image',
-                                     lambda m, k=k: self._on_depth(k, m),
-                                     qos_profile_sensor_data)
+                                     lambda m, k=k: self._on_depth(k, m), depth_qos)
             self.create_subscription(CameraInfo, f'{base}/camera_info',
-                                     lambda m, k=k: self._on_info(k, m),
-                                     qos_profile_sensor_data)
+                                     lambda m, k=k: self._on_info(k, m), depth_qos)
         self.create_subscription(BoxQueue, '/conveyor/queue', self._on_queue, QUEUE_QOS)
         self.create_subscription(PlacementOutcome, '/cell/placement_outcome', self._on_outcome,
                                  EVENTS_QOS)
@@ -171,6 +184,10 @@ class AgentNode(Node):
         # A goal sent before the action server is discovered is lost (as after a restart of
         # this node): it waits here until the server is ready, or arm_wait runs out.
         self.pending_goal: tuple[ExecutePlacement.Goal, float] | None = None
+        self.waiting_since: float | None = None   # wall time a box began to wait for depth
+        self.warned_at = 0.0
+        self.arm_lost_since: float | None = None
+        self.depth_wait_warning = float(self.get_parameter('depth_wait_warning').value)
         # Polling runs on the steady clock: in simulation the world may wait for this node's
         # decision, and a timer on the simulated clock would wait with it.
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -254,16 +271,53 @@ class AgentNode(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _tick(self) -> None:
+        if self.state == EXECUTING:
+            self._check_arm_alive()
         if self.state != IDLE or self.queue is None:
             return
         q = self.queue
         if not q.boxes or not q.at_pick_station:
+            self.waiting_since = None
             return
-        if any(d is None or d[0] < self.fresh_after for d in self.depth):
+        if any(d is None or d[0] < self.fresh_after for d in self.depth) or \
+                any(i is None for i in self.info):
+            self._waiting_for_depth()
             return
-        if any(i is None for i in self.info):
-            return
+        self.waiting_since = None
         self._decide(q)
+
+    def _waiting_for_depth(self) -> None:
+        """A box waits and no fresh image came: say so (every depth_wait_warning wall s); a
+        stale image is never used."""
+        now = time.monotonic()
+        if self.waiting_since is None:
+            self.waiting_since, self.warned_at = now, now
+        elif now - self.warned_at >= self.depth_wait_warning:
+            self.warned_at = now
+            stamps = [None if d is None else round(d[0], 3) for d in self.depth]
+            self.get_logger().warning(
+                f'{self.queue.boxes[0].id} waits: no fresh depth image for '
+                f'{now - self.waiting_since:.0f} s (need one stamped after '
+                f'{self.fresh_after:.3f} s; latest {stamps}, camera info '
+                f'{"in" if all(i is not None for i in self.info) else "missing"})')
+
+    def _check_arm_alive(self) -> None:
+        """A goal in flight whose action server went away (the arm node died) never ends by
+        itself, and a restarted server does not know it: once the server is back (or after
+        arm_wait wall seconds without it) the box is ARM_FAILED."""
+        if self.pending_goal is not None:
+            return   # not sent yet: _send_pending_goal waits for the server
+        ready = self.arm.server_is_ready()
+        now = time.monotonic()
+        if not ready and self.arm_lost_since is None:
+            self.arm_lost_since = now
+            self.get_logger().warning(f'{self.current}: the arm\'s action server went away '
+                                      f'with the goal in flight')
+        if self.arm_lost_since is None:
+            return
+        if ready or now - self.arm_lost_since > float(self.get_parameter('arm_wait').value):
+            self.arm_lost_since = None
+            self._arm_failed('the arm\'s action server went away with the goal in flight')
 
     def observed_heightmaps(self) -> np.ndarray:
         """(n, L, W) metres from the latest depth image of every container."""
@@ -281,8 +335,22 @@ class AgentNode(Node):
         return np.stack(maps)
 
     def footprint_cells(self, size_m: tuple[float, float, float]) -> tuple[int, int, int]:
-        """The cells a box is planned with: its footprint grown by the placement margin."""
+        """The cells a box is planned with: its footprint grown by the placement margin
+        (ValueError for a size that is not three finite positive numbers)."""
+        if len(size_m) != 3 or not all(math.isfinite(v) and v > 0 for v in size_m):
+            raise ValueError(f'size {list(size_m)} is not three finite positive numbers (m)')
         return self.spec.box_cells(size_m, self.margin)
+
+    def next_box_cells(self, boxes) -> np.ndarray:
+        """(k, 3) cells of the visible next boxes, leaving out those with a bad size: the cell
+        rejects them when they arrive, and they must never stop this node."""
+        cells = []
+        for b in boxes:
+            try:
+                cells.append(self.footprint_cells((b.size.x, b.size.y, b.size.z)))
+            except ValueError:
+                continue
+        return np.array(cells, dtype=np.float32).reshape(-1, 3)
 
     def _decide(self, q: BoxQueue) -> None:
         from bpp_sim.packing.candidates import heightmap_candidates, heightmaps_after
@@ -293,10 +361,14 @@ class AgentNode(Node):
         size_m = (box.size.x, box.size.y, box.size.z)
         self.current = box.id
         self.outcome_seen = False
+        try:
+            box_cells = self.footprint_cells(size_m)
+        except ValueError as exc:   # a lab cell feeds what it measured: never crash on it
+            self._reject(box.id, PlacementOutcome.REJECTED_INVALID, f'box {box.id}: {exc}')
+            return
         heights_m = self.observed_heightmaps()
         cells = np.clip(np.round(heights_m / self.cell_size), 0, self.spec.height)
         cells = cells.astype(np.int32)
-        box_cells = self.footprint_cells(size_m)
         cands, mask = heightmap_candidates(
             cells, box_cells, self.spec.height, orientations=self.orientations, rule=self.rule,
             generator=self.generator, support_ratio=self.support_ratio,
@@ -311,8 +383,7 @@ class AgentNode(Node):
                          f'(rule {self.rule})')
             self.decision_pub.publish(Float64(data=(time.perf_counter() - start) * 1e3))
             return
-        next_boxes = np.array([self.footprint_cells((b.size.x, b.size.y, b.size.z))
-                               for b in q.boxes[1:]], dtype=np.float32).reshape(-1, 3)
+        next_boxes = self.next_box_cells(q.boxes[1:])
         obs = {'heightmaps': cells.astype(np.float32),
                'box': np.asarray(box_cells, dtype=np.float32), 'next_boxes': next_boxes}
         action, score = self.policy.select(obs, {'action_mask': mask, 'candidates': cands})
@@ -361,20 +432,27 @@ class AgentNode(Node):
         goal, deadline = self.pending_goal
         if self.arm.server_is_ready():
             self.pending_goal = None
-            self.arm.send_goal_async(goal).add_done_callback(self._on_goal_response)
+            self.arm_lost_since = None
+            box = goal.box.id
+            self.arm.send_goal_async(goal).add_done_callback(
+                lambda f: self._on_goal_response(f, box))
         elif time.monotonic() > deadline:
             self.pending_goal = None
             self._arm_failed('the arm\'s action server /execute_placement was not available '
                              f'within {self.get_parameter("arm_wait").value:g} s')
 
-    def _on_goal_response(self, future) -> None:
+    def _on_goal_response(self, future, box: str) -> None:
+        if box != self.current or self.state != EXECUTING:
+            return   # a goal given up on (its server went away); its box has its outcome
         handle = future.result()
         if handle is None or not handle.accepted:
             self._arm_failed('the arm refused the goal')
             return
-        handle.get_result_async().add_done_callback(self._on_result)
+        handle.get_result_async().add_done_callback(lambda f: self._on_result(f, box))
 
-    def _on_result(self, future) -> None:
+    def _on_result(self, future, box: str) -> None:
+        if box != self.current or self.state != EXECUTING:
+            return
         wrapped = future.result()
         result = wrapped.result if wrapped is not None else None
         if result is None or not result.success:

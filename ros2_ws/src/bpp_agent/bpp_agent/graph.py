@@ -90,7 +90,8 @@ class NodeProcess:
     process: subprocess.Popen | None = None
 
     def start(self, env: dict[str, str]) -> None:
-        log = open(self.log_path, 'w', encoding='utf-8')
+        # Appended: a node restarted mid-episode keeps the log of its first life.
+        log = open(self.log_path, 'a' if self.process is not None else 'w', encoding='utf-8')
         # A session of its own: a Ctrl-C in the terminal reaches only the supervisor, which
         # then stops the nodes in order.
         self.process = subprocess.Popen(self.command, env=env, stdout=log,
@@ -146,6 +147,10 @@ class EpisodeLog:
     last_info: object = None
     feed_ended: bool = False
     queue_seen: bool = False
+    at_station: str | None = None          # the queue's head while it waits at the station
+    decisions: dict[str, int] = field(default_factory=dict)   # Placements per box
+    decision_wall: dict[str, float] = field(default_factory=dict)  # wall time of the first
+    trajectories: int = 0
 
 
 class Observer:
@@ -164,6 +169,8 @@ class Observer:
 
         self.log = EpisodeLog()
         self.lock = threading.Lock()
+        self.bag_lost: dict[str, int] = {}
+        self.bag_error = ''
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         self.node = Node('bpp_demo_observer', context=self.context)
@@ -185,6 +192,8 @@ class Observer:
                 qos = latched
             elif topic in ('/cell/placement_outcome', '/agent/rejected', '/agent/placement'):
                 qos = events
+            elif '/depth/' in topic:
+                qos = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
             else:
                 qos = qos_profile_sensor_data  # best effort matches every publisher
             cls = message_class(type_name)
@@ -236,6 +245,9 @@ class Observer:
         elif topic == '/conveyor/queue':
             log.queue_seen = True
             log.feed_ended = len(msg.boxes) == 0
+            log.at_station = msg.boxes[0].id if msg.boxes and msg.at_pick_station else None
+        elif topic == '/scaled_joint_trajectory_controller/joint_trajectory':
+            log.trajectories += 1
         elif topic == '/agent/decision_ms':
             log.decision_ms.append(float(msg.data))
         elif topic == '/agent/heightmap/believed':
@@ -245,6 +257,8 @@ class Observer:
             log.observed.append((seconds_from_stamp(msg.header.stamp),
                                  image_msg_to_heightmap(msg)))
         elif topic == '/agent/placement':
+            log.decisions[msg.box_id] = log.decisions.get(msg.box_id, 0) + 1
+            log.decision_wall.setdefault(msg.box_id, now)
             log.placements[msg.box_id] = {
                 'extents': [msg.extents.x, msg.extents.y, msg.extents.z],
                 'container': msg.container_id}
@@ -256,8 +270,11 @@ class Observer:
                     log.cell_time = {kv.key: kv.value for kv in status.values}
         elif topic.endswith('/depth/image'):
             log.depth_times.append(now)
-            log.depth_stamps.append(seconds_from_stamp(msg.header.stamp))
-            log.last_depth = msg
+            stamp = seconds_from_stamp(msg.header.stamp)
+            # The newest view by its stamp (a waiting cell re-sends older images).
+            if not log.depth_stamps or stamp >= max(log.depth_stamps):
+                log.last_depth = msg
+            log.depth_stamps.append(stamp)
         elif topic == '/joint_states':
             log.joint_states.append((seconds_from_stamp(msg.header.stamp),
                                      dict(zip(msg.name, msg.position))))
@@ -280,11 +297,13 @@ class Observer:
             return self.log
 
     def close(self) -> dict[str, int]:
+        """Stop; the bag's message counts per topic (what it lost is in bag_lost, bag_error)."""
         counts = {}
         with self.lock:
             if self.bag is not None:
-                counts = dict(self.bag.counts)
                 self.bag.close()
+                counts = dict(self.bag.counts)
+                self.bag_lost, self.bag_error = dict(self.bag.lost), self.bag.error
                 self.bag = None
         self.executor.shutdown(timeout_sec=2.0)
         self.node.destroy_node()
@@ -296,6 +315,75 @@ class Observer:
 def _pose_list(pose) -> list[float]:
     p, q = pose.position, pose.orientation
     return [p.x, p.y, p.z, q.x, q.y, q.z, q.w]
+
+
+class GraphHandle:
+    """What a fault injector may do to a running graph: watch the episode, stop and restart
+    nodes, set their parameters, publish on their topics (through the observer's node)."""
+
+    def __init__(self, procs: list[NodeProcess], observer: 'Observer', env: dict[str, str],
+                 out: Path) -> None:
+        self.procs = {p.name: p for p in procs}
+        self.observer = observer
+        self.env = env
+        self.out = out
+        self.expected_exits: set[str] = set()   # nodes the injector stops on purpose
+        self.notes: list[str] = []              # what it did, for the record
+        self.stop_requested = threading.Event()
+
+    def note(self, text: str) -> None:
+        self.notes.append(text)
+
+    def wait_for(self, predicate, timeout: float, period: float = 0.05) -> bool:
+        """Wait until predicate(EpisodeLog) holds (False after timeout wall s)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and not self.stop_requested.is_set():
+            with self.observer.lock:
+                if predicate(self.observer.log):
+                    return True
+            time.sleep(period)
+        return False
+
+    def kill(self, name: str, sig: int = signal.SIGKILL) -> None:
+        self.expected_exits.add(name)
+        p = self.procs[name].process
+        if p is not None and p.poll() is None:
+            p.send_signal(sig)
+            p.wait(10)
+        self.note(f'killed {name} ({signal.Signals(sig).name})')
+
+    def restart(self, name: str, delay: float = 1.0) -> None:
+        """Kill a node and start it again after delay wall seconds."""
+        self.kill(name)
+        time.sleep(delay)
+        self.procs[name].start(self.env)
+        self.expected_exits.discard(name)
+        self.note(f'restarted {name} after {delay:g} s')
+
+    def set_parameters(self, node: str, values: dict[str, object],
+                       timeout: float = 10.0) -> None:
+        """Set parameters of a running node through its standard set_parameters service."""
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+
+        client = self.observer.node.create_client(SetParameters, f'/{node}/set_parameters')
+        try:
+            if not client.wait_for_service(timeout_sec=timeout):
+                raise GraphError(f'/{node}/set_parameters is not available')
+            request = SetParameters.Request(parameters=[
+                Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
+            future = client.call_async(request)
+            deadline = time.monotonic() + timeout
+            while not future.done() and time.monotonic() < deadline:
+                time.sleep(0.01)
+            if not future.done():
+                raise GraphError(f'/{node}/set_parameters did not answer in {timeout:g} s')
+        finally:
+            self.observer.node.destroy_client(client)
+        self.note(f'set {node} {values}')
+
+    def publisher(self, msg_type, topic: str, qos=10):
+        return self.observer.node.create_publisher(msg_type, topic, qos)
 
 
 @dataclass
@@ -320,6 +408,12 @@ class DemoConfig:
     extra_params: dict[str, dict] = field(default_factory=dict)
     # Replace a node's command (tests: a stand-in node); the params file is appended.
     commands: dict[str, list[str]] = field(default_factory=dict)
+    # Wall seconds without a new outcome (the feed not ended) before the run is given up as
+    # stalled, naming the last outcome (a watchdog: the graph is alive but stuck).
+    stall_timeout_s: float = 180.0
+    # Called in a thread of its own once every node runs, with a GraphHandle (fault injection).
+    injector: object = None
+    bag_dir: Path | None = None    # where the bag goes (default out_dir/bag)
 
 
 def node_params(cfg: DemoConfig) -> dict[str, dict]:
@@ -362,6 +456,14 @@ def run_graph(cfg: DemoConfig, progress=print) -> dict:
     # The observer joins the same domain (rclpy reads it at init).
     os.environ['ROS_DOMAIN_ID'] = str(domain)
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    # A sequence file that cannot be read is an error before any node starts (bad boxes in a
+    # readable file are the cell's to reject and count).
+    from bpp_sim.conveyor_node import load_feed
+    from bpp_sim.packing.sequence import SequenceError
+    try:
+        load_feed(str(cfg.sequence_file), '', 0, cfg.cell_size)
+    except SequenceError as exc:
+        raise GraphError(str(exc)) from None
     params_file = out / 'params.yaml'
     write_params(params_file, node_params(cfg))
     procs = []
@@ -370,7 +472,7 @@ def run_graph(cfg: DemoConfig, progress=print) -> dict:
         procs.append(NodeProcess(name, command + ['--ros-args', '--params-file',
                                                   str(params_file)],
                                  out / 'logs' / f'{name}.log'))
-    bag_path = out / 'bag' if cfg.record_bag else None
+    bag_path = (Path(cfg.bag_dir) if cfg.bag_dir else out / 'bag') if cfg.record_bag else None
     if bag_path is not None and bag_path.exists():
         import shutil
         shutil.rmtree(bag_path)
@@ -389,15 +491,33 @@ def run_graph(cfg: DemoConfig, progress=print) -> dict:
         procs[-1].start(env)
         progress(f'demo: started {", ".join(p.name for p in procs)} '
                  f'(ROS_DOMAIN_ID={domain}, logs in {out / "logs"})')
-        failure = _wait_episode(procs, observer, cfg.timeout_s, start, progress)
+        handle = GraphHandle(procs, observer, env, out)
+        injector = None
+        if cfg.injector is not None:
+            injector = threading.Thread(target=_run_injector, args=(cfg.injector, handle),
+                                        daemon=True)
+            injector.start()
+        failure = _wait_episode(procs, observer, cfg.timeout_s, start, progress, handle,
+                                cfg.stall_timeout_s)
     except KeyboardInterrupt:
         failure = 'interrupted'
     finally:
+        if cfg.injector is not None and 'handle' in locals():
+            handle.stop_requested.set()
+            if injector is not None:
+                injector.join(timeout=15.0)
         codes = {p.name: p.stop() for p in reversed(procs)}
         bag_counts = observer.close()
     wall = time.monotonic() - start
     summary = summarise(observer.log, cfg, wall, domain)
     summary['bag_messages'] = bag_counts
+    if cfg.injector is not None and 'handle' in locals():
+        summary['injected'] = handle.notes
+    summary['bag_lost'] = observer.bag_lost
+    summary['bag_error'] = observer.bag_error
+    if observer.bag_error:
+        progress(f'demo: the bag lost {sum(observer.bag_lost.values())} message(s): '
+                 f'{observer.bag_error}')
     summary['exit_codes'] = codes
     summary['failure'] = failure
     write_outputs(out, observer.log, summary, cfg)
@@ -406,12 +526,23 @@ def run_graph(cfg: DemoConfig, progress=print) -> dict:
     return summary
 
 
+def _run_injector(injector, handle: GraphHandle) -> None:
+    try:
+        injector(handle)
+    except Exception as exc:   # the record says so; the episode is left to end by itself
+        handle.note(f'injector failed: {type(exc).__name__}: {exc}')
+
+
 def _wait_episode(procs: list[NodeProcess], observer: Observer, timeout_s: float,
-                  start: float, progress) -> str | None:
+                  start: float, progress, handle: GraphHandle | None = None,
+                  stall_timeout_s: float = math.inf) -> str | None:
     reported = 0
     done_at = None
+    last_change = time.monotonic()
     while True:
         for p in procs:
+            if handle is not None and p.name in handle.expected_exits:
+                continue
             rc = p.returncode()
             if rc is not None:
                 return (f'{p.name} exited with code {rc} before the episode ended; the end '
@@ -424,14 +555,27 @@ def _wait_episode(procs: list[NodeProcess], observer: Observer, timeout_s: float
             for o in log.outcomes[reported:]:
                 why = f' ({o["reason"]})' if o['reason'] else ''
                 progress(f'demo: {o["id"]}: {o["status"]}{why}')
+            if n != reported:
+                last_change = time.monotonic()
             reported = n
+            last = log.outcomes[-1]['id'] if log.outcomes else 'none yet'
+            waiting = log.at_station
         if ended and n >= arrived:
-            # Let the last packing state and images arrive.
+            # Let the last packing state and the cell's final view of the container arrive
+            # (an image stamped after the last outcome), 10 s at most.
             done_at = done_at or time.monotonic()
-            if time.monotonic() - done_at > 1.5:
+            with observer.lock:
+                last = max((o.get('sim_time', 0.0) for o in log.outcomes), default=0.0)
+                seen = max(log.depth_stamps, default=-1.0) > last
+            waited = time.monotonic() - done_at
+            if waited > 1.5 and (seen or waited > 10.0):
                 return None
         if time.monotonic() - start > timeout_s:
             return f'the episode did not end within {timeout_s:.0f} s ({n} outcomes so far)'
+        if not ended and time.monotonic() - last_change > stall_timeout_s:
+            return (f'stalled: no outcome for {stall_timeout_s:.0f} s (wall); the last was '
+                    f'{last}, {waiting or "no box"} waits at the station; see the nodes\' '
+                    f'logs')
         time.sleep(0.2)
 
 
@@ -576,13 +720,18 @@ def sequence_fill(cfg: DemoConfig) -> float | None:
 
 
 def box_sizes(sequence_file: Path) -> dict[str, list[float]]:
-    """id -> size (m) of the boxes in a sequence file (bad entries left out)."""
+    """id -> size (m) of the boxes in a sequence file. A later box under an id already seen
+    is the cell's duplicate (rejected, recorded as id#2...): the first keeps the id."""
     from bpp_sim.conveyor_node import load_feed
 
     try:
-        return {b['id']: b['size'] for b in load_feed(str(sequence_file), '', 0, 0.01)}
+        feed = load_feed(str(sequence_file), '', 0, 0.01)
     except Exception:  # the summary must not be lost over the record
         return {}
+    sizes: dict[str, list[float]] = {}
+    for b in feed:
+        sizes.setdefault(b['id'], b['size'])
+    return sizes
 
 
 def settled_extents(size: list[float], quat_xyzw: list[float]) -> list[float]:

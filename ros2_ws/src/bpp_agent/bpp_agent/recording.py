@@ -45,6 +45,10 @@ class BagRecorder:
     path: Path
     typestore: object = None
     counts: dict[str, int] = field(default_factory=dict)
+    # Messages not written (the disk full, the file gone) per topic, and the first error: the
+    # run goes on and the summary says what the bag lost.
+    lost: dict[str, int] = field(default_factory=dict)
+    error: str = ''
 
     def __post_init__(self) -> None:
         self.path = Path(self.path)
@@ -66,18 +70,30 @@ class BagRecorder:
     def write(self, topic: str, msgtype: str, cdr: bytes, timestamp_ns: int) -> None:
         if self._writer is None:
             raise RuntimeError('BagRecorder.write outside its with-block')
-        if topic not in self._connections:
-            if msgtype not in self.typestore.types:
-                raise KeyError(f'no definition for {msgtype} (topic {topic}) in the typestore')
-            self._connections[topic] = self._writer.add_connection(
-                topic, msgtype, typestore=self.typestore)
-        self._writer.write(self._connections[topic], int(timestamp_ns), bytes(cdr))
+        if topic not in self._connections and msgtype not in self.typestore.types:
+            raise KeyError(f'no definition for {msgtype} (topic {topic}) in the typestore')
+        if self.error:
+            self.lost[topic] = self.lost.get(topic, 0) + 1
+            return
+        try:
+            if topic not in self._connections:
+                self._connections[topic] = self._writer.add_connection(
+                    topic, msgtype, typestore=self.typestore)
+            self._writer.write(self._connections[topic], int(timestamp_ns), bytes(cdr))
+        except OSError as exc:
+            self.error = (f'bag {self.path}: {exc.strerror or exc} (writing stopped at a '
+                          f'message on {topic})')
+            self.lost[topic] = self.lost.get(topic, 0) + 1
+            return
         self.counts[topic] = self.counts.get(topic, 0) + 1
 
     def close(self) -> None:
         if self._writer is not None:
-            self._writer.close()
-            self._writer = None
+            writer, self._writer = self._writer, None
+            try:
+                writer.close()
+            except OSError as exc:   # the summary and index could not be written
+                self.error = self.error or f'bag {self.path}: {exc.strerror or exc} on close'
 
 
 def bag_summary(path: str | Path) -> dict[str, dict]:

@@ -61,6 +61,11 @@ LATCHED_QOS = QoSProfile(depth=8, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 QUEUE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# Depth as the RealSense and Zivid drivers publish it by default: reliable, the newest few. A
+# 300 KB image sent best effort is lost whole when one fragment is, and on a busy machine the
+# one image a waiting world renders for a decision was lost for a minute; best-effort
+# subscribers (recorders, viewers) still match.
+DEPTH_QOS = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE)
 # Wall seconds between re-publications while the world waits (so late joiners and lost
 # best-effort messages are covered, and the graph sees the clock is alive).
 HOLD_REPUBLISH = 0.1
@@ -107,8 +112,10 @@ def check_box(box_id: str, size: tuple[float, float, float], mass: float,
 class TrajectoryTracker:
     """Joint targets from the latest JointTrajectory, by joint name, against simulated time."""
 
-    def __init__(self, joint_names: list[str]) -> None:
+    def __init__(self, joint_names: list[str], limits=None) -> None:
+        """limits: bpp_arm.timing.MotionLimits in joint_names' order (None: unchecked)."""
         self.names = list(joint_names)
+        self.limits = limits
         self.t = None
         self.q = None
         self.finished = False
@@ -129,10 +136,33 @@ class TrajectoryTracker:
         if any(len(p.positions) != len(self.names) for p in msg.points):
             return 'every point needs a position for every joint'
         q = np.array([p.positions for p in msg.points])[:, order]
-        if all(len(p.velocities) == len(self.names) for p in msg.points):
+        if not np.all(np.isfinite(q)):
+            return 'positions must be finite'
+        given = [len(p.velocities) for p in msg.points]
+        if any(n not in (0, len(self.names)) for n in given) or 0 < given.count(0) < len(given):
+            return 'velocities must be empty or given for every joint in every point'
+        if given[0]:
             qd = np.array([p.velocities for p in msg.points])[:, order]
         else:
             qd = np.gradient(q, t, axis=0) if len(t) > 1 else np.zeros_like(q)
+        if self.limits is not None:
+            low, high = self.limits.position_lower, self.limits.position_upper
+            outside = np.flatnonzero(np.any((q < low) | (q > high), axis=0))
+            if len(outside):
+                return f'positions outside the joint limits ({self.names[outside[0]]})'
+            # The speed the points ask for between them (this controller interpolates
+            # linearly, from where the arm is to a first point later than 0), and the given one.
+            t_all = np.concatenate([[0.0], t]) if t[0] > 0 else t
+            q_all = np.vstack([current, q]) if t[0] > 0 else q
+            speed = np.abs(qd).max(axis=0)
+            if len(t_all) > 1:
+                implied = np.abs(np.diff(q_all, axis=0)) / np.diff(t_all)[:, None]
+                speed = np.maximum(speed, implied.max(axis=0))
+            over = np.flatnonzero(speed > self.limits.velocity * 1.05)
+            if len(over):
+                j = over[0]
+                return (f'{self.names[j]} would move at {speed[j]:.2f} rad/s, over its limit '
+                        f'{self.limits.velocity[j]:.2f} rad/s')
         qd[-1] = 0.0
         # Stamp 0: start now. A stamp ahead: start then (the arm node stamps its trajectories
         # a little ahead in simulated time). A stamp behind (it was in flight while the world
@@ -254,6 +284,21 @@ class CellNode(Node):
             description='let the UR10\'s links collide with the containers and parcels; off '
                         'by default because the arm planner has no collision model of the '
                         'arm (the held parcel always collides)'))
+        # Fault injection (bpp faults, tests): set at run time with set_parameters.
+        d('fault_depth_silent', 0.0, ParameterDescriptor(
+            description='fault: no depth image goes out for this many wall seconds from now'))
+        d('fault_depth_corruption', 0.0, ParameterDescriptor(
+            description='fault: this share of every depth image\'s pixels invalid (half NaN, '
+                        'half 0) and one dead row, from now on (0: off)'))
+        d('fault_drop_held', -1.0, ParameterDescriptor(
+            description='fault: the suction lets go this many simulated seconds after the '
+                        'next grasp (< 0: off; once)'))
+        d('fault_release_push', 0.0, ParameterDescriptor(
+            description='fault: the next released parcel slides off at this speed (m/s, along '
+                        'world x; once)'))
+        d('fault_joint_states_silent', 0.0, ParameterDescriptor(
+            description='fault: no joint states for this many wall seconds, from 1 simulated '
+                        'second into the next trajectory (once)'))
         d('seed', 0, ParameterDescriptor(
             description='seed of the camera noise (each image\'s noise is drawn from it and '
                         'its stamp)'))
@@ -287,10 +332,9 @@ class CellNode(Node):
         self.depth_pubs, self.info_pubs = [], []
         for k in range(len(self.cell.containers)):
             base = f'/cell/container_{k}/depth'
-            self.depth_pubs.append(self.create_publisher(Image, f'{base}/image',
-                                                         qos_profile_sensor_data))
+            self.depth_pubs.append(self.create_publisher(Image, f'{base}/image', DEPTH_QOS))
             self.info_pubs.append(self.create_publisher(CameraInfo, f'{base}/camera_info',
-                                                        qos_profile_sensor_data))
+                                                        DEPTH_QOS))
         self.create_subscription(JointTrajectory,
                                  '/scaled_joint_trajectory_controller/joint_trajectory',
                                  self._on_trajectory, 10)
@@ -310,6 +354,10 @@ class CellNode(Node):
         self.step_cpu = 0.0       # CPU seconds spent stepping (for the headroom figure)
         self.publish_cpu = 0.0
         self._start_clock()
+        self.faults = {'depth_silent_until': 0.0, 'depth_corruption': 0.0, 'drop_held': -1.0,
+                       'grasped_at': None, 'release_push': 0.0, 'joint_silent': 0.0,
+                       'joint_silent_at': None, 'joint_silent_until': 0.0}
+        self.add_on_set_parameters_callback(self._on_fault_params)
         # The stepping loop runs on the steady clock: it is what makes simulated time.
         steady = RclpyClock(clock_type=ClockType.STEADY_TIME)
         period = 0.002 if self.mode.free_running else 1.0 / float(self._p('control_rate'))
@@ -332,6 +380,7 @@ class CellNode(Node):
         self.awaiting_feed = False      # sync: an outcome went out, the next spawn is due
         self.last_outcome_time = -math.inf
         self.decision_for: str | None = None    # station box the decision image was made for
+        self.final_for = -math.inf              # outcome time the final image was made after
         self.decision_msgs: list[tuple[Image, CameraInfo]] = []
         self.decision_images_with_arm = 0
         # Real-time factor figures: (simulated, wall) seconds in all and while the arm moves.
@@ -365,7 +414,11 @@ class CellNode(Node):
         self.renderer = DepthRenderer(self.cell, seed)
         self.depth_skipped = 0
         self.depth_arm_in_view = 0   # periodic images not taken: the arm was in view
-        self.tracker = TrajectoryTracker(self.cell.arm_joint_names)
+        from bpp_arm.timing import MotionLimits
+
+        # As the UR controller: a trajectory over the UR10's position or speed limits is
+        # refused with the reason.
+        self.tracker = TrajectoryTracker(self.cell.arm_joint_names, MotionLimits.for_robot())
         self.tracker.hold(ready_q(), self.cell.world.sim_time)
         self.station_box: str | None = None   # at (or on its way to) the pick station
         self.goal_pending: str | None = None  # its placement came, its trajectory not yet
@@ -379,6 +432,64 @@ class CellNode(Node):
 
     def _sim_now(self) -> float:
         return self.cell.world.sim_time
+
+    # -- fault injection ---------------------------------------------------------------------
+
+    def _on_fault_params(self, params):
+        from rcl_interfaces.msg import SetParametersResult
+
+        f = self.faults
+        for param in params:
+            if not param.name.startswith('fault_'):
+                continue
+            value = float(param.value)
+            if param.name == 'fault_depth_silent':
+                f['depth_silent_until'] = time.monotonic() + value
+            elif param.name == 'fault_depth_corruption':
+                f['depth_corruption'] = min(max(value, 0.0), 1.0)
+            elif param.name == 'fault_drop_held':
+                f['drop_held'], f['grasped_at'] = value, None
+            elif param.name == 'fault_release_push':
+                f['release_push'] = value
+            elif param.name == 'fault_joint_states_silent':
+                f['joint_silent'], f['joint_silent_at'] = value, None
+            self.get_logger().warning(f'fault injected: {param.name} = {value:g}')
+        return SetParametersResult(successful=True)
+
+    def _depth_silent(self) -> bool:
+        return time.monotonic() < self.faults['depth_silent_until']
+
+    def _corrupt(self, depth: np.ndarray, noise_key: int) -> np.ndarray:
+        share = self.faults['depth_corruption']
+        if share <= 0:
+            return depth
+        depth = depth.copy()
+        rng = np.random.default_rng([int(self._p('seed')), noise_key, 1])
+        bad = rng.random(depth.shape) < share
+        half = rng.random(depth.shape) < 0.5
+        depth[bad & half] = np.nan
+        depth[bad & ~half] = 0.0
+        depth[depth.shape[0] // 3] = np.nan   # a dead row
+        return depth
+
+    def _step_faults(self) -> None:
+        """The armed faults that act at simulated times (checked with the joint states)."""
+        f, now = self.faults, self.cell.world.sim_time
+        if f['drop_held'] >= 0 and self.cell.held is not None:
+            if f['grasped_at'] is None:
+                f['grasped_at'] = now
+            elif now >= f['grasped_at'] + f['drop_held']:
+                f['drop_held'] = -1.0
+                box = self.cell.set_suction(False)
+                self.get_logger().warning(f'fault: suction lost, {box} dropped at '
+                                          f't={now:.2f} s')
+                if box is not None:
+                    self._released(box)
+        if f['joint_silent'] > 0 and f['joint_silent_at'] is not None and \
+                now >= f['joint_silent_at']:
+            f['joint_silent_until'] = time.monotonic() + f['joint_silent']
+            f['joint_silent'], f['joint_silent_at'] = 0.0, None
+            self.get_logger().warning('fault: joint states stop')
 
     def _stamp(self) -> Time:
         return time_msg(self.cell.world.sim_time)
@@ -442,8 +553,9 @@ class CellNode(Node):
             return 'feed'
         _, q, qd = self.cell.joint_states()
         # The decision image waits for decision_delay after the latest outcome: time must run.
-        image_due = self.station_box is not None and self.decision_for != self.station_box \
-            and now < self.last_outcome_time + self.decision_delay
+        image_due = (self.station_box is not None and self.decision_for != self.station_box
+                     or self._final_image_due()) and \
+            now < self.last_outcome_time + self.decision_delay
         if not (image_due or world_moving(self.cell.belt_moving(), bool(self.settling),
                                           self.tracker.active(now, q, qd))):
             return 'graph'   # a decision, a goal or a spawn: nothing moves until one comes
@@ -477,6 +589,7 @@ class CellNode(Node):
                 self._sim_due[key] = max(self._sim_due[key] + 1.0 / hz, now)
                 getattr(self, f'_publish_{key}')()
                 if key == 'joints':
+                    self._step_faults()
                     if target is not None:
                         self._track_error(target[0])
                     self._check_station()
@@ -505,18 +618,43 @@ class CellNode(Node):
             self._publish_clock()
             self._publish_joints()
             self._publish_parcels()
-        if self.decision_msgs and wall >= self._wall_due['decision']:
+        if self.decision_msgs and wall >= self._wall_due['decision'] and \
+                not self._depth_silent():
             self._wall_due['decision'] = wall + DECISION_REPUBLISH
             for k, (image, info) in enumerate(self.decision_msgs):
                 self.depth_pubs[k].publish(image)
                 self.info_pubs[k].publish(info)
+
+    def _final_image_due(self) -> bool:
+        """The feed has ended and the container has not been seen since the last outcome."""
+        return not self.feed_open and self.station_box is None and \
+            self.final_for != self.last_outcome_time > -math.inf
+
+    def _maybe_final_image(self) -> None:
+        """One image of the container at the end of the feed (the record's last observation),
+        once everything has settled and the arm is out of view."""
+        if not self._final_image_due():
+            return
+        now = self.cell.world.sim_time
+        _, q, qd = self.cell.joint_states()
+        if self.settling or self.tracker.active(now, q, qd) or \
+                now < self.last_outcome_time + self.decision_delay or \
+                any(self.cell.arm_in_view(k) for k in range(len(self.cell.containers))):
+            return
+        self.final_for = self.last_outcome_time
+        self.decision_msgs = []
+        # Re-sent while the world waits, as a decision image is (the record's last view).
+        self.renderer.request(self._stamp(), self._stamp_ns(), decision=True)
 
     def _maybe_decision_image(self) -> None:
         """Render the image the agent decides from, once per parcel: the parcel waits at the
         pick station, the arm stands still out of every camera's view, nothing settles, and
         the latest outcome is decision_delay old."""
         box = self.station_box
-        if box is None or box == self.decision_for or self.cell.at_pick_station() != box:
+        if box is None:
+            self._maybe_final_image()
+            return
+        if box == self.decision_for or self.cell.at_pick_station() != box:
             return
         now = self.cell.world.sim_time
         _, q, qd = self.cell.joint_states()
@@ -597,6 +735,8 @@ class CellNode(Node):
         self.clock_pub.publish(Clock(clock=self._stamp()))
 
     def _publish_joints(self) -> None:
+        if time.monotonic() < self.faults['joint_silent_until']:
+            return
         names, q, qd = self.cell.joint_states()
         stamp = self._stamp()
         msg = JointState(name=names)
@@ -627,14 +767,17 @@ class CellNode(Node):
         stamp, images, decision = done
         started = time.process_time()
         msgs = []
+        silent = self._depth_silent()
         for k, depth in enumerate(images):
+            depth = self._corrupt(depth, stamp.sec * 1_000_000_000 + stamp.nanosec + k)
             info = self.cell.camera_info(k)
             frame = info['frame_id']
             image = depth_to_image_msg(depth, stamp, frame)
             info_msg = camera_info_msg(info['k'], info['width'], info['height'], stamp, frame,
                                        p=info['p'])
-            self.depth_pubs[k].publish(image)
-            self.info_pubs[k].publish(info_msg)
+            if not silent:
+                self.depth_pubs[k].publish(image)
+                self.info_pubs[k].publish(info_msg)
             msgs.append((image, info_msg))
         if decision:
             self.decision_msgs = msgs
@@ -720,6 +863,13 @@ class CellNode(Node):
         reason = check_box(box.id, size, box.mass, self.container_size, self.known)
         if reason:
             box_id = box.id or f'invalid-{self.arrived}'
+            if box_id in self.known:
+                # Another parcel under an id already in the episode: it is recorded under a
+                # name of its own, so every parcel keeps exactly one outcome.
+                n = 2
+                while f'{box_id}#{n}' in self.known:
+                    n += 1
+                box_id = f'{box_id}#{n}'
             self.known.add(box_id)
             self.arrived += 1
             self._outcome(box_id, PlacementOutcome.REJECTED_INVALID, reason)
@@ -757,6 +907,7 @@ class CellNode(Node):
         self.cell.remove_parcel(msg.box_id)
         if self.station_box == msg.box_id:
             self.station_box = None
+            self.decision_msgs = []
         status = msg.status if msg.status in COUNT_FIELDS else PlacementOutcome.ARM_FAILED
         self._outcome(msg.box_id, status, msg.reason or 'rejected by the agent')
 
@@ -764,6 +915,7 @@ class CellNode(Node):
         box = self.station_box
         if box is not None and self.cell.held == box:
             self.station_box = None
+            self.decision_msgs = []   # the view it was decided from is gone
 
     def _on_suction(self, request: SetBool.Request, response: SetBool.Response):
         cup, _ = self.cell.arm.tcp_pose()
@@ -801,6 +953,11 @@ class CellNode(Node):
             rec.released_centre = self.cell.containers[container].to_container(pos[0])
             rec.released_quat = quat[0]
         self.settling[box_id] = self._sim_now()
+        if self.faults['release_push']:
+            self.cell.push(box_id, (self.faults['release_push'], 0.0, 0.0))
+            self.get_logger().warning(f'fault: {box_id} pushed at '
+                                      f'{self.faults["release_push"]:g} m/s on release')
+            self.faults['release_push'] = 0.0
 
     def _container_under(self, point_world: np.ndarray) -> int:
         for k, geom in enumerate(self.cell.containers):
@@ -855,6 +1012,8 @@ class CellNode(Node):
             return
         self.goal_pending = None
         self.trajectory_box = self.station_box   # its placement may come after it
+        if self.faults['joint_silent'] > 0 and self.faults['joint_silent_at'] is None:
+            self.faults['joint_silent_at'] = self.tracker.start + 1.0
         # When it starts, for the arm node (a late one starts now, not at its stamp).
         self.start_pub.publish(Clock(clock=time_msg(self.tracker.start)))
         if self.tracker.late > 0:

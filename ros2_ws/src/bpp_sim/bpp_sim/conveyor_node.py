@@ -18,7 +18,7 @@ from pathlib import Path
 import time
 
 from bpp_arm.ros_main import spin_node
-from bpp_msgs.msg import Box, BoxQueue, ParcelState, ParcelStates, PlacementOutcome
+from bpp_msgs.msg import Box, BoxQueue, PackingState, ParcelState, ParcelStates, PlacementOutcome
 from bpp_msgs.srv import SpawnBox
 import rclpy
 from rclpy.clock import Clock, ClockType
@@ -127,6 +127,18 @@ class ConveyorNode(Node):
                                  self._on_outcome, EVENTS_QOS)
         self.create_subscription(ParcelStates, '/cell/parcel_states', self._on_parcels,
                                  rclpy.qos.qos_profile_sensor_data)
+        # The cell's latched account: a conveyor (re)started mid-episode resumes after the
+        # boxes that already have an outcome, so none is fed twice and none skipped.
+        self.create_subscription(PackingState, '/cell/packing_state', self._on_packing_state,
+                                 QoSProfile(depth=8, reliability=ReliabilityPolicy.RELIABLE,
+                                            durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        self.resumed = False
+        self.started = time.monotonic()
+        self.declare_parameter('resume_wait', 3.0, ParameterDescriptor(
+            description='wall seconds to wait for the cell\'s latched packing state before '
+                        'the first spawn (a restarted conveyor resumes from it)',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=60.0)]))
+        self.resume_wait = self.get_parameter('resume_wait').value
         self.next_index = 0        # index of the box at (or on its way to) the pick station
         self.spawned = False       # the cell accepted feed[next_index]
         self.pending = None        # spawn future
@@ -142,7 +154,25 @@ class ConveyorNode(Node):
     def _now(self) -> float:
         return time.monotonic()
 
+    def _on_packing_state(self, msg: PackingState) -> None:
+        if self.resumed:
+            return
+        self.resumed = True
+        done = sum((msg.placed, msg.rejected_no_fit, msg.rejected_invalid, msg.fell,
+                    msg.toppled, msg.arm_failed))
+        if done or msg.arrived:
+            # Boxes with an outcome are behind us; one that arrived without an outcome waits
+            # at the station, and asking for it again is answered as accepted.
+            self.next_index = min(int(done), len(self.feed))
+            upcoming = self.feed[self.next_index]['id'] if self.next_index < len(self.feed) \
+                else 'none'
+            self.get_logger().info(f'resuming after {done} box(es) with an outcome '
+                                   f'({msg.arrived} arrived): next {upcoming}')
+
     def _tick(self) -> None:
+        if not self.resumed and time.monotonic() - self.started < self.resume_wait:
+            return   # wait for the cell's account first
+        self.resumed = True
         if self.pending is not None and self._now() - self.pending_since > self.retry_period * 5:
             # A service response can be lost while DDS is still matching the endpoints: ask
             # again (the cell answers a repeated request for the box it holds with success).
@@ -177,10 +207,15 @@ class ConveyorNode(Node):
             self.at_station = False
             self.publish_queue()
             return
-        # Refused: an invalid box gets its outcome from the cell (which advances the feed);
-        # a busy station is retried.
+        # Refused: an invalid box has its outcome from the cell (under its own name when its
+        # id was already in the episode): the feed moves on. A busy station is retried.
         self.get_logger().warning(f'cell refused box {box_id}: {resp.reason}')
-        self.spawned = resp.status == SpawnBox.Response.REJECTED_INVALID
+        if resp.status == SpawnBox.Response.REJECTED_INVALID:
+            self.next_index += 1
+            self.spawned = False
+            self.no_fit_run = 0
+            self._tick()
+            return
         self.retry_at = self._now() + self.retry_period
 
     def _on_outcome(self, msg: PlacementOutcome) -> None:

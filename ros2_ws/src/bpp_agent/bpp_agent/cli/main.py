@@ -28,6 +28,7 @@ COMMANDS: dict[str, str] = {
     'render': 'render',
     'arm': 'arm',
     'demo': 'demo',
+    'faults': 'faults',
     'record': 'record',
     'echo': 'echo',
 }
