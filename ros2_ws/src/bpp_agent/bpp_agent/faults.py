@@ -238,6 +238,7 @@ def _outcomes_at_least(n: int):
 def _inject_agent_restart(g: GraphHandle) -> None:
     # During a decision: the third parcel waits at the station (sync: the world waits for it).
     g.wait_for(_outcomes_at_least(2), 120)
+
     def deciding(log) -> bool:
         box = log.at_station
         return box is not None and box not in log.decisions and \

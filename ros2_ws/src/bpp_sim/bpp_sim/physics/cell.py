@@ -218,6 +218,11 @@ class Cell:
             self.arm.set_suction(False, [])
         self.world.remove(body)
 
+    def push(self, box_id: str, velocity: tuple[float, float, float]) -> None:
+        """Give a parcel a linear velocity (m/s, world frame): a slide after release."""
+        pb.resetBaseVelocity(self._body(box_id), list(velocity), [0.0, 0.0, 0.0],
+                             physicsClientId=self.world.client)
+
     def resting(self, ids: list[str]) -> np.ndarray:
         """Which of these parcels are at rest now (the settle velocity tolerances), (N,) bool:
         for a caller that steps the world itself instead of `settle()`."""
