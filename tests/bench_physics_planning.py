@@ -1,14 +1,19 @@
-"""Physics / structured utilization on the metric-cut parcels by planning: the same policy and
-sequences in both envs (default placement error: 5 mm, 1 degree yaw, 1 cm release), with the
-boxes planned exact-fit (margin 0) or with the agent node's clearance (each box planned
-`placement_margin` longer and wider, released centred in that footprint, leaning to its -x/-y
-neighbour). The question: does the clearance the cell runs with cost real (settled) volume, or
-only planned volume?
+"""Physics / structured utilization on unseen metric-cut sequences, per candidate generator and
+rule, and what each part of the feedback-driven placement adds: the same policy and sequences
+in both envs (default placement error: 5 mm, 1 degree yaw, 1 cm release; camera 320x240 at
+4 m), the ratio's spread over sequences (min / median / max), and the gap report (why each
+physics episode ended before its structured twin).
 
-    source env.sh && python3 tests/bench_physics_planning.py [SEQUENCES] [SEED0] [--json OUT]
+    source env.sh && python3 tests/bench_physics_planning.py [SEQUENCES] [SEED0]
+        [--rows main|ablation|rs125|all] [--json OUT]
 
+Rows: `main` = DBL with corners / extreme / grid under com and stack, and the shipped metric
+DQN as trained (com, extreme, 2 cm margin); `ablation` = each part taken away on its own from
+the defaults (level tolerance, edge snap, sliding release against any side, observed vs
+remembered corners) and all of them (the previous behaviour); `rs125` = DBL on RS-125.
 Not a test (no assertions): a measurement for docs/physics.md. No rclpy, no DDS. Sequences
-from SEED0 on (default 100: not the bench's 0-5, not the DQN's training seeds).
+from SEED0 on (default 1,000,000: the evaluation seeds, unseen in training and tuning; the
+defaults were chosen on seeds 4,000,000+).
 """
 
 from __future__ import annotations
@@ -18,39 +23,67 @@ import json
 import time
 
 from bpp_sim.physics import bench
+from bpp_sim.physics.env import PhysicsOptions
 
-CELL = {'candidates': 'extreme', 'orientations': 'yaw', 'lookahead': 1}   # the agent node's
-ROWS = (  # (policy, rule, packing overrides)
-    ('dbl', 'stack', {'candidates': 'corners'}),            # `bpp bench physics`'s planning
-    *[('dbl', rule, dict(CELL)) for rule in ('flat', 'com', 'stack', 'support-ratio', 'none')],
-    ('dbl', 'com', dict(CELL, placement_margin=0.01)),
-    ('dbl', 'com', dict(CELL, placement_margin=0.02)),
-    ('dqn', 'com', dict(CELL, placement_margin=0.02)),   # as trained and as the cell runs it
-    ('dqn', 'stack', dict(CELL, placement_margin=0.02)),
-    ('dqn', 'com', dict(CELL)),                          # off its training distribution
+OFF = {'level_tolerance': 0.0, 'snap': 0.0}
+NO_SLIDE = PhysicsOptions(slide_any_side=False)
+MAIN = (  # (label, dataset, policy, rule, packing, physics options)
+    *[(f'{gen} {rule}', 'metric-cut', 'dbl', rule, {'candidates': gen}, None)
+      for gen in ('corners', 'extreme', 'grid') for rule in ('com', 'stack')],
+    ('dqn as trained', 'metric-cut', 'dqn', 'com',
+     {'candidates': 'extreme', 'placement_margin': 0.02}, None),
 )
+PIECES = (('without the level tolerance', {'level_tolerance': 0.0}, None),
+          ('without the edge snap', {'snap': 0.0}, None),
+          ('without the sliding release (-x / -y lean only)', {}, NO_SLIDE),
+          ('without all three (the previous behaviour)', OFF, NO_SLIDE))
+ABLATION = tuple(
+    (f'{gen} stack {what}', 'metric-cut', 'dbl', 'stack', {'candidates': gen, **packing}, opts)
+    for gen, pieces in (('extreme', PIECES), ('corners', PIECES[1::2]))
+    for what, packing, opts in pieces)
+ABLATION += (
+    ('corners-remembered stack (defaults otherwise)', 'metric-cut', 'dbl', 'stack',
+     {'candidates': 'corners-remembered'}, None),
+    ('corners-remembered stack, previous behaviour', 'metric-cut', 'dbl', 'stack',
+     {'candidates': 'corners-remembered', **OFF}, NO_SLIDE),
+)
+RS125 = tuple((f'rs125 {rule}', 'rs125', 'dbl', rule, {'candidates': 'corners'}, None)
+              for rule in ('com', 'stack'))
+ROWS = {'main': MAIN, 'ablation': ABLATION, 'rs125': RS125}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('sequences', type=int, nargs='?', default=20)
-    parser.add_argument('seed0', type=int, nargs='?', default=100)
-    parser.add_argument('--json', help='write the rows here')
+    parser.add_argument('seed0', type=int, nargs='?', default=1_000_000)
+    parser.add_argument('--rows', choices=[*ROWS, 'all'], default='all')
+    parser.add_argument('--json', help='write the rows here (after each row)')
     args = parser.parse_args()
-    seqs = bench._sequences('metric-cut', args.sequences, seed0=args.seed0)
+    chosen = [r for name, rows in ROWS.items() if args.rows in (name, 'all') for r in rows]
+    seeds = list(range(args.seed0, args.seed0 + args.sequences))
+    cache: dict[str, list] = {}
     rows = []
-    for policy, rule, packing in ROWS:
+    for label, dataset, policy, rule, packing, opts in chosen:
+        if dataset not in cache:
+            cache[dataset] = bench._sequences(dataset, args.sequences, seed0=args.seed0)
         start = time.perf_counter()
-        row = bench.compare('metric-cut', rule, seqs, policy, packing=packing)
+        row = bench.compare(dataset, rule, cache[dataset], policy, options=opts,
+                            packing=packing, seeds=seeds)
+        row['label'] = label
         row['wall_s'] = time.perf_counter() - start
         rows.append(row)
-        print(f'{policy} {rule} {packing} ({row["wall_s"]:.0f} s)', flush=True)
+        print(f'{label} ({row["wall_s"]:.0f} s)', flush=True)
         bench._print_compare([row])
-    print('\nall rows (struct / phys = mean utilization; ratio = phys / struct):')
-    bench._print_compare(rows)
-    if args.json:
-        with open(args.json, 'w', encoding='utf-8') as f:
-            json.dump(rows, f, indent=1)
+        if args.json:
+            with open(args.json, 'w', encoding='utf-8') as f:
+                json.dump(rows, f, indent=1)
+    print(f'\nall rows, seeds {seeds[0]}-{seeds[-1]} (struct / phys = mean utilization; '
+          'ratio = phys / struct, then its min / median / max over the sequences):')
+    for row in rows:
+        print(f'  {row["label"]}')
+        bench._print_compare([row])
+    print('\nwhy physics episodes ended before their structured twins:')
+    bench._print_early_ends(rows)
 
 
 if __name__ == '__main__':

@@ -104,3 +104,40 @@ def test_the_runner_packs_a_sequence_in_physics():
                            PackingConfig(stability='flat'), seed=0)
     assert record['policy'] == 'first-fit' and record['physics']['env'] == 'physics'
     assert 0 < record['utilization'] <= 1
+
+
+def test_the_release_slides_against_the_side_the_plan_touches():
+    env = PhysicsPacking(PackingConfig(stability='none'))
+    env.reset(seed=0, options={'sequence': _sequence()})
+    push = env.physics.corner_push
+    env.observed_m[0] = 0.0
+    # Against the -x and -y walls: leaned into the corner, as before.
+    assert env._leaning_error(0, 0, 0, 3, 3, 0.0).bias == (-push, -push)
+    # Open floor all round: released as planned.
+    assert env._leaning_error(0, 3, 3, 3, 3, 0.0).bias == (0.0, 0.0)
+    # Touching only the +x wall and a +y neighbour: slides toward them.
+    env.observed_m[0, 7:10, 8] = 0.3
+    assert env._leaning_error(0, 7, 5, 3, 3, 0.0).bias == (push, push)
+    # A neighbour on -x wins over the +x wall.
+    env.observed_m[0, 6, 5:8] = 0.3
+    assert env._leaning_error(0, 7, 5, 3, 3, 0.0).bias[0] == -push
+    off = PhysicsPacking(PackingConfig(stability='none'),
+                         physics=PhysicsOptions(slide_any_side=False))
+    off.reset(seed=0, options={'sequence': _sequence()})
+    off.observed_m[0] = 0.0
+    assert off._leaning_error(0, 7, 3, 3, 3, 0.0).bias == (0.0, 0.0)
+    env.close()
+    off.close()
+
+
+def test_the_physics_env_uses_the_level_tolerance_of_metric_sequences():
+    seq = Sequence((0.4, 0.3, 0.3), [Box('a', (0.2, 0.3, 0.1)), Box('b', (0.2, 0.3, 0.09)),
+                                     Box('c', (0.4, 0.3, 0.05))], unit='m')
+    for tol, cells in ((0.0, 0), (0.01, 1), (0.025, 2)):
+        env = PhysicsPacking(PackingConfig(stability='flat', level_tolerance=tol)
+                             .for_sequence(seq))
+        env.reset(seed=0, options={'sequence': seq})
+        assert env.tolerance == cells and env.structures[0].tolerance == cells
+        env.close()
+    with pytest.raises(ValueError, match='level_tolerance'):
+        PackingConfig(level_tolerance=-0.01)

@@ -1,17 +1,25 @@
 """Where can the next box go? Candidate placements with a feasibility mask.
 
 Generators (per container and orientation):
-- `corners`: the paper's point list, kept by the environment: it starts with (0, 0) and each
-  placed box appends its corners (x+dx, y), (x, y+dy), (x+dx, y+dy).
+- `corners`: the paper's point list, read off the heightmap at every step: the corners of the
+  height plateaus (every grid vertex where plateau edges turn or meet), as the cell whose min
+  corner each is, in the paper's order per box ((x, y), (x+dx, y), (x, y+dy), (x+dx, y+dy):
+  by y, then x). Where the paper's remembered list is right (each box's top in view, its
+  neighbours at other heights) these are its points; they follow boxes that land off plan.
+- `corners-remembered`: the paper's list as the paper keeps it: (0, 0), then each placed box
+  appends (x+dx, y), (x, y+dy), (x+dx, y+dy); points whose column is full are dropped.
 - `grid`: every position where the footprint fits (exhaustive; for masks and small bins).
 - `extreme`: the event points of the heightmap: positions where the box, at its drop height,
   is blocked toward -x and toward -y (by a wall or a higher neighbour), i.e. the bottom-left
   corners a box can slide into. Computed from the heightmap alone, for all positions at once.
 
 Feasibility: inside the container, z + dz <= H (z = max height under the footprint, from a
-separable sliding-window max), and the stability rule. Everything is vectorised per
-(container, orientation); only `com`'s hull test and `stack`'s recursion run per candidate,
-and only for raised candidates that passed the cheap tests.
+separable sliding-window max), and the stability rule, with height steps of up to
+`tolerance` cells under the footprint counted as level (the box rests on the highest cell).
+`snap` adds, for each position, the footprint moved up to that many cells onto the observed
+edge of a higher neighbour toward -x / -y (`snap_positions`; for observed maps). Everything
+is vectorised per (container, orientation); only `com`'s hull test and `stack`'s recursion run
+per candidate, and only for raised candidates that passed the cheap tests.
 """
 
 from __future__ import annotations
@@ -29,7 +37,7 @@ ORIENTATIONS: dict[str, tuple[tuple[int, int, int], ...]] = {
     'yaw': ((0, 1, 2), (1, 0, 2)),
     'all': ((0, 1, 2), (1, 0, 2), (0, 2, 1), (2, 0, 1), (1, 2, 0), (2, 1, 0)),
 }
-GENERATORS = ('corners', 'grid', 'extreme')
+GENERATORS = ('corners', 'grid', 'extreme', 'corners-remembered')
 
 # (container, x, y, z, dx, dy, dz) -> stable? Called for `stack` only on raised candidates that
 # already passed the box's own `com` test (the structure lives in the env).
@@ -104,13 +112,74 @@ def extreme_positions(zmap: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.nonzero(blocked_x & blocked_y)
 
 
-def _positions(generator: str, zmap: np.ndarray,
-               points: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+def corner_positions(heightmap: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The corners of the height plateaus of a heightmap: every grid vertex (a, b) where
+    the edges between cells of different height (and the walls) turn or meet, given as the
+    cell (a, b) (vertices on the +x / +y walls have no cell and are left out). Ordered by y,
+    then x: for one box at (x, y) the paper's order (x, y), (x+dx, y), (x, y+dy), (x+dx, y+dy).
+    """
+    h = np.asarray(heightmap)
+    length, width = h.shape
+    pad = np.full((length + 2, width + 2), np.iinfo(np.int64).min, dtype=np.int64)
+    pad[1:-1, 1:-1] = h  # outside the walls: one value no cell has
+    q00, q10, q01, q11 = pad[:-1, :-1], pad[1:, :-1], pad[:-1, 1:], pad[1:, 1:]
+    v_low, v_high = q00 != q10, q01 != q11   # the vertical line x = a, below / above b
+    h_low, h_high = q00 != q01, q10 != q11   # the horizontal line y = b, left / right of a
+    vertical = v_low & v_high & ~h_low & ~h_high
+    horizontal = h_low & h_high & ~v_low & ~v_high
+    corner = (v_low | v_high | h_low | h_high) & ~vertical & ~horizontal
+    ys, xs = np.nonzero(corner[:length, :width].T)
+    return xs, ys
+
+
+def snap_positions(heightmap: np.ndarray, xs: np.ndarray, ys: np.ndarray, dx: int, dy: int,
+                   snap: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Footprints snapped onto the observed edge of a higher neighbour toward -x or -y: for
+    each position (x, y) and k <= snap, the position k cells further toward -x (or -y) whose
+    first k columns (rows) hold a higher neighbour's last cells, resting at the height of the
+    rest of the footprint. A camera claims a cell a box covers only in part (a few millimetres
+    of placement or yaw error); a compliant release slides the box against the neighbour, so
+    the box fits where the observed map says it is a cell short. The neighbour must go on
+    beyond those cells (a thin spike is no edge). Returns (x, y, z) of the snapped positions,
+    which the caller adds to its own (z as candidates' z: the bottom of the box)."""
+    out_x, out_y, out_z = [], [], []
+    length, width = heightmap.shape
+    for along in (0, 1):
+        size = dx if along == 0 else dy
+        for k in range(1, min(snap, size - 1) + 1):
+            keep = (xs >= k + 1) if along == 0 else (ys >= k + 1)
+            px, py = xs[keep], ys[keep]
+            if along == 0:
+                rest = window_reduce(heightmap, dx - k, dy)[px, py]
+                strip = window_reduce(heightmap, k, dy)[px - k, py]
+                beyond = window_reduce(heightmap, 1, dy)[px - k - 1, py]
+                qx, qy = px - k, py
+            else:
+                rest = window_reduce(heightmap, dx, dy - k)[px, py]
+                strip = window_reduce(heightmap, dx, k)[px, py - k]
+                beyond = window_reduce(heightmap, dx, 1)[px, py - k - 1]
+                qx, qy = px, py - k
+            ok = (strip > rest) & (beyond >= strip)
+            out_x.append(qx[ok])
+            out_y.append(qy[ok])
+            out_z.append(rest[ok])
+    if not out_x:
+        empty = np.zeros(0, dtype=np.intp)
+        return empty, empty, empty
+    return np.concatenate(out_x), np.concatenate(out_y), np.concatenate(out_z)
+
+
+def _positions(generator: str, zmap: np.ndarray, points: np.ndarray | None,
+               heightmap: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if generator == 'grid':
         xs, ys = np.indices(zmap.shape)
         return xs.ravel(), ys.ravel()
     if generator == 'extreme':
         return extreme_positions(zmap)
+    if generator == 'corners':
+        xs, ys = corner_positions(heightmap)
+        inside = (xs < zmap.shape[0]) & (ys < zmap.shape[1])
+        return xs[inside], ys[inside]
     if points is None or len(points) == 0:
         return np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)
     pts = np.asarray(points)
@@ -125,11 +194,15 @@ def candidates_for_box(heightmaps: np.ndarray, box: Seq[int], container_height: 
                        containers: Seq[int] | None = None,
                        corner_points: Seq[np.ndarray] | None = None,
                        stack_check: StackCheck | None = None,
+                       tolerance: int = 0, snap: int = 0,
                        ) -> tuple[Candidates, np.ndarray]:
     """Candidates for one box (l, w, h cells) over the given containers, and their mask.
 
     heightmaps: (n, L, W) or (L, W) integer cells. corner_points: per container an (M, 2)
-    array (generator `corners`). rule `stack` needs stack_check. With more candidates than
+    array (generator `corners-remembered`). rule `stack` needs stack_check (which applies its
+    own tolerance). tolerance: height steps of up to this many cells under a footprint count
+    as level (flat, support-ratio, com). snap: also offer footprints moved up to this many
+    cells onto a higher neighbour's observed edge (`snap_positions`). With more candidates than
     max_candidates the feasible ones are kept first, in generation order."""
     hms = np.asarray(heightmaps)
     if hms.ndim == 2:
@@ -138,8 +211,10 @@ def candidates_for_box(heightmaps: np.ndarray, box: Seq[int], container_height: 
     check_generator(generator)
     if rule == 'stack' and stack_check is None:
         raise ValueError("rule 'stack' needs the box structure: use StructuredPacking")
-    if generator == 'corners' and corner_points is None:
-        raise ValueError("generator 'corners' needs the environment's point list")
+    if generator == 'corners-remembered' and corner_points is None:
+        raise ValueError("generator 'corners-remembered' needs the environment's point list")
+    if tolerance < 0 or snap < 0:
+        raise ValueError(f'tolerance and snap must be >= 0 cells, got {tolerance}, {snap}')
     if containers is None:
         containers = range(hms.shape[0])
     length, width = hms.shape[1:]
@@ -151,15 +226,18 @@ def candidates_for_box(heightmaps: np.ndarray, box: Seq[int], container_height: 
                 continue
             zmap = drop_heights(hm, dx, dy)
             xs, ys = _positions(generator, zmap,
-                                None if corner_points is None else corner_points[c])
+                                None if corner_points is None else corner_points[c], hm)
+            zs = zmap[xs, ys]
+            if snap:
+                sx, sy, sz = snap_positions(hm, xs, ys, dx, dy, snap)
+                xs, ys, zs = (np.concatenate(v) for v in ((xs, sx), (ys, sy), (zs, sz)))
             if len(xs) == 0:
                 continue
-            zs = zmap[xs, ys]
             ok = zs + dz <= container_height
             idx = np.flatnonzero(ok)
             base_rule = 'com' if rule == 'stack' else rule
             ok[idx] = heightmap_stable(base_rule, hm, xs[idx], ys[idx], zs[idx], dx, dy,
-                                       support_ratio)
+                                       support_ratio, tolerance)
             if rule == 'stack':
                 for i in np.flatnonzero(ok & (zs > 0)):
                     ok[i] = stack_check(c, int(xs[i]), int(ys[i]), int(zs[i]), dx, dy, dz)
@@ -201,19 +279,22 @@ def heightmap_candidates(heightmaps: np.ndarray, box: Seq[int], container_height
                          orientations: str = 'yaw', rule: str = 'com',
                          generator: str = 'extreme', support_ratio: float = 0.8,
                          max_candidates: int | None = None,
+                         tolerance: int = 0, snap: int = 0,
                          ) -> tuple[Candidates, np.ndarray]:
     """Stateless candidates + mask from an observed heightmap and a box alone (for the ROS
-    agent node): heightmap-only rules (flat, com, support-ratio, cdrl, none), generators grid or
-    extreme."""
+    agent node): heightmap-only rules (flat, com, support-ratio, cdrl, none), generators
+    extreme, corners (read off the heightmap) or grid; tolerance and snap in cells as for
+    candidates_for_box."""
     if rule not in HEIGHTMAP_RULES:
         raise ValueError(f'rule {rule!r} cannot be judged from a heightmap alone; '
                          f'use one of {", ".join(HEIGHTMAP_RULES)}')
-    if generator == 'corners':
-        raise ValueError("generator 'corners' needs the placement history; use grid or extreme")
+    if generator == 'corners-remembered':
+        raise ValueError("generator 'corners-remembered' needs the placement history; use "
+                         "corners, extreme or grid")
     return candidates_for_box(np.asarray(heightmaps).astype(np.int32, copy=False), box,
                               container_height, orientations=orientations, rule=rule,
                               generator=generator, support_ratio=support_ratio,
-                              max_candidates=max_candidates)
+                              max_candidates=max_candidates, tolerance=tolerance, snap=snap)
 
 
 def heightmaps_after(heightmap: np.ndarray, candidates: Candidates) -> np.ndarray:

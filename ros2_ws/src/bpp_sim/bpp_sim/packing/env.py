@@ -47,8 +47,15 @@ class PackingConfig:
     to cells (the clearance a real arm places with; the agent node's parameter of that name).
     stability: flat | com | stack (alias pct) | support-ratio | cdrl | none (`support_ratio`
     for support-ratio).
+    level_tolerance: metres; height steps up to this under a footprint count as level for
+    flat, support-ratio, com and stack (the box rests on the highest cell). It applies to metric
+    sequences, as whole cells (0.01 m at 1 cm: one cell); sequences in cells use none.
+    snap: metres; on an observed heightmap (the physics env), footprints may also reach this
+    far (whole cells) onto a higher neighbour's edge toward -x / -y (the camera claims a cell a
+    box covers in part); metric sequences only, 0 = off.
     orientations: none | yaw | all.  lookahead: k boxes visible after the current one.
-    candidates: corners (the paper) | grid | extreme.  max_candidates: action-space size
+    candidates: corners (the paper's points, read off the heightmap) | corners-remembered (the
+    paper's list as remembered) | grid | extreme.  max_candidates: action-space size
     (None: every grid position for `grid`, else min(that, 256)).
     n_containers / multi_container: 'off' (one bin, the literature), 'parallel' (all n open,
     the paper), 'sequential' (open the next when nothing fits), 'on-demand' (sequential, and
@@ -63,6 +70,8 @@ class PackingConfig:
     placement_margin: float = 0.0
     stability: str = 'flat'
     support_ratio: float = 0.8
+    level_tolerance: float = 0.01
+    snap: float = 0.01
     orientations: str = 'yaw'
     lookahead: int = 1
     candidates: str = 'corners'
@@ -105,9 +114,19 @@ class PackingConfig:
             raise ValueError(f'max_candidates must be >= 1, got {self.max_candidates}')
         if not self.resolution > 0:
             raise ValueError(f'resolution must be positive, got {self.resolution}')
+        for name in ('level_tolerance', 'snap'):
+            if not 0.0 <= getattr(self, name) < 1.0:
+                raise ValueError(f'{name} must be in [0, 1) m, got {getattr(self, name)}')
         if not 0.0 <= self.placement_margin < 1.0:
             raise ValueError(f'placement_margin must be in [0, 1) m, got '
                              f'{self.placement_margin}')
+
+    def tolerance_cells(self, metric: bool, metres: float | None = None) -> int:
+        """level_tolerance (or `metres`) in whole cells; 0 for sequences in cells."""
+        if not metric:
+            return 0
+        value = self.level_tolerance if metres is None else metres
+        return int(np.floor(value / self.resolution + 1e-9))
 
     @property
     def spec(self) -> ContainerSpec:
@@ -186,6 +205,7 @@ class StructuredPacking(gym.Env):
         if margin and not seq.metric:
             raise ValueError(f'placement_margin ({margin} m) needs a metric sequence; this one '
                              f'is in {seq.unit}')
+        self.tolerance = self.config.tolerance_cells(seq.metric)
         self.cells = np.array([spec.box_cells(b.size, margin) for b in seq.boxes],
                               dtype=np.int32).reshape(-1, 3)
         # The stack rule weighs boxes by mass when every box has one, else by volume.
@@ -202,7 +222,8 @@ class StructuredPacking(gym.Env):
         cfg = self.config
         n = cfg.n_containers
         self.heightmaps = np.zeros((n, *self.spec_grid.shape), dtype=np.int32)
-        self.structures = [StackStructure(self.spec_grid.shape) for _ in range(n)]
+        self.structures = [StackStructure(self.spec_grid.shape, self.tolerance)
+                           for _ in range(n)]
         self.corner_points: list[list[tuple[int, int]]] = [[(0, 0)] for _ in range(n)]
         self.n_open = n if cfg.multi_container == 'parallel' else 1
         self.outcomes: dict[int, dict] = {}
@@ -290,14 +311,19 @@ class StructuredPacking(gym.Env):
             return self.structures[c].check(x, y, z, dx, dy, dz, mass, own_checked=True)
 
         points = None
-        if cfg.candidates == 'corners':
+        if cfg.candidates == 'corners-remembered':
             points = [np.array(p, dtype=np.intp).reshape(-1, 2) for p in self.corner_points]
         self._cands, self._mask = candidates_for_box(
             self.heightmaps, self.cells[self.index], cfg.container_size[2],
             orientations=cfg.orientations, rule=cfg.stability, generator=cfg.candidates,
             support_ratio=cfg.support_ratio, max_candidates=self.n_actions,
             containers=self._open_containers(), corner_points=points,
-            stack_check=stack_check)
+            stack_check=stack_check, tolerance=self.tolerance, snap=self._snap_cells())
+
+    def _snap_cells(self) -> int:
+        """Cells a footprint may snap onto a neighbour's edge: none on an exact heightmap
+        (the edge is really there); the physics env's observed map overrides this."""
+        return 0
 
     # ------------------------------------------------------------------ hooks
 
@@ -309,8 +335,8 @@ class StructuredPacking(gym.Env):
 
     def _update_belief(self, container: int, x: int, y: int, size: tuple[int, int, int],
                        index: int) -> int:
-        """Drop a box into the believed state (heightmap, stack structure, corner points);
-        returns its bottom z. The only place the believed state changes."""
+        """Drop a box into the believed state (heightmap, stack structure, the remembered
+        corner list); returns its bottom z. The only place the believed state changes."""
         dx, dy, dz = (int(s) for s in size)
         hm = self.heightmaps[container]
         self.n_open = max(self.n_open, container + 1)

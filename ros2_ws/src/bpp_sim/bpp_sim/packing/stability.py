@@ -156,18 +156,23 @@ def contact_hull_points(contact: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> 
 
 def heightmap_stable(rule: str, heightmap: np.ndarray, xs: np.ndarray, ys: np.ndarray,
                      zs: np.ndarray, dx: int, dy: int,
-                     support_ratio: float = 0.8) -> np.ndarray:
+                     support_ratio: float = 0.8, tolerance: int = 0) -> np.ndarray:
     """Stability of a (dx, dy) footprint dropped at each (xs[i], ys[i]) to zs[i], judged from
-    the heightmap alone (rules flat, com, support-ratio, cdrl, none). Returns bool (N,)."""
+    the heightmap alone (rules flat, com, support-ratio, cdrl, none). Returns bool (N,).
+
+    tolerance (cells): a cell up to this much below the drop height counts as contact, so a
+    step that small is level for flat, support-ratio and com (cdrl stays CDRL's exact rule)."""
     n = len(xs)
     if rule == 'none' or n == 0:
         return np.ones(n, dtype=bool)
     if rule not in HEIGHTMAP_RULES:
         raise ValueError(f'rule {rule!r} needs the box structure, not only a heightmap')
     xs, ys, zs = np.asarray(xs), np.asarray(ys), np.asarray(zs)
+    tol = 0 if rule == 'cdrl' else int(tolerance)
     out = zs == 0  # on the floor
-    # Level under the whole footprint (min == drop height).
-    level = window_reduce(heightmap, dx, dy, np.minimum)[xs, ys] == zs
+    # Level under the whole footprint (min == drop height, within the tolerance).
+    lowest = window_reduce(heightmap, dx, dy, np.minimum)[xs, ys]
+    level = (lowest >= zs - tol) & (lowest <= zs)
     out |= level
     if rule == 'flat':
         return out
@@ -176,8 +181,10 @@ def heightmap_stable(rule: str, heightmap: np.ndarray, xs: np.ndarray, ys: np.nd
         return out
     rx, ry, rz = xs[raised], ys[raised], zs[raised]
     windows = sliding_window_view(heightmap, (dx, dy))
+    low, high = (rz - tol)[:, None, None], rz[:, None, None]  # contact: within tolerance
     if rule == 'support-ratio':
-        contact = windows[rx, ry] == rz[:, None, None]
+        win = windows[rx, ry]
+        contact = (win >= low) & (win <= high)
         out[raised] = contact.sum(axis=(1, 2)) >= support_ratio * dx * dy - _EPS
         return out
     if rule == 'cdrl':
@@ -199,15 +206,16 @@ def heightmap_stable(rule: str, heightmap: np.ndarray, xs: np.ndarray, ys: np.nd
     for size, along in ((dx, 0), (dy, 1)) if at_max.any() else ():
         first, second = (size + 1) // 2, size // 2  # cells before / from the centre line
         part = (first, dy) if along == 0 else (dx, first)
-        maybe &= ~at_max | (window_reduce(heightmap, *part)[rx, ry] == rz)
+        maybe &= ~at_max | (window_reduce(heightmap, *part)[rx, ry] >= rz - tol)
         part = (size - second, dy) if along == 0 else (dx, size - second)
         ox, oy = (second, 0) if along == 0 else (0, second)
-        maybe &= ~at_max | (window_reduce(heightmap, *part)[rx + ox, ry + oy] == rz)
+        maybe &= ~at_max | (window_reduce(heightmap, *part)[rx + ox, ry + oy] >= rz - tol)
     maybe = np.flatnonzero(maybe)  # the rest stay False
     if len(maybe) == 0:
         return out
     rx, ry, rz, raised = rx[maybe], ry[maybe], rz[maybe], raised[maybe]
-    contact = windows[rx, ry] == rz[:, None, None]
+    win = windows[rx, ry]
+    contact = (win >= (rz - tol)[:, None, None]) & (win <= rz[:, None, None])
     rows_any, cols_any = contact.any(axis=2), contact.any(axis=1)
     lo_x, hi_x = rows_any.argmax(axis=1), dx - rows_any[:, ::-1].argmax(axis=1)
     lo_y, hi_y = cols_any.argmax(axis=1), dy - cols_any[:, ::-1].argmax(axis=1)
@@ -254,7 +262,8 @@ class StackStructure:
     load each passes down. `check` tests a candidate without changing anything, `add`
     commits a placed box (its loads stay on its supports)."""
 
-    def __init__(self, shape: tuple[int, int]) -> None:
+    def __init__(self, shape: tuple[int, int], tolerance: int = 0) -> None:
+        self.tolerance = int(tolerance)  # cells: a top this far below z still supports
         self.owner = np.full(shape, -1, dtype=np.int32)  # box whose top is the surface, -1 floor
         self.top = np.zeros(shape, dtype=np.int32)
         self.centre: list[tuple[float, float, float]] = []
@@ -275,7 +284,8 @@ class StackStructure:
         if z == 0:
             return []
         win_top = self.top[x:x + dx, y:y + dy]
-        ids = sorted(set(self.owner[x:x + dx, y:y + dy][win_top == z].tolist()))
+        touch = (win_top >= z - self.tolerance) & (win_top <= z)
+        ids = sorted(set(self.owner[x:x + dx, y:y + dy][touch].tolist()) - {-1})
         out = []
         for s in ids:
             sx, sy = self.centre[s][0], self.centre[s][1]

@@ -4,11 +4,13 @@
    and with the closed-loop observation (depth render + heightmap). Target >= 10/s.
 2. Depth render + heightmap time at 320x240 and 640x480 (40 boxes in view).
 3. Blind cells against camera height (a fixed layout with tall boxes near the walls).
-4. Structured vs physics utilization of DBL (per candidate generator) and of each shipped DQN
-   on the same sequences, toppled/fallen share, believed-vs-observed height error. Targets:
-   ratio >= 0.95, toppled + fallen <= 2%.
-5. False accepts per stability rule: the share of the placements a rule accepts that topple,
-   fall or move (> 2 cm) in physics, and what the rule costs in utilization.
+4. Structured vs physics utilization of DBL (per candidate generator, `com` and `stack`) and of
+   each shipped DQN on the same unseen sequences: the ratio and its spread over sequences (min,
+   median, max), toppled / fallen share, false accepts (placements the rule accepted that
+   topple, fall or move > 2 cm), believed-vs-observed height error. Targets: ratio >= 0.97
+   overall and >= 0.92 per sequence, toppled + fallen <= 1%, false accepts <= 2%.
+5. The gap report: for each physics episode that ended before its structured twin, the first
+   no-fit box and the observed-vs-believed heightmap difference under its best footprint.
 """
 
 from __future__ import annotations
@@ -19,7 +21,6 @@ import numpy as np
 
 from bpp_sim.packing import datasets
 from bpp_sim.packing.env import PackingConfig, StructuredPacking
-from bpp_sim.packing.stability import RULES
 from bpp_sim.physics.camera import CameraParams
 from bpp_sim.physics.cell import Cell, CellConfig
 from bpp_sim.physics.env import PhysicsOptions, PhysicsPacking
@@ -107,11 +108,13 @@ def _sequences(dataset: str, n: int, seed0: int = 0) -> list:
 
 def compare(dataset: str, rule: str, sequences: list, policy_name: str = 'dbl',
             options: PhysicsOptions | None = None, packing: dict | None = None,
-            **policy_kw) -> dict:
+            seeds: list[int] | None = None, **policy_kw) -> dict:
     """Structured and physics runs of one policy on the same sequences (`packing`: more
     PackingConfig fields, e.g. candidates, placement_margin). A learnt policy without a
     `checkpoint` takes the shipped one of the container's grid closest to the setting (the
-    comparison may run it under rules it was not trained for)."""
+    comparison may run it under rules it was not trained for). `seeds`: the sequences' own
+    seeds, for the per-sequence rows (`per_sequence`) and the gap report (`early_ends`: every
+    physics episode that ended on a box its structured twin placed, see `_early_end`)."""
     from bpp_agent.policy import LEARNT, make_policy, resolve_checkpoint
     packing = dict(packing or {})
     cfg = PackingConfig(stability=rule, **packing).for_sequence(sequences[0])
@@ -122,8 +125,10 @@ def compare(dataset: str, rule: str, sequences: list, policy_name: str = 'dbl',
     structured = StructuredPacking(cfg)
     physics = PhysicsPacking(cfg, physics=options)
     su, pu, boxes, bad, moved, accepted, gaps = [], [], 0, 0, 0, 0, []
+    per_seq, early = [], []
     sim_time, sim_cpu = 0.0, 0.0
     for s, seq in enumerate(sequences):
+        ends = {}
         for env, utils in ((structured, su), (physics, pu)):
             policy = make_policy(policy_name, **policy_kw)
             obs, info = env.reset(seed=s, options={'sequence': seq})
@@ -136,6 +141,7 @@ def compare(dataset: str, rule: str, sequences: list, policy_name: str = 'dbl',
                 if env is physics and info['physics']:
                     gaps.append(info['physics']['gap_mean_abs'])
             utils.append(env.utilization())
+            ends[env is physics] = env.index
             if env is physics:
                 sim_time += time.perf_counter() - start
                 sim_cpu += time.process_time() - cpu
@@ -144,37 +150,115 @@ def compare(dataset: str, rule: str, sequences: list, policy_name: str = 'dbl',
                 accepted += len(rec['boxes'])
                 bad += rec['counts']['toppled'] + rec['counts']['fallen']
                 moved += rec['displaced']
+        seed = seeds[s] if seeds is not None else s
+        per_seq.append({'seed': seed, 'structured': su[-1], 'physics': pu[-1],
+                        'ratio': pu[-1] / su[-1] if su[-1] > 0 else float('nan'),
+                        'structured_end': ends[False], 'physics_end': ends[True]})
+        if ends[True] < ends[False] and ends[True] < len(physics.cells):
+            early.append({'seed': seed, **_early_end(physics)})
     physics.close()
     s_mean, p_mean = float(np.mean(su)), float(np.mean(pu))
+    ratios = [r['ratio'] for r in per_seq]
     return {'dataset': dataset, 'rule': rule, 'policy': policy_name,
             'candidates': cfg.candidates, 'orientations': cfg.orientations,
             'placement_margin': cfg.placement_margin,
             'sequences': len(sequences), 'structured': s_mean, 'physics': p_mean,
             'ratio': p_mean / s_mean if s_mean > 0 else float('nan'),
+            'ratio_min': float(np.min(ratios)), 'ratio_median': float(np.median(ratios)),
+            'ratio_max': float(np.max(ratios)),
             'boxes': boxes, 'toppled_or_fallen': bad, 'displaced': moved,
             'bad_share': bad / max(boxes, 1),
             'false_accept_share': (bad + moved) / max(accepted, 1),
             'gap_cells': float(np.mean(gaps)) if gaps else 0.0,
             'placements_per_s': boxes / sim_time if sim_time > 0 else 0.0,
-            'placements_per_cpu_s': boxes / sim_cpu if sim_cpu > 0 else 0.0}
+            'placements_per_cpu_s': boxes / sim_cpu if sim_cpu > 0 else 0.0,
+            'per_sequence': per_seq, 'early_ends': early}
+
+
+def _early_end(env: PhysicsPacking) -> dict:
+    """Why a physics episode ended: its first no-fit box, and the observed-vs-believed
+    heightmap difference (cells) under the box's best footprint on the believed map (the
+    env's generator and rule on the observation before the last step plus that box as
+    planned; best = lowest, then closest to the origin: DBL's choice). No footprint there
+    either: the layout itself left no room (the episode diverged earlier), not the last
+    box's few millimetres."""
+    from bpp_sim.packing.candidates import candidates_for_box
+    cfg = env.config
+    index = env.index
+    mass = float(env.masses[index])
+    out: dict = {'box': index, 'size': [int(v) for v in env.cells[index]]}
+    for c in range(env.n_open):
+        believed = env.believed[c]
+
+        def stack_check(k, x, y, z, dx, dy, dz):  # the stack as it settled (env's structure)
+            return env.structures[k].check(x, y, z, dx, dy, dz, mass, own_checked=True)
+
+        points = None
+        if cfg.candidates == 'corners-remembered':
+            points = [np.array(p, dtype=np.intp).reshape(-1, 2) for p in env.corner_points]
+        cands, mask = candidates_for_box(
+            env.believed, env.cells[index], cfg.container_size[2],
+            orientations=cfg.orientations, rule=cfg.stability, generator=cfg.candidates,
+            support_ratio=cfg.support_ratio, containers=[c], corner_points=points,
+            stack_check=stack_check, tolerance=env.tolerance)
+        ok = np.flatnonzero(mask)
+        if len(ok) == 0:
+            continue
+        best = ok[np.argmin(cands.x[ok] + cands.y[ok] + 100 * cands.z[ok])]
+        cand = cands.at(int(best))
+        x, y, (dx, dy, _) = cand['x'], cand['y'], cand['size']
+        diff = env.heightmaps[c, x:x + dx, y:y + dy].astype(int) - believed[x:x + dx, y:y + dy]
+        out.update(container=c, footprint=[x, y, dx, dy], believed_z=cand['z'],
+                   observed_z=int(env.heightmaps[c, x:x + dx, y:y + dy].max()),
+                   observed_min=int(env.heightmaps[c, x:x + dx, y:y + dy].min()),
+                   diff_max=int(diff.max()), diff_min=int(diff.min()),
+                   cells_differ=int((diff != 0).sum()), cells=dx * dy)
+        return out
+    out['footprint'] = None  # it fits nowhere in the belief either
+    return out
 
 
 def _print_compare(rows: list[dict]) -> None:
-    print(f'{"data":10} {"rule":13} {"policy":6} {"cands":7} {"margin":>6} {"seq":>3} '
-          f'{"struct":>7} {"phys":>7} {"ratio":>6} {"boxes":>5} {"top+fall":>8} {"moved":>5} '
-          f'{"false-acc":>9} {"gap":>6} {"pl/s":>5} {"/cpu-s":>6}')
+    print(f'{"data":10} {"rule":13} {"policy":6} {"cands":8} {"margin":>6} {"seq":>3} '
+          f'{"struct":>7} {"phys":>7} {"ratio":>6} {"min":>6} {"median":>6} {"max":>6} '
+          f'{"boxes":>5} {"top+fall":>8} {"moved":>5} {"false-acc":>9} {"gap":>6} '
+          f'{"pl/s":>5} {"/cpu-s":>6}')
     for r in rows:
-        print(f'{r["dataset"]:10} {r["rule"]:13} {r["policy"]:6} {r["candidates"]:7} '
+        print(f'{r["dataset"]:10} {r["rule"]:13} {r["policy"]:6} {r["candidates"]:8} '
               f'{r["placement_margin"]:6.3f} {r["sequences"]:3d} '
               f'{100 * r["structured"]:6.1f}% {100 * r["physics"]:6.1f}% {r["ratio"]:6.3f} '
+              f'{r.get("ratio_min", float("nan")):6.3f} '
+              f'{r.get("ratio_median", float("nan")):6.3f} '
+              f'{r.get("ratio_max", float("nan")):6.3f} '
               f'{r["boxes"]:5d} {100 * r["bad_share"]:7.1f}% {r["displaced"]:5d} '
               f'{100 * r["false_accept_share"]:8.1f}% {r["gap_cells"]:6.3f} '
               f'{r["placements_per_s"]:5.1f} {r["placements_per_cpu_s"]:6.1f}')
 
 
-# What the fidelity section compares: (dataset, candidate generator) per stability rule with
-# DBL, then the shipped DQN of each dataset's container on the problem it was trained for.
-FIDELITY_PROBLEMS = (('rs125', 'corners'), ('metric-cut', 'corners'), ('metric-cut', 'extreme'))
+def _print_early_ends(rows: list[dict]) -> None:
+    """The gap report: why each physics episode ended before its structured twin."""
+    for r in rows:
+        for e in r.get('early_ends', []):
+            end = next(p for p in r['per_sequence'] if p['seed'] == e['seed'])
+            head = (f'{r["dataset"]} {r["policy"]} {r["rule"]} {r["candidates"]} seed '
+                    f'{e["seed"]}: physics ended at box {e["box"]} {e["size"]} (structured '
+                    f'placed up to {end["structured_end"]}, ratio {end["ratio"]:.3f}); ')
+            if e['footprint'] is None:
+                print(head + 'no footprint in the believed map either')
+                continue
+            print(head + f'best believed footprint {e["footprint"]} at z {e["believed_z"]}: '
+                  f'observed z {e["observed_min"]}..{e["observed_z"]}, observed - believed '
+                  f'{e["diff_min"]:+d}..{e["diff_max"]:+d} cells, {e["cells_differ"]} of '
+                  f'{e["cells"]} cells differ')
+
+
+# What the fidelity section compares, on unseen sequences (seeds from EVAL_SEED0): DBL per
+# candidate generator and rule on the metric parcels and on RS-125, then the shipped DQN of each
+# dataset's container on the problem it was trained for.
+EVAL_SEED0 = 1_000_000
+FIDELITY_PROBLEMS = (('metric-cut', 'corners'), ('metric-cut', 'extreme'),
+                     ('metric-cut', 'grid'), ('rs125', 'corners'))
+FIDELITY_RULES = ('com', 'stack')
 DQN_DATASETS = ('rs125', 'metric-cut')
 
 
@@ -213,19 +297,26 @@ def bench(quick: bool = False) -> dict:
           + ', '.join(f'{h:.1f} m: {n}' for h, n in blind.items()))
     out['blind_cells'] = {str(h): n for h, n in blind.items()}
 
-    n_seq = 1 if quick else 6
+    n_seq = {'metric-cut': 1 if quick else 20, 'rs125': 1 if quick else 6}
     rows = []
-    for dataset, generator in FIDELITY_PROBLEMS:
-        seqs = _sequences(dataset, n_seq)
-        for rule in (('flat', 'none') if quick else RULES):
-            rows.append(compare(dataset, rule, seqs, packing={'candidates': generator}))
-    for dataset in DQN_DATASETS:
-        seqs = _sequences(dataset, n_seq)
+    for dataset, generator in FIDELITY_PROBLEMS[:1] if quick else FIDELITY_PROBLEMS:
+        seqs = _sequences(dataset, n_seq[dataset], seed0=EVAL_SEED0)
+        seeds = list(range(EVAL_SEED0, EVAL_SEED0 + len(seqs)))
+        for rule in FIDELITY_RULES:
+            rows.append(compare(dataset, rule, seqs, packing={'candidates': generator},
+                                seeds=seeds))
+    for dataset in () if quick else DQN_DATASETS:
+        seqs = _sequences(dataset, n_seq[dataset], seed0=EVAL_SEED0)
         rule, packing = dqn_planning(seqs[0])
-        rows.append(compare(dataset, rule, seqs, 'dqn', packing=packing))
-    print('\nstructured vs physics (default placement error), same sequences and seeds; '
-          'DBL per rule and candidate generator, then each shipped DQN; false-acc = toppled '
-          '+ fallen + displaced > 2 cm, per placement accepted:')
+        rows.append(compare(dataset, rule, seqs, 'dqn', packing=packing,
+                            seeds=list(range(EVAL_SEED0, EVAL_SEED0 + len(seqs)))))
+    print(f'\nstructured vs physics (default placement error), the same unseen sequences and '
+          f'seeds (from {EVAL_SEED0}); DBL per candidate generator and rule, then each shipped '
+          'DQN as trained; ratio = physics / structured mean, then its min / median / max '
+          'over the sequences; false-acc = toppled + fallen + displaced > 2 cm, per placement '
+          'accepted:')
     _print_compare(rows)
+    print('\nwhy physics episodes ended before their structured twins (the gap report):')
+    _print_early_ends(rows)
     out['compare'] = rows
     return out

@@ -53,6 +53,9 @@ class PhysicsOptions:
     # (a corner-seeking release): the compliant descent slides it flush there, so the placement
     # error does not leave a sliver of a gap that costs the next exact-fit box a cell.
     corner_push: float = 0.01
+    # Also lean toward a +x / +y neighbour or wall when the box touches one there and nothing
+    # on the opposite side: the release slides against whichever neighbour the plan touches.
+    slide_any_side: bool = True
     # Blind cells keep the camera's earlier view of them (capped by the ray bound) unless it
     # saw an unexpected change within a box's reach (heightmap.remembered_blind). False: the
     # ray bound alone.
@@ -191,13 +194,14 @@ class PhysicsPacking(StructuredPacking):
         rotation = permutation_rotation(perm)
         ext = np.abs(rotation) @ self.metric_sizes[index]
         # Planned rest: centred on its cells (a box smaller than its rounded-up cells keeps
-        # slack on every side), bottom on the observed surface.
-        bottom = float(self.observed_m[c, x:x + dx, y:y + dy].max())
+        # slack on every side), bottom on the observed surface under it (a footprint snapped
+        # onto a neighbour's edge cells leaves them out: they stand above its z).
+        under = self.heightmaps[c, x:x + dx, y:y + dy] <= cand['z']
+        bottom = float(self.observed_m[c, x:x + dx, y:y + dy][under].max())
         centre = np.array([(x + dx / 2) * self.cell_size, (y + dy / 2) * self.cell_size,
                            bottom + ext[2] / 2])
         believed = self.heightmaps[c].copy()
-        z_plan = int(believed[x:x + dx, y:y + dy].max())
-        believed[x:x + dx, y:y + dy] = z_plan + dz
+        believed[x:x + dx, y:y + dy] = cand['z'] + dz
         spec = self.parcel_specs[index]
         # Where the camera may see the new box's top: the plan grown by the release slack.
         grow = self._reach_cells
@@ -223,19 +227,35 @@ class PhysicsPacking(StructuredPacking):
         self.last_physics = self._step_report(c, index, report, changed)
         return rec
 
+    def _snap_cells(self) -> int:
+        """The observed map's edge cells may be partly free: snap within the tolerance."""
+        return self.config.tolerance_cells(self.sequence.metric, self.config.snap)
+
     def _leaning_error(self, c: int, x: int, y: int, dx: int, dy: int,
                        bottom: float) -> PlacementErrorModel:
         """The error model with the release leaned toward each of -x, -y where the box is
         planned against a wall or against a neighbour standing above its bottom (seen by the
-        camera); toward open floor it is released as planned."""
+        camera); with `slide_any_side`, toward +x / +y where it touches something only on that
+        side; toward open floor it is released as planned."""
         push = self.physics.corner_push
         model = self.physics.placement_error
         if push == 0:
             return model
+        obs = self.observed_m[c]
+        length, width = obs.shape
         above = bottom + 0.5 * self.cell_size
-        lean_x = x == 0 or bool((self.observed_m[c, x - 1, y:y + dy] > above).any())
-        lean_y = y == 0 or bool((self.observed_m[c, x:x + dx, y - 1] > above).any())
-        return replace(model, bias=(-push * lean_x, -push * lean_y))
+        bias = []
+        for lo, hi in (((x == 0) or bool((obs[x - 1, y:y + dy] > above).any()),
+                        (x + dx >= length) or bool((obs[x + dx, y:y + dy] > above).any())),
+                       ((y == 0) or bool((obs[x:x + dx, y - 1] > above).any()),
+                        (y + dy >= width) or bool((obs[x:x + dx, y + dy] > above).any()))):
+            if lo:
+                bias.append(-push)
+            elif hi and self.physics.slide_any_side:
+                bias.append(push)
+            else:
+                bias.append(0.0)
+        return replace(model, bias=tuple(bias))
 
     def _settled_footprint(self, index: int) -> tuple[int, int, int, int]:
         """(x, y, dx, dy) cells of a settled box's footprint: the cells it covers more than
