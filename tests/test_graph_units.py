@@ -256,3 +256,76 @@ def test_agent_reads_both_rep118_encodings_alike():
     box = maps['32FC1'][12:48, 7:33]                              # under the box, off its edges
     assert np.median(box) == pytest.approx(0.25, abs=0.01)
     assert np.median(maps['32FC1'][70:, 50:]) == pytest.approx(0.0, abs=0.01)
+
+
+def _limits():
+    from bpp_arm.timing import MotionLimits
+    return MotionLimits.for_robot()
+
+
+def test_tracker_refuses_trajectories_over_the_ur10_limits():
+    from bpp_arm.kinematics import JOINT_NAMES
+
+    names = list(JOINT_NAMES)
+    here = np.array([0.0, -1.0, 1.5, -2.1, -1.57, -1.7])
+    tracker = TrajectoryTracker(names, _limits())
+    fast = _trajectory(names, [0.1], [here + [1.0, 0, 0, 0, 0, 0]])
+    assert 'over its limit' in tracker.load(fast, 0.0, here)
+    far = _trajectory(names, [5.0], [here + [0, 0, 4.0, 0, 0, 0]])
+    assert 'outside the joint limits (elbow_joint)' in tracker.load(far, 0.0, here)
+    mixed = _trajectory(names, [1.0, 2.0], [here, here])
+    mixed.points[0].velocities = [0.0] * 6
+    assert 'velocities must be empty or given' in tracker.load(mixed, 0.0, here)
+    nan = _trajectory(names, [1.0], [here + [math.nan, 0, 0, 0, 0, 0]])
+    assert 'finite' in tracker.load(nan, 0.0, here)
+    slow = _trajectory(names, [2.0], [here + [1.0, 0, 0, 0, 0, 0]])
+    assert tracker.load(slow, 0.0, here) == ''
+
+
+def test_a_late_trajectory_starts_on_arrival_and_says_by_how_much():
+    tracker = TrajectoryTracker(NAMES)
+    msg = _trajectory(NAMES, [1.0], [[1.0, 1.0]])
+    msg.header.stamp.sec = 10
+    assert tracker.load(msg, now=10.25, current=np.zeros(2)) == ''
+    assert tracker.start == pytest.approx(10.25) and tracker.late == pytest.approx(0.25)
+    msg.header.stamp.sec = 12   # ahead: starts then
+    assert tracker.load(msg, now=10.25, current=np.zeros(2)) == ''
+    assert tracker.start == pytest.approx(12.0) and tracker.late == 0.0
+
+
+def test_the_bag_recorder_keeps_going_when_the_disk_is_full(tmp_path, monkeypatch):
+    import errno
+
+    from rosbags.rosbag2 import Writer
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import Float64
+
+    from bpp_agent.recording import BagRecorder
+
+    real = Writer.write
+    calls = {'n': 0}
+
+    def write(self, *args):
+        calls['n'] += 1
+        if calls['n'] > 3:
+            raise OSError(errno.ENOSPC, 'No space left on device')
+        return real(self, *args)
+
+    monkeypatch.setattr(Writer, 'write', write)
+    raw = serialize_message(Float64(data=1.0))
+    with BagRecorder(tmp_path / 'bag') as bag:
+        for i in range(10):
+            bag.write('/x', 'std_msgs/msg/Float64', raw, i)
+    assert bag.counts == {'/x': 3} and bag.lost == {'/x': 7}
+    assert 'No space left' in bag.error
+
+
+def test_agreement_allows_an_edge_one_cell_off_and_catches_a_missing_box():
+    from bpp_agent.faults import agreement
+
+    record = np.zeros((40, 30))
+    record[5:20, 5:15] = 0.3
+    observed = np.zeros_like(record)
+    observed[4:20, 5:16] = 0.3      # one cell wider on two sides: the camera's view of edges
+    assert agreement(observed, record) == 1.0
+    assert agreement(np.zeros_like(record), record) < 0.95   # AGREE_SHARE is 0.98
