@@ -136,6 +136,10 @@ class AgentNode(Node):
             description='seconds a goal waits for the arm\'s action server to be discovered '
                         'before the box is reported ARM_FAILED',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=600.0)]))
+        d('arm_feedback_timeout', 10.0, ParameterDescriptor(
+            description='wall seconds a goal may go without feedback from the arm before its '
+                        'box is reported ARM_FAILED (the arm node died with it)',
+            floating_point_range=[FloatingPointRange(from_value=0.5, to_value=600.0)]))
         d('depth_reliability', 'reliable', ParameterDescriptor(
             description='QoS reliability of the depth and camera_info subscriptions: reliable '
                         '(the simulated cell, the RealSense and Zivid drivers\' default: lost '
@@ -186,7 +190,8 @@ class AgentNode(Node):
         self.pending_goal: tuple[ExecutePlacement.Goal, float] | None = None
         self.waiting_since: float | None = None   # wall time a box began to wait for depth
         self.warned_at = 0.0
-        self.arm_lost_since: float | None = None
+        self.last_feedback: float | None = None   # wall time of the goal's latest feedback
+        self.arm_feedback_timeout = float(self.get_parameter('arm_feedback_timeout').value)
         self.depth_wait_warning = float(self.get_parameter('depth_wait_warning').value)
         # Polling runs on the steady clock: in simulation the world may wait for this node's
         # decision, and a timer on the simulated clock would wait with it.
@@ -302,22 +307,17 @@ class AgentNode(Node):
                 f'{"in" if all(i is not None for i in self.info) else "missing"})')
 
     def _check_arm_alive(self) -> None:
-        """A goal in flight whose action server went away (the arm node died) never ends by
-        itself, and a restarted server does not know it: once the server is back (or after
-        arm_wait wall seconds without it) the box is ARM_FAILED."""
-        if self.pending_goal is not None:
-            return   # not sent yet: _send_pending_goal waits for the server
-        ready = self.arm.server_is_ready()
-        now = time.monotonic()
-        if not ready and self.arm_lost_since is None:
-            self.arm_lost_since = now
-            self.get_logger().warning(f'{self.current}: the arm\'s action server went away '
-                                      f'with the goal in flight')
-        if self.arm_lost_since is None:
-            return
-        if ready or now - self.arm_lost_since > float(self.get_parameter('arm_wait').value):
-            self.arm_lost_since = None
-            self._arm_failed('the arm\'s action server went away with the goal in flight')
+        """A goal in flight whose arm node died never ends by itself, and a restarted server
+        does not know it (nor does discovery say the old one is gone before its lease runs
+        out): with no feedback for arm_feedback_timeout wall seconds the box is ARM_FAILED.
+        The arm node sends feedback with every joint state it acts on."""
+        if self.pending_goal is not None or self.last_feedback is None:
+            return   # not sent yet (_send_pending_goal waits for the server), or not accepted
+        silent = time.monotonic() - self.last_feedback
+        if silent > self.arm_feedback_timeout:
+            self.last_feedback = None
+            self._arm_failed(f'no feedback from the arm for {silent:.0f} s: its node may have '
+                             f'died with the goal in flight')
 
     def observed_heightmaps(self) -> np.ndarray:
         """(n, L, W) metres from the latest depth image of every container."""
@@ -432,14 +432,18 @@ class AgentNode(Node):
         goal, deadline = self.pending_goal
         if self.arm.server_is_ready():
             self.pending_goal = None
-            self.arm_lost_since = None
             box = goal.box.id
-            self.arm.send_goal_async(goal).add_done_callback(
+            self.last_feedback = time.monotonic()
+            self.arm.send_goal_async(goal, feedback_callback=self._on_feedback).add_done_callback(
                 lambda f: self._on_goal_response(f, box))
         elif time.monotonic() > deadline:
             self.pending_goal = None
             self._arm_failed('the arm\'s action server /execute_placement was not available '
                              f'within {self.get_parameter("arm_wait").value:g} s')
+
+    def _on_feedback(self, _feedback) -> None:
+        if self.last_feedback is not None:
+            self.last_feedback = time.monotonic()
 
     def _on_goal_response(self, future, box: str) -> None:
         if box != self.current or self.state != EXECUTING:
@@ -458,6 +462,7 @@ class AgentNode(Node):
         if result is None or not result.success:
             self._arm_failed(result.reason if result is not None else 'no result')
             return
+        self.last_feedback = None
         self.get_logger().info(f'{self.current}: arm done in {result.cycle_time:.2f} s')
         if self.outcome_seen or not self.wait_for_outcome:
             self._done()
@@ -465,6 +470,7 @@ class AgentNode(Node):
             self.state = WAIT_OUTCOME
 
     def _arm_failed(self, reason: str) -> None:
+        self.last_feedback = None
         self.get_logger().error(f'{self.current}: arm failed: {reason}')
         self._reject(self.current, PlacementOutcome.ARM_FAILED, reason)
 

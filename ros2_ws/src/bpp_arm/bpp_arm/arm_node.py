@@ -471,14 +471,15 @@ class ArmNode(Node):
         while True:
             with self.new_state:
                 # A wall-clock watchdog: are joint states still coming at all?
-                if not self.new_state.wait_for(lambda: self.joint_count > seen, timeout):
-                    stale = time.monotonic() - self.joint_stamp
-                    return self._stopped(handle, stale, started, tracker)
+                fresh = self.new_state.wait_for(lambda: self.joint_count > seen, timeout)
+                stale = time.monotonic() - self.joint_stamp
                 seen = self.joint_count
                 # Positions, velocities and stamp of one and the same state.
                 stamp_s = self.joint_measured
                 q = self._joint_vector(self.joint_positions)
                 qd = self._joint_vector(self.joint_velocities)
+            if not fresh:   # outside the lock: holding the arm reads the joints again
+                return self._stopped(handle, stale, started, tracker)
             if q is None:
                 continue
             now = max(0.0, stamp_s - start)

@@ -855,8 +855,9 @@ class CellNode(Node):
     def _on_spawn(self, request: SpawnBox.Request, response: SpawnBox.Response):
         box = request.box
         self.awaiting_feed = False
-        if box.id and box.id == self.station_box:
-            # A repeated request (its first answer was lost).
+        if box.id and box.id in self.known and box.id not in self.done:
+            # A repeated request for a parcel still in the cell (its first answer was lost, or
+            # a restarted conveyor asks again): the same parcel, already accepted.
             response.success, response.status = True, SpawnBox.Response.ACCEPTED
             return response
         size = (box.size.x, box.size.y, box.size.z)

@@ -134,6 +134,7 @@ class ConveyorNode(Node):
                                             durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self.resumed = False
         self.started = time.monotonic()
+        self.first_state_at: float | None = None
         self.declare_parameter('resume_wait', 3.0, ParameterDescriptor(
             description='wall seconds to wait for the cell\'s latched packing state before '
                         'the first spawn (a restarted conveyor resumes from it)',
@@ -157,22 +158,34 @@ class ConveyorNode(Node):
     def _on_packing_state(self, msg: PackingState) -> None:
         if self.resumed:
             return
-        self.resumed = True
+        # The latched history holds older states too: the most outcomes seen is the account.
         done = sum((msg.placed, msg.rejected_no_fit, msg.rejected_invalid, msg.fell,
                     msg.toppled, msg.arm_failed))
-        if done or msg.arrived:
-            # Boxes with an outcome are behind us; one that arrived without an outcome waits
-            # at the station, and asking for it again is answered as accepted.
+        self.first_state_at = self.first_state_at or time.monotonic()
+        if done > self.next_index:
             self.next_index = min(int(done), len(self.feed))
+
+    def _resume(self) -> bool:
+        """Wait for the cell's account before the first spawn (resume_wait at most, 0.3 s
+        after its first message for the rest of the latched history)."""
+        if self.resumed:
+            return True
+        now = time.monotonic()
+        if self.first_state_at is None and now - self.started < self.resume_wait:
+            return False
+        if self.first_state_at is not None and now - self.first_state_at < 0.3:
+            return False
+        self.resumed = True
+        if self.next_index:
             upcoming = self.feed[self.next_index]['id'] if self.next_index < len(self.feed) \
                 else 'none'
-            self.get_logger().info(f'resuming after {done} box(es) with an outcome '
-                                   f'({msg.arrived} arrived): next {upcoming}')
+            self.get_logger().info(f'resuming after {self.next_index} box(es) with an outcome: '
+                                   f'next {upcoming}')
+        return True
 
     def _tick(self) -> None:
-        if not self.resumed and time.monotonic() - self.started < self.resume_wait:
-            return   # wait for the cell's account first
-        self.resumed = True
+        if not self._resume():
+            return   # the cell's account first
         if self.pending is not None and self._now() - self.pending_since > self.retry_period * 5:
             # A service response can be lost while DDS is still matching the endpoints: ask
             # again (the cell answers a repeated request for the box it holds with success).
