@@ -124,6 +124,15 @@ class AgentNode(Node):
                         'cells: the gap a real arm needs to set a box beside a wall or another '
                         'box without touching it (half on each side)',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=0.2)]))
+        d('level_tolerance', 0.01, ParameterDescriptor(
+            description='height steps up to this (m) under a footprint count as level (a '
+                        'camera sees a cell or two of them where boxes settled a few mm off), '
+                        'rounded down to cells; the box rests on the highest point under it',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=0.1)]))
+        d('snap', 0.01, ParameterDescriptor(
+            description='footprints may also reach this far (m) onto a neighbour\'s observed '
+                        'edge, rounded down to cells',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=0.1)]))
         d('release_height', 0.01, ParameterDescriptor(
             description='the box is let go this far (m) above where it will rest, so the arm '
                         'never presses it into what is below',
@@ -221,6 +230,9 @@ class AgentNode(Node):
         self.max_candidates = int(p('max_candidates')) or None
         self.occlusion, self.settle_margin = p('occlusion'), float(p('settle_margin'))
         self.margin = float(p('placement_margin'))
+        # As the physics env reads its observed heightmap (PackingConfig.level_tolerance, snap).
+        self.tolerance_cells = int(np.floor(float(p('level_tolerance')) / self.cell_size + 1e-9))
+        self.snap_cells = int(np.floor(float(p('snap')) / self.cell_size + 1e-9))
         self.release_height = float(p('release_height'))
         self.wait_for_outcome = bool(p('wait_for_outcome'))
         kwargs = {}
@@ -372,7 +384,8 @@ class AgentNode(Node):
         cands, mask = heightmap_candidates(
             cells, box_cells, self.spec.height, orientations=self.orientations, rule=self.rule,
             generator=self.generator, support_ratio=self.support_ratio,
-            max_candidates=self.max_candidates)
+            max_candidates=self.max_candidates, tolerance=self.tolerance_cells,
+            snap=self.snap_cells)
         stamp = self.get_clock().now().to_msg()
         for k in range(self.n_containers):
             self.observed_pub.publish(heightmap_to_image_msg(heights_m[k], stamp,

@@ -26,6 +26,10 @@ import numpy as np
 # Sequence seeds: the demo's, then two of the evaluation range (never used in training).
 SEEDS = (7, 1_000_001, 1_000_002)
 PHYSICS_SEEDS = (0, 1, 2)
+SUMMARY_KEYS = ('placed', 'reject_lane', 'arm_failed', 'fallen', 'toppled', 'all_accounted',
+                'utilization', 'wall_time_s', 'realtime_factor', 'realtime_factor_arm_moving',
+                'cycle_time_s_mean', 'cycle_wall_s_mean', 'decision_ms_median',
+                'height_error_mm_mean')
 BURN = 'import time\nend = time.monotonic() + 1800\nwhile time.monotonic() < end:\n    pass\n'
 
 
@@ -104,17 +108,13 @@ def bench(quick: bool = False) -> dict:
             direct = [_direct(path, s) for s in physics_seeds]
             entry = {'boxes': runs['sync']['sequence_boxes'], 'direct_physics': direct}
             for mode, s in runs.items():
-                entry[mode] = {k: s[k] for k in (
-                    'placed', 'reject_lane', 'arm_failed', 'fallen', 'toppled',
-                    'all_accounted', 'utilization', 'wall_time_s', 'realtime_factor',
-                    'realtime_factor_arm_moving', 'cycle_time_s_mean')}
+                entry[mode] = {k: s[k] for k in SUMMARY_KEYS}
                 rows.append((seed, mode, s, direct))
             if seed == seeds[0]:
                 loaded = _graph(path, tmp / f'{seed}_sync_loaded', 'sync', load=True)
                 entry['sync_under_load'] = {
                     'identical': _same(runs['sync']['outcomes'], loaded['outcomes']),
-                    'utilization': loaded['utilization'],
-                    'arm_failed': loaded['arm_failed'], 'wall_time_s': loaded['wall_time_s']}
+                    **{k: loaded[k] for k in SUMMARY_KEYS}}
                 rows.append((seed, 'sync, 2 CPU burners', loaded, direct))
             results[str(seed)] = entry
     print('| sequence (boxes) | mode | wall s | RTF | RTF arm moving | placed / reject / arm '
