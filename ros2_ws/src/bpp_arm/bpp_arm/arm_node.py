@@ -183,6 +183,7 @@ class ArmNode(Node):
                                                    reliability=ReliabilityPolicy.RELIABLE)) \
             if self.sim_time and p('lockstep_topic') else None
         self.started_at: float | None = None   # the simulator's echo of a trajectory's start
+        self.last_acted = 0.0                  # stamp of the latest joint state acted on
         if self.sim_time and p('trajectory_start_topic'):
             self.create_subscription(Clock, p('trajectory_start_topic'), self._on_started,
                                      QoSProfile(depth=10,
@@ -394,7 +395,10 @@ class ArmNode(Node):
         if q is not None:
             msg = hold_trajectory(q, self.joint_names)
             if self.sim_time:
-                msg.header.stamp = duration_to_time(self._now())
+                # Ahead of the state acted on, as every trajectory here: the simulator starts
+                # it at that instant, the same in every run.
+                msg.header.stamp = duration_to_time(
+                    max(self._now(), self.last_acted) + float(self._p('trajectory_lead')))
             self.traj_pub.publish(msg)
 
     def _run(self, handle, started: float):
@@ -483,6 +487,7 @@ class ArmNode(Node):
             if q is None:
                 continue
             now = max(0.0, stamp_s - start)
+            self.last_acted = stamp_s
             status = tracker.update(now - elapsed, 1.0, q, qd, 0.0)
             elapsed = max(elapsed, now)
             outcome = self._act(handle, plan, tracker, status, reported, started)

@@ -120,6 +120,7 @@ class TrajectoryTracker:
         self.q = None
         self.finished = False
         self.barriers, self.late = Barriers(), 0.0
+        self.lockstep = False   # the arm node acknowledges the joint states it acts on
 
     def load(self, msg: JointTrajectory, now: float, current: np.ndarray) -> str:
         """Take a new trajectory (replacing the current one); '' or why it was refused, with
@@ -373,7 +374,9 @@ class CellNode(Node):
         self.pacer = Pacer(self.mode, sim, wall)
         self._sim_due = {'clock': sim, 'joints': sim, 'parcels': sim, 'depth': sim}
         self._wall_due = {'hold': 0.0, 'decision': 0.0, 'state': 0.0, 'scaling': 0.0}
+        self.deferred_rejections: list[PlacementOutcome] = []   # sync: applied at a wait
         self.acked = -math.inf          # latest joint-state stamp the arm node acted on
+        self.last_joint_stamp = -math.inf
         self.wait_since: float | None = None   # wall time the current wait began
         self.waiting = ''
         self.feed_open = True           # the conveyor's queue is not (yet) empty
@@ -543,6 +546,13 @@ class CellNode(Node):
             if self._peer_alive('barrier'):
                 return 'barrier'
             self.tracker.barriers.times.pop(0)
+        if self.mode.kind == 'sync' and self.tracker.lockstep and \
+                self.acked < self.last_joint_stamp - 1e-9:
+            _, q, qd = self.cell.joint_states()
+            # Sync: while a trajectory runs the arm node acts on every joint state before the
+            # world goes on, so what it does (a failure, a hold) happens at the same instant.
+            if self.tracker.active(now, q, qd) and self._peer_alive('lockstep'):
+                return 'lockstep'
         if self.goal_pending is not None:
             if self.goal_pending == self.station_box and self._peer_alive('goal'):
                 return 'goal'
@@ -568,7 +578,8 @@ class CellNode(Node):
             return True
         if time.monotonic() - self.wait_since < self.lockstep_timeout:
             return True
-        peer = {'barrier': 'the arm node at a barrier', 'feed': 'the conveyor',
+        peer = {'barrier': 'the arm node at a barrier', 'lockstep': 'the arm node',
+                'feed': 'the conveyor',
                 'goal': 'the trajectory of the goal for ' + str(self.goal_pending)}[why]
         self.get_logger().warning(f'waited {self.lockstep_timeout:g} s (wall) for {peer} at '
                                   f't={self.cell.world.sim_time:.3f} s; going on')
@@ -612,6 +623,8 @@ class CellNode(Node):
             self.pacer.anchor(self.cell.world.sim_time, wall)
         if not why:
             return
+        while self.deferred_rejections:
+            self._reject_box(self.deferred_rejections.pop(0))
         self.pacer.anchor(self.cell.world.sim_time, wall)
         if wall >= self._wall_due['hold']:
             self._wall_due['hold'] = wall + HOLD_REPUBLISH
@@ -745,6 +758,7 @@ class CellNode(Node):
         msg.header.stamp = stamp
         msg.position, msg.velocity = [float(v) for v in q], [float(v) for v in qd]
         self.joint_pub.publish(msg)
+        self.last_joint_stamp = self.cell.world.sim_time
 
     def _publish_depth(self) -> None:
         """A periodic image (depth_rate): skipped while the renderer is busy, and while the arm
@@ -900,7 +914,15 @@ class CellNode(Node):
             self.goal_pending = msg.box_id
 
     def _on_rejected(self, msg: PlacementOutcome) -> None:
-        """The agent will not place this box: take it out of the cell and account for it."""
+        """The agent will not place this box: take it out of the cell and account for it. In
+        sync mode while the world moves (the arm stopping after a failed goal), at the moment
+        it next waits, so the removal happens at the same instant in every run."""
+        if self.mode.kind == 'sync' and not self.waiting:
+            self.deferred_rejections.append(msg)
+            return
+        self._reject_box(msg)
+
+    def _reject_box(self, msg: PlacementOutcome) -> None:
         if msg.box_id in self.done or not (msg.box_id in self.cell.parcels
                                            or msg.box_id in self.cell.on_conveyor):
             return
@@ -1021,12 +1043,15 @@ class CellNode(Node):
             self.get_logger().info(
                 f'trajectory arrived {self.tracker.late * 1e3:.0f} ms (simulated) after its '
                 f'stamp; started on arrival')
-        if not (self.lockstep_topic and self.count_publishers(self.lockstep_topic) > 0):
+        acknowledged = bool(self.lockstep_topic) and \
+            self.count_publishers(self.lockstep_topic) > 0
+        self.tracker.lockstep = acknowledged
+        if not acknowledged:
             self.tracker.barriers = Barriers()   # nobody acknowledges: no barriers
 
     def _on_ack(self, msg: Clock) -> None:
         self.acked = max(self.acked, msg.clock.sec + msg.clock.nanosec * 1e-9)
-        if self.waiting == 'barrier':
+        if self.waiting in ('barrier', 'lockstep'):
             self._tick()   # step on at once: the arm node is waiting for the next state
 
     def _on_queue(self, msg: BoxQueue) -> None:
