@@ -374,7 +374,6 @@ class CellNode(Node):
         self.pacer = Pacer(self.mode, sim, wall)
         self._sim_due = {'clock': sim, 'joints': sim, 'parcels': sim, 'depth': sim}
         self._wall_due = {'hold': 0.0, 'decision': 0.0, 'state': 0.0, 'scaling': 0.0}
-        self.deferred_rejections: list[PlacementOutcome] = []   # sync: applied at a wait
         self.acked = -math.inf          # latest joint-state stamp the arm node acted on
         self.last_joint_stamp = -math.inf
         self.wait_since: float | None = None   # wall time the current wait began
@@ -623,8 +622,6 @@ class CellNode(Node):
             self.pacer.anchor(self.cell.world.sim_time, wall)
         if not why:
             return
-        while self.deferred_rejections:
-            self._reject_box(self.deferred_rejections.pop(0))
         self.pacer.anchor(self.cell.world.sim_time, wall)
         if wall >= self._wall_due['hold']:
             self._wall_due['hold'] = wall + HOLD_REPUBLISH
@@ -914,15 +911,7 @@ class CellNode(Node):
             self.goal_pending = msg.box_id
 
     def _on_rejected(self, msg: PlacementOutcome) -> None:
-        """The agent will not place this box: take it out of the cell and account for it. In
-        sync mode while the world moves (the arm stopping after a failed goal), at the moment
-        it next waits, so the removal happens at the same instant in every run."""
-        if self.mode.kind == 'sync' and not self.waiting:
-            self.deferred_rejections.append(msg)
-            return
-        self._reject_box(msg)
-
-    def _reject_box(self, msg: PlacementOutcome) -> None:
+        """The agent will not place this box: take it out of the cell and account for it."""
         if msg.box_id in self.done or not (msg.box_id in self.cell.parcels
                                            or msg.box_id in self.cell.on_conveyor):
             return
