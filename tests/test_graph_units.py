@@ -14,7 +14,8 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from bpp_agent.agent_node import pose_matrix
 from bpp_agent.graph import EpisodeLog, height_errors_mm, placements_record, DemoConfig
-from bpp_sim.cell_node import check_box, TrajectoryTracker
+from bpp_sim.cell_runtime import check_box, TrajectoryTracker
+from bpp_sim.ros_conversions import joint_path
 from bpp_sim.conveyor_node import box_msg, load_feed
 
 CONTAINER = (1.2, 0.8, 0.8)
@@ -54,7 +55,7 @@ def test_tracker_follows_by_joint_name_from_the_current_position():
     tracker = TrajectoryTracker(NAMES)
     # Names in the other order: b first.
     msg = _trajectory(['b', 'a'], [1.0, 2.0], [[10.0, 1.0], [20.0, 2.0]])
-    assert tracker.load(msg, now=5.0, current=np.array([0.0, 0.0])) == ''
+    assert tracker.load(joint_path(msg), now=5.0, current=np.array([0.0, 0.0])) == ''
     q, _ = tracker.target(5.0)
     assert q == pytest.approx([0.0, 0.0])
     q, _ = tracker.target(5.5)   # halfway from the current position to the first point
@@ -70,8 +71,8 @@ def test_tracker_follows_by_joint_name_from_the_current_position():
     (['a', 'b'], [], [], 'no points'),
 ])
 def test_tracker_refuses_what_the_ur_controller_refuses(names, times, positions, words):
-    assert words in TrajectoryTracker(NAMES).load(_trajectory(names, times, positions), 0.0,
-                                                  np.zeros(2))
+    path = joint_path(_trajectory(names, times, positions))
+    assert words in TrajectoryTracker(NAMES).load(path, 0.0, np.zeros(2))
 
 
 @settings(max_examples=40, deadline=None)
@@ -80,7 +81,7 @@ def test_tracker_refuses_what_the_ur_controller_refuses(names, times, positions,
 def test_tracker_targets_stay_between_the_points(values, now):
     tracker = TrajectoryTracker(['a'])
     msg = _trajectory(['a'], [0.5, 1.5, 2.5], [[v] for v in values])
-    tracker.load(msg, 0.0, np.array([values[0]]))
+    tracker.load(joint_path(msg), 0.0, np.array([values[0]]))
     q, _ = tracker.target(now)
     assert min(values) - 1e-9 <= q[0] <= max(values) + 1e-9
 
@@ -213,12 +214,13 @@ def test_cell_accounts_for_invalid_and_rejected_boxes_and_reset_clears(cell_node
                                        reason='no fit'))
     assert [(o.box_id, o.status) for o in outcomes] == [
         ('nan', PlacementOutcome.REJECTED_INVALID), ('a', PlacementOutcome.REJECTED_NO_FIT)]
-    assert node.arrived == 2 and node.station_box is None and 'a' not in node.cell.parcels
+    rt = node.runtime
+    assert rt.arrived == 2 and rt.station_box is None and 'a' not in rt.cell.parcels
     assert _spawn(node, 'b', (0.3, 0.2, 0.2)).success
     reply = node._on_reset(ResetCell.Request(seed=0), ResetCell.Response())
     assert reply.success and 'b' in reply.message              # cleared without an outcome
-    assert node.arrived == 0 and not any(node.counts.values())
-    assert not node.cell.parcels and node.station_box is None
+    assert rt.arrived == 0 and not any(rt.counts.values())
+    assert not rt.cell.parcels and rt.station_box is None
 
 
 def test_agent_reads_both_rep118_encodings_alike():
@@ -273,26 +275,26 @@ def test_tracker_refuses_trajectories_over_the_ur10_limits():
     here = np.array([0.0, -1.0, 1.5, -2.1, -1.57, -1.7])
     tracker = TrajectoryTracker(names, _limits())
     fast = _trajectory(names, [0.1], [here + [1.0, 0, 0, 0, 0, 0]])
-    assert 'over its limit' in tracker.load(fast, 0.0, here)
+    assert 'over its limit' in tracker.load(joint_path(fast), 0.0, here)
     far = _trajectory(names, [5.0], [here + [0, 0, 4.0, 0, 0, 0]])
-    assert 'outside the joint limits (elbow_joint)' in tracker.load(far, 0.0, here)
+    assert 'outside the joint limits (elbow_joint)' in tracker.load(joint_path(far), 0.0, here)
     mixed = _trajectory(names, [1.0, 2.0], [here, here])
     mixed.points[0].velocities = [0.0] * 6
-    assert 'velocities must be empty or given' in tracker.load(mixed, 0.0, here)
+    assert 'velocities must be empty or given' in tracker.load(joint_path(mixed), 0.0, here)
     nan = _trajectory(names, [1.0], [here + [math.nan, 0, 0, 0, 0, 0]])
-    assert 'finite' in tracker.load(nan, 0.0, here)
+    assert 'finite' in tracker.load(joint_path(nan), 0.0, here)
     slow = _trajectory(names, [2.0], [here + [1.0, 0, 0, 0, 0, 0]])
-    assert tracker.load(slow, 0.0, here) == ''
+    assert tracker.load(joint_path(slow), 0.0, here) == ''
 
 
 def test_a_late_trajectory_starts_on_arrival_and_says_by_how_much():
     tracker = TrajectoryTracker(NAMES)
     msg = _trajectory(NAMES, [1.0], [[1.0, 1.0]])
     msg.header.stamp.sec = 10
-    assert tracker.load(msg, now=10.25, current=np.zeros(2)) == ''
+    assert tracker.load(joint_path(msg), now=10.25, current=np.zeros(2)) == ''
     assert tracker.start == pytest.approx(10.25) and tracker.late == pytest.approx(0.25)
     msg.header.stamp.sec = 12   # ahead: starts then
-    assert tracker.load(msg, now=10.25, current=np.zeros(2)) == ''
+    assert tracker.load(joint_path(msg), now=10.25, current=np.zeros(2)) == ''
     assert tracker.start == pytest.approx(12.0) and tracker.late == 0.0
 
 

@@ -42,12 +42,12 @@ class InputTrace:
             self._file = None
 
 
-def trajectory_digest(msg) -> str:
-    """A short hash of a JointTrajectory's joint names and positions to the microradian: two
-    runs that planned the same motion give the same digest."""
-    h = hashlib.sha1(','.join(msg.joint_names).encode())
-    for point in msg.points:
-        h.update(','.join(f'{q:.6f}' for q in point.positions).encode())
+def trajectory_digest(joint_names: list[str], positions: list[list[float]]) -> str:
+    """A short hash of a trajectory's joint names and positions (per point, in the names'
+    order) to the microradian: two runs that planned the same motion give the same digest."""
+    h = hashlib.sha1(','.join(joint_names).encode())
+    for point in positions:
+        h.update(','.join(f'{q:.6f}' for q in point).encode())
     return h.hexdigest()[:12]
 
 

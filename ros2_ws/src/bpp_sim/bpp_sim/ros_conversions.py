@@ -131,3 +131,15 @@ def pose_to_arrays(pose: Pose) -> tuple[np.ndarray, np.ndarray]:
 def yaw_of(quaternion: Quaternion) -> float:
     q = quaternion
     return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def joint_path(msg):
+    """A trajectory_msgs/JointTrajectory as bpp_sim.cell_runtime.JointPath (plain data)."""
+    from bpp_sim.cell_runtime import JointPath
+
+    return JointPath(names=list(msg.joint_names),
+                     times=[p.time_from_start.sec + p.time_from_start.nanosec * 1e-9
+                            for p in msg.points],
+                     positions=[list(p.positions) for p in msg.points],
+                     velocities=[list(p.velocities) for p in msg.points],
+                     stamp=msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)

@@ -1,7 +1,6 @@
 import json
 
 from bpp_sim.input_trace import first_difference, InputTrace, main, read_trace
-from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 
 def _write(path, events):
@@ -49,9 +48,6 @@ def test_the_trajectory_digest_sees_a_microradian():
     from bpp_sim.input_trace import trajectory_digest
 
     def traj(q):
-        msg = JointTrajectory(joint_names=['a', 'b'])
-        msg.points = [JointTrajectoryPoint(positions=[0.0, 0.0]),
-                      JointTrajectoryPoint(positions=[q, 1.0])]
-        return msg
-    assert trajectory_digest(traj(0.5)) == trajectory_digest(traj(0.5))
-    assert trajectory_digest(traj(0.5)) != trajectory_digest(traj(0.500002))
+        return ['a', 'b'], [[0.0, 0.0], [q, 1.0]]
+    assert trajectory_digest(*traj(0.5)) == trajectory_digest(*traj(0.5))
+    assert trajectory_digest(*traj(0.5)) != trajectory_digest(*traj(0.500002))
