@@ -114,18 +114,25 @@ def test_generated_feed_is_repeatable():
 
 
 def test_height_error_pairs_each_belief_with_the_next_observation():
-    observed = [(1.0, np.zeros((2, 2))), (2.0, np.full((2, 2), 0.1))]
-    believed = [(1.0, np.full((2, 2), 0.102)), (2.0, np.full((2, 2), 0.2))]
-    errors = height_errors_mm(believed, observed, final=np.full((2, 2), 0.19))
+    observed = [(1.0, np.zeros((2, 2)), 0), (2.0, np.full((2, 2), 0.1), 0)]
+    believed = [(1.0, np.full((2, 2), 0.102), 0), (2.0, np.full((2, 2), 0.2), 0)]
+    errors = height_errors_mm(believed, observed, final={0: np.full((2, 2), 0.19)})
     assert errors == pytest.approx([2.0, 10.0])
+
+
+def test_height_error_pairs_a_belief_with_its_own_container():
+    # Two containers observed at each decision: a belief in container 1 against container 1.
+    observed = [(2.0, np.full((2, 2), 0.5), 0), (2.0, np.full((2, 2), 0.1), 1)]
+    believed = [(1.0, np.full((2, 2), 0.103), 1)]
+    assert height_errors_mm(believed, observed, final={}) == pytest.approx([3.0])
 
 
 def test_height_error_skips_nothing_after_a_no_fit_decision():
     # Decisions at 1 (placed), 2 (no fit: observed, no belief), 3 (placed).
-    observed = [(1.0, np.zeros((2, 2))), (2.0, np.full((2, 2), 0.1)),
-                (3.0, np.full((2, 2), 0.1))]
-    believed = [(1.0, np.full((2, 2), 0.101)), (3.0, np.full((2, 2), 0.3))]
-    errors = height_errors_mm(believed, observed, final=np.full((2, 2), 0.29))
+    observed = [(1.0, np.zeros((2, 2)), 0), (2.0, np.full((2, 2), 0.1), 0),
+                (3.0, np.full((2, 2), 0.1), 0)]
+    believed = [(1.0, np.full((2, 2), 0.101), 0), (3.0, np.full((2, 2), 0.3), 0)]
+    errors = height_errors_mm(believed, observed, final={0: np.full((2, 2), 0.29)})
     assert errors == pytest.approx([1.0, 10.0])
 
 

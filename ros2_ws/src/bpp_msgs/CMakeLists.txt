@@ -11,6 +11,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ArmLockstep.msg"
   "msg/Box.msg"
   "msg/BoxQueue.msg"
+  "msg/ContainerChange.msg"
   "msg/Placement.msg"
   "msg/PlacementOutcome.msg"
   "msg/PackingState.msg"
@@ -18,6 +19,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ParcelStates.msg"
   "srv/SpawnBox.srv"
   "srv/ResetCell.srv"
+  "srv/ChangeContainer.srv"
   "action/ExecutePlacement.action"
   DEPENDENCIES builtin_interfaces std_msgs geometry_msgs
 )

@@ -15,6 +15,10 @@ Topics (all remappable; a REP 118 camera and the real driver need only remapping
               (std_msgs/Float64), /agent/rejected (PlacementOutcome: boxes the agent could not
               place: no fit, or the arm failed; the cell turns them into the box's outcome)
   action      /execute_placement (bpp_msgs/action/ExecutePlacement) client
+  service     /cell/change_container (bpp_msgs/ChangeContainer) client: a container the
+              change rule calls full (bpp_agent.container_changes) is changed for an empty one
+              before the next decision; the decision after it waits for an image of the
+              empty container
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ from bpp_arm.ros_main import spin_node
 from bpp_arm.ros_time import time_msg, to_seconds
 from bpp_msgs.action import ExecutePlacement
 from bpp_msgs.msg import BoxQueue, Placement, PlacementOutcome
+from bpp_msgs.srv import ChangeContainer
 import numpy as np
 from rclpy.action import ActionClient
 from rclpy.clock import Clock, ClockType
@@ -40,7 +45,7 @@ QUEUE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 EVENTS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 
-IDLE, EXECUTING, WAIT_OUTCOME = 'idle', 'executing', 'wait_outcome'
+IDLE, EXECUTING, WAIT_OUTCOME, CHANGING = 'idle', 'executing', 'wait_outcome', 'changing'
 
 
 def sim_camera_poses(container_size: tuple[float, float, float], n_containers: int
@@ -167,6 +172,18 @@ class AgentNode(Node):
         d('settle_margin', 0.3, ParameterDescriptor(
             description='seconds after the outcome before a depth image counts as fresh',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=10.0)]))
+        d('change_on_no_fit', False, ParameterDescriptor(
+            description='a parcel that fits in no container: close the fullest, put an empty '
+                        'one in its place and try the parcel again (the packing env\'s stream '
+                        'protocol); false: the parcel goes to the reject lane'))
+        d('change_idle_arrivals', 0, ParameterDescriptor(
+            description='close a used container that took none of the last this many parcels '
+                        '(0: off)',
+            integer_range=[IntegerRange(from_value=0, to_value=100000, step=1)]))
+        d('change_fill_level', 0.0, ParameterDescriptor(
+            description='close a container whose packed volume reached this share of its own '
+                        '(0: off)',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1.0)]))
         p = lambda name: self.get_parameter(name).value  # noqa: E731
         self._configure(p)
 
@@ -177,6 +194,9 @@ class AgentNode(Node):
         self.believed_pub = self.create_publisher(Image, '/agent/heightmap/believed', 10)
         self.decision_pub = self.create_publisher(Float64, '/agent/decision_ms', 10)
         self.arm = ActionClient(self, ExecutePlacement, '/execute_placement')
+        self.change_client = self.create_client(ChangeContainer, '/cell/change_container')
+        self.change_refused: str | None = None   # the box a change was refused for
+        self.placed_volume: dict[str, tuple[int, float]] = {}   # box -> (slot, m^3) planned
         self.depth: list[tuple[float, Image] | None] = [None] * self.n_containers
         self.info: list[CameraInfo | None] = [None] * self.n_containers
         reliability = self.get_parameter('depth_reliability').value
@@ -251,6 +271,14 @@ class AgentNode(Node):
         self.snap_cells = int(np.floor(float(p('snap')) / self.cell_size + 1e-9))
         self.release_height = float(p('release_height'))
         self.wait_for_outcome = bool(p('wait_for_outcome'))
+        from bpp_agent.container_changes import ChangeRule, ContainerLedger
+
+        size = tuple(float(v) for v in p('container_size'))
+        self.ledger = ContainerLedger(
+            self.n_containers, size[0] * size[1] * size[2],
+            ChangeRule(on_no_fit=bool(p('change_on_no_fit')),
+                       idle_arrivals=int(p('change_idle_arrivals')),
+                       fill_level=float(p('change_fill_level'))))
         kwargs = {}
         if p('policy') in LEARNT:
             # The checkpoint trained for this node's grid, rule, orientations and candidates
@@ -284,6 +312,10 @@ class AgentNode(Node):
         self._tick()
 
     def _on_outcome(self, msg: PlacementOutcome) -> None:
+        planned = self.placed_volume.pop(msg.box_id, None)
+        if planned is not None and msg.status in (PlacementOutcome.PLACED,
+                                                  PlacementOutcome.TOPPLED):
+            self.ledger.placed(int(msg.container_id), planned[1])
         if msg.box_id != self.current:
             return
         self.outcome_stamp = to_seconds(msg.header.stamp)
@@ -398,6 +430,9 @@ class AgentNode(Node):
         except ValueError as exc:   # a lab cell feeds what it measured: never crash on it
             self._reject(box.id, PlacementOutcome.REJECTED_INVALID, f'box {box.id}: {exc}')
             return
+        due = self.ledger.due() if self.change_refused != box.id else None
+        if due is not None and self._request_change(box.id, *due):
+            return
         cells = self.observe()
         heights_m = self.observer.observed_m
         cands, mask = heightmap_candidates(
@@ -412,6 +447,12 @@ class AgentNode(Node):
             self.observed_pub.publish(heightmap_to_image_msg(heights_m[k], stamp,
                                                              f'container_{k}'))
         if not mask.any():
+            fullest = self.ledger.fullest()
+            if self.ledger.rule.on_no_fit and fullest is not None and \
+                    self.change_refused != box.id and self._request_change(
+                        box.id, fullest, f'{box.id} fits in no open container'):
+                return
+            self.ledger.arrival(None)
             self._reject(box.id, PlacementOutcome.REJECTED_NO_FIT,
                          f'no feasible placement for {box_cells} cells in any container '
                          f'(rule {self.rule})')
@@ -420,8 +461,13 @@ class AgentNode(Node):
         next_boxes = self.next_box_cells(q.boxes[1:])
         obs = {'heightmaps': cells.astype(np.float32),
                'box': np.asarray(box_cells, dtype=np.float32), 'next_boxes': next_boxes}
-        action, score = self.policy.select(obs, {'action_mask': mask, 'candidates': cands})
+        # The containers' ages (ids grow with each change): the multi-container heuristics
+        # fill the oldest first.
+        action, score = self.policy.select(obs, {'action_mask': mask, 'candidates': cands,
+                                                 'container_ids': list(self.ledger.ids)})
         c = cands.at(action)
+        self.ledger.arrival(int(c['container']))
+        self.placed_volume[box.id] = (int(c['container']), size_m[0] * size_m[1] * size_m[2])
         believed = heightmaps_after(cells, cands)[action].astype(np.float32) * self.cell_size
         decision_ms = (time.perf_counter() - start) * 1e3
         self.decision_pub.publish(Float64(data=decision_ms))
@@ -462,6 +508,38 @@ class AgentNode(Node):
             self.get_logger().warning('arm action server not ready; waiting for it')
         self.pending_goal = (goal, time.monotonic() + float(self.get_parameter('arm_wait').value))
         self._send_pending_goal()
+
+    # -- container changes -------------------------------------------------------------------
+
+    def _request_change(self, box_id: str, slot: int, why: str) -> bool:
+        """Ask the cell to change the container in `slot` before box_id is decided; False
+        when the cell offers no change service (the box is decided as if no rule were set)."""
+        if not self.change_client.service_is_ready():
+            self.get_logger().warning(f'{why}, but the cell has no /cell/change_container '
+                                      f'service: no change')
+            return False
+        self.get_logger().info(f'{why}: changing container slot {slot}')
+        self.state, self.current = CHANGING, box_id
+        self.change_client.call_async(ChangeContainer.Request(slot=slot)).add_done_callback(
+            lambda f: self._on_change(f, box_id, slot))
+        return True
+
+    def _on_change(self, future, box_id: str, slot: int) -> None:
+        response = future.result()
+        self.state, self.current = IDLE, None
+        if response is None or not response.success:
+            # The box is decided without a change (and asks for none again).
+            self.change_refused = box_id
+            self.get_logger().warning(f'container change for slot {slot} refused: '
+                                      f'{response.message if response else "no response"}')
+            return
+        change = response.change
+        self.observer.clear(slot)
+        self.ledger.changed(slot, change.new_id)
+        # The next decision needs an image of the empty container.
+        self.fresh_after = max(self.fresh_after, to_seconds(change.ready_at))
+        self.get_logger().info(response.message)
+        self._tick()
 
     def _send_pending_goal(self) -> None:
         if self.pending_goal is None:

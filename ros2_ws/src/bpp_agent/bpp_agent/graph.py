@@ -38,6 +38,7 @@ BAG_TOPICS: dict[str, str] = {
     '/conveyor/queue': 'bpp_msgs/msg/BoxQueue',
     '/cell/placement_outcome': 'bpp_msgs/msg/PlacementOutcome',
     '/cell/packing_state': 'bpp_msgs/msg/PackingState',
+    '/cell/container_change': 'bpp_msgs/msg/ContainerChange',
     '/cell/parcel_states': 'bpp_msgs/msg/ParcelStates',
     '/agent/placement': 'bpp_msgs/msg/Placement',
     '/agent/rejected': 'bpp_msgs/msg/PlacementOutcome',
@@ -136,9 +137,12 @@ class EpisodeLog:
     outcomes: list[dict] = field(default_factory=list)
     packing_state: dict[int, dict] = field(default_factory=dict)
     decision_ms: list[float] = field(default_factory=list)
-    # (stamp s, heightmap m) of each decision's observation and of each placement's belief.
-    believed: list[tuple[float, np.ndarray]] = field(default_factory=list)
-    observed: list[tuple[float, np.ndarray]] = field(default_factory=list)
+    # (stamp s, heightmap m, container slot) of each decision's observations and of each
+    # placement's belief.
+    believed: list[tuple[float, np.ndarray, int]] = field(default_factory=list)
+    observed: list[tuple[float, np.ndarray, int]] = field(default_factory=list)
+    # Every container closed and replaced (bpp_msgs/ContainerChange), in order.
+    changes: list[dict] = field(default_factory=list)
     placements: dict[str, dict] = field(default_factory=dict)
     clock: list[tuple[float, float]] = field(default_factory=list)    # (wall, sim) s
     cell_time: dict[str, str] = field(default_factory=dict)  # the cell's time diagnostics
@@ -146,8 +150,9 @@ class EpisodeLog:
     depth_stamps: list[float] = field(default_factory=list)   # simulated s
     # (stamp s, {joint: position}) of every joint state: where the arm was at a stamp.
     joint_states: list[tuple[float, dict[str, float]]] = field(default_factory=list)
-    last_depth: object = None
-    last_info: object = None
+    # Per container slot: the newest depth image (by stamp) and camera info.
+    last_depth: dict[int, object] = field(default_factory=dict)
+    last_info: dict[int, object] = field(default_factory=dict)
     feed_ended: bool = False
     queue_seen: bool = False
     at_station: str | None = None          # the queue's head while it waits at the station
@@ -193,6 +198,9 @@ class Observer:
         for topic, type_name in topics.items():
             if topic == '/conveyor/queue':
                 qos = latched
+            elif topic == '/cell/container_change':
+                qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
             elif topic in ('/cell/placement_outcome', '/agent/rejected', '/agent/placement'):
                 qos = events
             elif '/depth/' in topic:
@@ -245,7 +253,13 @@ class Observer:
         elif topic == '/cell/packing_state':
             log.packing_state[msg.container_id] = {
                 'utilization': msg.utilization, 'arrived': msg.arrived,
+                'boxes_placed': msg.boxes_placed,
                 **{name: getattr(msg, name) for name in STATUS_NAMES}}
+        elif topic == '/cell/container_change':
+            log.changes.append({'slot': msg.slot, 'closed_id': msg.closed_id,
+                                'boxes': msg.boxes, 'utilization': msg.utilization,
+                                'new_id': msg.new_id, 'sim_time': to_seconds(msg.header.stamp),
+                                'ready_at': to_seconds(msg.ready_at)})
         elif topic == '/conveyor/queue':
             log.queue_seen = True
             log.feed_ended = len(msg.boxes) == 0
@@ -255,11 +269,11 @@ class Observer:
         elif topic == '/agent/decision_ms':
             log.decision_ms.append(float(msg.data))
         elif topic == '/agent/heightmap/believed':
-            log.believed.append((to_seconds(msg.header.stamp),
-                                 image_msg_to_heightmap(msg)))
+            log.believed.append((to_seconds(msg.header.stamp), image_msg_to_heightmap(msg),
+                                 _slot(msg.header.frame_id)))
         elif topic == '/agent/heightmap/observed':
-            log.observed.append((to_seconds(msg.header.stamp),
-                                 image_msg_to_heightmap(msg)))
+            log.observed.append((to_seconds(msg.header.stamp), image_msg_to_heightmap(msg),
+                                 _slot(msg.header.frame_id)))
         elif topic == '/agent/placement':
             log.decisions[msg.box_id] = log.decisions.get(msg.box_id, 0) + 1
             log.decision_wall.setdefault(msg.box_id, now)
@@ -275,15 +289,17 @@ class Observer:
         elif topic.endswith('/depth/image'):
             log.depth_times.append(now)
             stamp = to_seconds(msg.header.stamp)
+            slot = _slot(topic.split('/')[2])
             # The newest view by its stamp (a waiting cell re-sends older images).
-            if not log.depth_stamps or stamp >= max(log.depth_stamps):
-                log.last_depth = msg
+            newest = log.last_depth.get(slot)
+            if newest is None or stamp >= to_seconds(newest.header.stamp):
+                log.last_depth[slot] = msg
             log.depth_stamps.append(stamp)
         elif topic == '/joint_states':
             log.joint_states.append((to_seconds(msg.header.stamp),
                                      dict(zip(msg.name, msg.position))))
         elif topic.endswith('/depth/camera_info'):
-            log.last_info = msg
+            log.last_info[_slot(topic.split('/')[2])] = msg
 
     def wait_for_publishers(self, topics: tuple[str, ...], timeout_s: float,
                             give_up=lambda: False) -> bool:
@@ -314,6 +330,12 @@ class Observer:
         self.context.try_shutdown()
         self.thread.join(timeout=3.0)
         return counts
+
+
+def _slot(frame: str) -> int:
+    """The container slot of a frame or topic part named container_<k> (0 otherwise)."""
+    head, _, tail = frame.rpartition('container_')
+    return int(tail) if head == '' and tail.isdigit() else 0
 
 
 def _pose_list(pose) -> list[float]:
@@ -408,6 +430,12 @@ class DemoConfig:
     stop_on_no_fit: bool = False       # True: the literature's protocol
     max_consecutive_no_fit: int = 10   # go on past no-fit boxes until this many in a row
     container_size: tuple[float, float, float] = (1.2, 0.8, 0.8)
+    n_containers: int = 1
+    # When a container is closed and replaced (bpp_agent.container_changes.ChangeRule): on a
+    # parcel that fits in no container, after this many parcels it took none of, at this fill.
+    change_on_no_fit: bool = False
+    change_idle_arrivals: int = 0
+    change_fill_level: float = 0.0
     cell_size: float = 0.01
     extra_params: dict[str, dict] = field(default_factory=dict)
     # Replace a node's command (tests: a stand-in node); the params file is appended.
@@ -431,11 +459,16 @@ def node_params(cfg: DemoConfig) -> dict[str, dict]:
     sim = {'use_sim_time': True}
     params = {
         'cell_node': {'container_size': container, 'time_scale': str(mode),
+                      'n_containers': int(cfg.n_containers),
                       'depth_rate': float(depth_rate),
                       'input_trace': str(Path(cfg.out_dir).resolve() / INPUT_TRACE)},
-        'arm_node': dict(sim),
+        'arm_node': {**sim, 'n_containers': int(cfg.n_containers)},
         'agent_node': {**sim, 'policy': cfg.policy, 'checkpoint': cfg.checkpoint,
                        'container_size': container, 'cell_size': float(cfg.cell_size),
+                       'n_containers': int(cfg.n_containers),
+                       'change_on_no_fit': bool(cfg.change_on_no_fit),
+                       'change_idle_arrivals': int(cfg.change_idle_arrivals),
+                       'change_fill_level': float(cfg.change_fill_level),
                        'rule': AGENT_SETTING['rule'],
                        'orientations': AGENT_SETTING['orientations'],
                        'generator': AGENT_SETTING['candidates']},
@@ -485,7 +518,8 @@ def run_graph(cfg: DemoConfig, progress=print) -> dict:
     if bag_path is not None and bag_path.exists():
         import shutil
         shutil.rmtree(bag_path)
-    observer = Observer(bag_path, n_containers=1, bag_image_period=cfg.bag_image_period)
+    observer = Observer(bag_path, n_containers=cfg.n_containers,
+                        bag_image_period=cfg.bag_image_period)
     start = time.monotonic()
     failure = None
     try:
@@ -588,23 +622,24 @@ def _wait_episode(procs: list[NodeProcess], observer: Observer, timeout_s: float
         time.sleep(0.2)
 
 
-def height_errors_mm(believed: list[tuple[float, np.ndarray]],
-                     observed: list[tuple[float, np.ndarray]],
-                     final: np.ndarray | None) -> list[float]:
+def height_errors_mm(believed: list[tuple[float, np.ndarray, int]],
+                     observed: list[tuple[float, np.ndarray, int]],
+                     final: dict[int, np.ndarray]) -> list[float]:
     """Mean |believed - observed| (mm) per placement: the belief after a box (stamped at its
-    decision) against the first observation stamped after it (the next decision's, a no-fit
-    one included), else the final one."""
+    decision) against the first observation of its container stamped after it (the next
+    decision's, a no-fit one included), else that container's final one."""
     errors = []
-    for stamp, belief in believed:
-        after = next((o for t, o in sorted(observed, key=lambda x: x[0]) if t > stamp), final)
+    in_order = sorted(observed, key=lambda x: x[0])
+    for stamp, belief, slot in believed:
+        after = next((o for t, o, k in in_order if t > stamp and k == slot), final.get(slot))
         if after is not None and after.shape == belief.shape:
             errors.append(float(np.mean(np.abs(belief - after)) * 1e3))
     return errors
 
 
-def final_heightmap(log: EpisodeLog, cfg: DemoConfig) -> np.ndarray | None:
-    """The observed heightmap (m) of container 0 from the last depth image of the run."""
-    if log.last_depth is None or log.last_info is None:
+def final_heightmap(log: EpisodeLog, cfg: DemoConfig, slot: int = 0) -> np.ndarray | None:
+    """The observed heightmap (m) of a container from its last depth image of the run."""
+    if slot not in log.last_depth or slot not in log.last_info:
         return None
     from bpp_agent.agent_node import pose_matrix, sim_camera_poses
     from bpp_sim.packing.container import ContainerSpec
@@ -612,12 +647,46 @@ def final_heightmap(log: EpisodeLog, cfg: DemoConfig) -> np.ndarray | None:
     from bpp_sim.ros_conversions import image_msg_to_depth, intrinsics_from_camera_info
 
     spec = ContainerSpec.from_metres(tuple(cfg.container_size), cfg.cell_size)
-    obs = heightmap_from_depth(image_msg_to_depth(log.last_depth),
-                               intrinsics_from_camera_info(log.last_info),
+    obs = heightmap_from_depth(image_msg_to_depth(log.last_depth[slot]),
+                               intrinsics_from_camera_info(log.last_info[slot]),
                                pose_matrix(sim_camera_poses(cfg.container_size, 1)),
                                spec.shape, cfg.cell_size,
                                spec.height * cfg.cell_size)
     return obs.heights
+
+
+def container_id_at(log: EpisodeLog, slot: int, sim_time: float) -> int:
+    """The id of the container that stood in `slot` at sim_time (ids grow with each change;
+    a parcel's outcome comes before its container's change, which waits for it to settle)."""
+    current = slot
+    for change in sorted(log.changes, key=lambda c: c['sim_time']):
+        if change['slot'] == slot and change['sim_time'] < sim_time:
+            current = change['new_id']
+    return int(current)
+
+
+def containers_record(log: EpisodeLog, n_containers: int) -> dict:
+    """The containers the episode used: each one closed (in closing order) and each one still
+    open that holds a parcel, with its id, slot, parcels and utilization; the mean utilization
+    of the closed ones and of all used ones, and containers used per 1,000 parcels placed."""
+    closed = [{'container': c['closed_id'], 'slot': c['slot'], 'boxes': c['boxes'],
+               'utilization': c['utilization']} for c in log.changes]
+    end = max([o.get('sim_time', 0.0) for o in log.outcomes]
+              + [c['sim_time'] for c in log.changes], default=0.0) + 1.0
+    still_open = [{'container': container_id_at(log, k, end), 'slot': k,
+                   'boxes': int(state.get('boxes_placed', 0)),
+                   'utilization': float(state['utilization'])}
+                  for k, state in sorted(log.packing_state.items())
+                  if k < n_containers and state.get('boxes_placed', 0)]
+    used = closed + still_open
+    placed = sum(o['status'] == 'placed' for o in log.outcomes)
+    return {'closed_containers': closed, 'open_containers': still_open,
+            'containers_used': len(used), 'containers_closed': len(closed),
+            'closed_utilization_mean': float(np.mean([c['utilization'] for c in closed]))
+            if closed else None,
+            'used_utilization_mean': float(np.mean([c['utilization'] for c in used]))
+            if used else None,
+            'containers_per_1000_placed': 1000.0 * len(used) / placed if placed else None}
 
 
 def summarise(log: EpisodeLog, cfg: DemoConfig, wall_s: float, domain: int) -> dict:
@@ -635,8 +704,16 @@ def summarise(log: EpisodeLog, cfg: DemoConfig, wall_s: float, domain: int) -> d
     cycles = np.diff(placed_times) if len(placed_times) > 1 else np.zeros(0)
     sim_times = sorted(o.get('sim_time', 0.0) for o in log.outcomes)
     sim_cycles = np.diff(sim_times) if len(sim_times) > 1 else np.zeros(0)
-    final = final_heightmap(log, cfg)
-    errors = height_errors_mm(log.believed, log.observed, final)
+    finals = {k: final_heightmap(log, cfg, k) for k in range(cfg.n_containers)}
+    errors = height_errors_mm(log.believed, log.observed,
+                              {k: f for k, f in finals.items() if f is not None})
+    containers = containers_record(log, cfg.n_containers)
+    # Packed volume over the volume of the containers used (the packing env's utilization);
+    # with one container never changed, its PackingState's.
+    utilization = containers['used_utilization_mean'] if cfg.n_containers > 1 or \
+        log.changes else float(state.get('utilization', math.nan))
+    if utilization is None:
+        utilization = 0.0
     rtf = None
     if len(log.clock) > 1:
         (w0, s0), (w1, s1) = log.clock[0], log.clock[-1]
@@ -659,10 +736,13 @@ def summarise(log: EpisodeLog, cfg: DemoConfig, wall_s: float, domain: int) -> d
         'not_arrived': n_seq - arrived,
         'outcomes': len(ids),
         'all_accounted': len(ids) == arrived == len(set(ids)),
-        'utilization': float(state.get('utilization', math.nan)),
+        'utilization': utilization,
         'sequence_fill': fill,
-        'utilization_of_optimum': (float(state.get('utilization', math.nan)) / fill
-                                   if fill else None),
+        # A stream of several containers' worth: the optimum fills each container used.
+        'utilization_of_optimum': utilization / min(fill, 1.0) if fill else None,
+        'containers_optimum': math.ceil(fill - 1e-9) if fill else None,
+        'n_containers': cfg.n_containers,
+        **containers,
         'reject_lane': counts['rejected_no_fit'],
         # Simulated seconds between consecutive outcomes (the cell's cycle), and wall seconds.
         'cycle_time_s_mean': float(np.mean(sim_cycles)) if len(sim_cycles) else None,
@@ -678,7 +758,8 @@ def summarise(log: EpisodeLog, cfg: DemoConfig, wall_s: float, domain: int) -> d
         'depth_rate_hz': depth_hz,
         'wall_time_s': wall_s,
         'ros_domain_id': domain,
-        'packing_state': state,
+        'packing_state': state if cfg.n_containers == 1 else {
+            str(k): v for k, v in sorted(log.packing_state.items())},
     }
 
 
@@ -764,7 +845,8 @@ def placements_record(log: EpisodeLog, cfg: DemoConfig, summary: dict,
                 ext = settled_extents(sizes[o['id']], pose[3:])
             else:
                 ext = log.placements.get(o['id'], {}).get('extents', [0.0, 0.0, 0.0])
-            placements.append({'id': o['id'], 'container': o['container'],
+            container = container_id_at(log, o['container'], o.get('sim_time', 0.0))
+            placements.append({'id': o['id'], 'container': container,
                                'position': [round(pose[i] - ext[i] / 2, 6) for i in range(3)],
                                'size': [round(e, 6) for e in ext]})
         elif o['status'] in ('fell', 'toppled'):
@@ -783,31 +865,42 @@ def write_outputs(out: Path, log: EpisodeLog, summary: dict, cfg: DemoConfig) ->
     (out / 'placements.json').write_text(
         json.dumps(placements_record(log, cfg, summary), indent=1) + '\n')
     (out / 'outcomes.json').write_text(json.dumps(log.outcomes, indent=1) + '\n')
-    final = final_heightmap(log, cfg)
     try:
-        save_pngs(out, log, final, cfg)
+        save_pngs(out, log, cfg)
     except Exception as exc:  # pictures are a by-product: never lose the summary over them
         summary['png_error'] = str(exc)
 
 
-def save_pngs(out: Path, log: EpisodeLog, final: np.ndarray | None, cfg: DemoConfig) -> None:
+def save_pngs(out: Path, log: EpisodeLog, cfg: DemoConfig) -> None:
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
     from bpp_sim.ros_conversions import image_msg_to_depth
 
-    panels = []
-    if final is not None:
-        panels.append(('observed at the end (m)', final))
-    if log.believed:
-        panels.append(('believed after the last placement (m)', log.believed[-1][1]))
-    if log.last_depth is not None:
-        panels.append(('last depth image (m)', image_msg_to_depth(log.last_depth)))
-    if not panels:
+    rows = []
+    for k in range(cfg.n_containers):
+        panels = []
+        name = f'container_{k}: ' if cfg.n_containers > 1 else ''
+        final = final_heightmap(log, cfg, k)
+        if final is not None:
+            panels.append((f'{name}observed at the end (m)', final))
+        beliefs = [b for _, b, slot in log.believed if slot == k]
+        if beliefs:
+            panels.append((f'{name}believed after its last placement (m)', beliefs[-1]))
+        if k in log.last_depth:
+            panels.append((f'{name}last depth image (m)', image_msg_to_depth(log.last_depth[k])))
+        if panels:
+            rows.append(panels)
+    if not rows:
         return
-    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 4))
-    for ax, (title, img) in zip(np.atleast_1d(axes), panels):
+    cols = max(len(r) for r in rows)
+    fig, axes = plt.subplots(len(rows), cols, figsize=(5 * cols, 4 * len(rows)), squeeze=False)
+    for ax in axes.ravel():
+        ax.axis('off')
+    for ax, (title, img) in ((axes[r, c], panel) for r, row in enumerate(rows)
+                             for c, panel in enumerate(row)):
+        ax.axis('on')
         im = ax.imshow(img, cmap='viridis')
         ax.set_title(title)
         fig.colorbar(im, ax=ax, shrink=0.8)

@@ -20,28 +20,32 @@ images go out at depth_rate (simulated Hz, 0: none).
 Topics (all remappable):
   publishes   /clock (simulated time), /joint_states (sensor_msgs/JointState, reliable like
               the UR driver's broadcaster), /cell/container_<k>/depth/image (32FC1) and
-              .../camera_info (sensor QoS), /cell/parcel_states (sensor QoS),
+              .../camera_info (reliable, the newest two), /cell/parcel_states (sensor QoS),
               /cell/placement_outcome (reliable), /cell/packing_state (reliable, latched),
               /speed_scaling_state_broadcaster/speed_scaling (std_msgs/Float64: 100 %, the
               simulated controller runs at nominal speed in simulated time), /diagnostics
-              (the time mode and the real-time factor achieved)
-              /cell/trajectory_start (rosgraph_msgs/Clock: when each trajectory started)
+              (the time mode and the real-time factor achieved),
+              /cell/trajectory_start (rosgraph_msgs/Clock: when each trajectory started),
+              /cell/container_change (bpp_msgs/ContainerChange, reliable, latched: every
+              container closed and replaced)
   subscribes  /scaled_joint_trajectory_controller/joint_trajectory, /agent/placement (the
               planned pose of each box), /agent/rejected (boxes the agent will not place),
               /conveyor/queue (sync mode waits for the feed), /arm/processed_time (the arm
               node's acknowledgement of the joint states it has acted on, for the barriers, and
               of a goal's end)
   services    /cell/spawn_box (bpp_msgs/SpawnBox), /cell/reset (bpp_msgs/ResetCell),
-              /cell/suction (std_srvs/SetBool)
+              /cell/suction (std_srvs/SetBool), /cell/change_container
+              (bpp_msgs/ChangeContainer: close the container in a slot, an empty one in its
+              place; refused while the arm holds a parcel for it or is over it)
 """
 
 from __future__ import annotations
 
 import time
 
-from bpp_msgs.msg import (ArmLockstep, BoxQueue, PackingState, ParcelState, ParcelStates,
-                          Placement, PlacementOutcome)
-from bpp_msgs.srv import ResetCell, SpawnBox
+from bpp_msgs.msg import (ArmLockstep, BoxQueue, ContainerChange, PackingState, ParcelState,
+                          ParcelStates, Placement, PlacementOutcome)
+from bpp_msgs.srv import ChangeContainer, ResetCell, SpawnBox
 from bpp_arm.ros_main import spin_node
 from bpp_arm.ros_time import time_msg, to_seconds
 from builtin_interfaces.msg import Time
@@ -65,6 +69,8 @@ LATCHED_QOS = QoSProfile(depth=8, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 QUEUE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+CHANGES_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # Depth as the RealSense and Zivid drivers publish it by default: reliable, the newest few. A
 # 300 KB image sent best effort is lost whole when one fragment is, and on a busy machine the
 # one image a waiting world renders for a decision was lost for a minute; best-effort
@@ -168,6 +174,10 @@ class CellNode(Node):
             description='file to write every input the world received (spawns, placements, '
                         'trajectories, suction, rejections, failed goals) to, one JSON line '
                         'each with its simulated time (bpp_sim.input_trace; empty: none)'))
+        d('change_duration', 10.0, ParameterDescriptor(
+            description='simulated seconds a container change takes (the full container out, '
+                        'an empty one in; the arm waits)',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=600.0)]))
         d('seed', 0, ParameterDescriptor(
             description='seed of the camera noise (each image\'s noise is drawn from it and '
                         'its stamp)'))
@@ -187,7 +197,8 @@ class CellNode(Node):
             suction_reach=float(self._p('suction_reach')),
             conveyor_length=float(self._p('conveyor_length')),
             conveyor_speed=float(self._p('conveyor_speed')),
-            arm_collisions=bool(self._p('arm_collisions')), seed=int(self._p('seed')),
+            arm_collisions=bool(self._p('arm_collisions')),
+            change_duration=float(self._p('change_duration')), seed=int(self._p('seed')),
             input_trace=str(self._p('input_trace')))
         self.lockstep_topic = str(self._p('lockstep_topic'))
         self.runtime = CellRuntime(
@@ -212,6 +223,9 @@ class CellNode(Node):
                                                  EVENTS_QOS)
         self.state_pub = self.create_publisher(PackingState, '/cell/packing_state',
                                                LATCHED_QOS)
+        # Every change of the episode, for a recorder that joins late.
+        self.change_pub = self.create_publisher(ContainerChange, '/cell/container_change',
+                                                CHANGES_QOS)
         self.depth_pubs, self.info_pubs = [], []
         for k in range(params.n_containers):
             base = f'/cell/container_{k}/depth'
@@ -234,6 +248,7 @@ class CellNode(Node):
         self.create_service(SpawnBox, '/cell/spawn_box', self._on_spawn)
         self.create_service(ResetCell, '/cell/reset', self._on_reset)
         self.create_service(SetBool, '/cell/suction', self._on_suction)
+        self.create_service(ChangeContainer, '/cell/change_container', self._on_change)
         self.publish_cpu = 0.0
         self.add_on_set_parameters_callback(self._on_fault_params)
         # The stepping loop runs on the steady clock: it is what makes simulated time.
@@ -402,6 +417,21 @@ class CellNode(Node):
         response.message = self.runtime.reset(int(request.seed))
         response.success = True
         self.get_logger().info(response.message)
+        return response
+
+    def _on_change(self, request: ChangeContainer.Request,
+                   response: ChangeContainer.Response):
+        ok, response.message, change = self.runtime.change_container(int(request.slot))
+        response.success = ok
+        if change is not None:
+            msg = response.change
+            msg.header.stamp = self._stamp()
+            msg.header.frame_id = f'container_{change["slot"]}'
+            msg.slot, msg.closed_id, msg.new_id = (change['slot'], change['closed_id'],
+                                                   change['new_id'])
+            msg.boxes, msg.utilization = change['boxes'], float(change['utilization'])
+            msg.ready_at = time_msg(change['ready_at'])
+            self.change_pub.publish(msg)
         return response
 
     def _on_trajectory(self, msg: JointTrajectory) -> None:

@@ -59,6 +59,21 @@ def test_heights_round_to_cells_and_the_episode_resets():
         HeightmapObserver(1, (3, 3), 0.01, 40, 0, height_rounding='down')
 
 
+def test_a_changed_container_forgets_what_was_seen_of_the_full_one():
+    obs = HeightmapObserver(2, (4, 4), 0.01, 50, reach_cells=0)
+    full = np.full((4, 4), 0.5)
+    obs.update(0, _view(full))
+    obs.update(1, _view(full))
+    obs.clear(0)
+    assert not obs.cells[0].any() and (obs.cells[1] == 50).all()
+    # The first view of the empty one: its blind cells have no memory of the full one.
+    seen = np.ones((4, 4), bool)
+    seen[3] = False
+    empty = np.zeros((4, 4))
+    empty[3] = 0.1                                  # the ray bound of the blind row
+    assert (obs.update(0, _view(empty, seen))[3] == 10).all()
+
+
 def test_release_reach_is_the_lean_plus_the_slide_in_whole_cells():
     assert release_reach_cells(0.01, 0.01, 0.04) == 5
     assert release_reach_cells(0.02, 0.01, 0.04) == 3

@@ -48,6 +48,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--max-no-fit', type=int, default=DEFAULT_MAX_NO_FIT, metavar='N',
                         help=f'end after N boxes in a row fit nowhere (default '
                              f'{DEFAULT_MAX_NO_FIT}; 0: run the sequence to its end)')
+    parser.add_argument('--containers', type=int, default=1, metavar='N',
+                        help='containers in the cell, each with its own camera (default 1; '
+                             'the layout reaches 2 of the default size)')
+    parser.add_argument('--cuts', type=int, default=None, metavar='K',
+                        help='the default sequence: K whole metric cuts of the container one '
+                             'after another, a stream of K containers\' worth (default 1, or 3 '
+                             'with --containers 2 or more)')
+    parser.add_argument('--change', choices=('none', 'no-fit'), default=None,
+                        help='when a full container is closed and replaced by an empty one: '
+                             'none, or no-fit (a parcel fits in no container: the fullest is '
+                             'changed and the parcel tried again). Default: no-fit with '
+                             '--containers 2 or more, else none (the reject lane)')
+    parser.add_argument('--change-idle', type=int, default=0, metavar='K',
+                        help='also change a used container that took none of the last K '
+                             'parcels (0: off)')
+    parser.add_argument('--change-fill', type=float, default=0.0, metavar='F',
+                        help='also change a container once its packed volume reaches F of its '
+                             'own (0: off)')
 
 
 def _time_mode(text: str) -> str:
@@ -59,13 +77,21 @@ def _time_mode(text: str) -> str:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def default_sequence(out: Path) -> Path:
-    """A whole metric cut of the default container (support order), saved under out."""
+def default_sequence(out: Path, cuts: int = 1) -> Path:
+    """Whole metric cuts of the default container (each in support order; seeds 7, 8, ...),
+    one after another, saved under out: a stream of `cuts` containers' worth."""
+    from dataclasses import replace
+
     from bpp_sim.packing import datasets, sequence as seqio
 
-    seq = datasets.generate('metric-cut', DEFAULT_SEED)
-    seq = seqio.Sequence(seq.container, seq.boxes, seq.unit,
-                         {**seq.meta, 'seed': DEFAULT_SEED})
+    parts = [datasets.generate('metric-cut', DEFAULT_SEED + k) for k in range(cuts)]
+    boxes = []
+    for k, part in enumerate(parts):
+        # Ids stay unique across cuts (each cut numbers its own boxes).
+        boxes += [b if cuts == 1 else replace(b, id=f'c{k}-{b.id}') for b in part.boxes]
+    first = parts[0]
+    seq = seqio.Sequence(first.container, boxes, first.unit,
+                         {**first.meta, 'seed': DEFAULT_SEED, 'cuts': cuts})
     path = out / 'sequence.json'
     seqio.save(seq, path)
     return path
@@ -115,8 +141,17 @@ def run(args: argparse.Namespace) -> int:
                 raise CommandError(str(exc)) from None
             container = json.loads(path.read_text())['container']['size']
     else:
-        path = default_sequence(out)
+        cuts = args.cuts if args.cuts is not None else (3 if args.containers > 1 else 1)
+        if cuts < 1:
+            raise CommandError(f'--cuts must be >= 1, got {cuts}')
+        path = default_sequence(out, cuts)
         container = seqio.load(path).container
+    if not 1 <= args.containers <= 8:
+        raise CommandError(f'--containers must be 1 to 8, got {args.containers}')
+    change = args.change or ('no-fit' if args.containers > 1 else 'none')
+    if args.change_idle < 0 or not 0.0 <= args.change_fill <= 1.0:
+        raise CommandError(f'--change-idle must be >= 0 and --change-fill in [0, 1], got '
+                           f'{args.change_idle} and {args.change_fill}')
     from bpp_sim.packing.container import ContainerSpec
 
     grid = ContainerSpec.from_metres(tuple(float(c) for c in container), 0.01).shape
@@ -127,7 +162,10 @@ def run(args: argparse.Namespace) -> int:
                      time_scale=args.time_scale, depth_rate=args.depth_rate,
                      stop_on_no_fit=args.stop_on_no_fit,
                      max_consecutive_no_fit=max(0, args.max_no_fit),
-                     container_size=tuple(float(c) for c in container))
+                     container_size=tuple(float(c) for c in container),
+                     n_containers=args.containers, change_on_no_fit=change == 'no-fit',
+                     change_idle_arrivals=args.change_idle,
+                     change_fill_level=args.change_fill)
     print(f'demo: {path} with policy {policy}')
     try:
         summary = run_graph(cfg)
@@ -140,6 +178,10 @@ def run(args: argparse.Namespace) -> int:
             'sequence_fill', 'utilization_of_optimum', 'cycle_time_s_mean',
             'cycle_wall_s_mean', 'decision_ms_median', 'height_error_mm_mean',
             'realtime_factor', 'realtime_factor_arm_moving', 'depth_rate_hz', 'wall_time_s')
+    if args.containers > 1 or summary.get('containers_closed'):
+        keys += ('n_containers', 'containers_used', 'containers_closed',
+                 'closed_utilization_mean', 'used_utilization_mean',
+                 'containers_per_1000_placed', 'containers_optimum')
     width = max(len(k) for k in keys)
     for k in keys:
         v = summary.get(k)

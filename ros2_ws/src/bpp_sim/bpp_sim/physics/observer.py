@@ -55,6 +55,13 @@ class HeightmapObserver:
         self._remembered: set[int] = set()   # containers observed once: memory exists
         self._expected: dict[int, tuple[np.ndarray, float, int]] = {}
 
+    def clear(self, container: int) -> None:
+        """An empty container in this slot (the full one was changed): nothing seen of it."""
+        c = container
+        self.observed_m[c], self.cells[c], self.seen[c], self.occluded[c] = 0.0, 0, False, 0
+        self._remembered.discard(c)
+        self._expected.pop(c, None)
+
     def expect(self, container: int, x: int, y: int, dx: int, dy: int, top_m: float) -> None:
         """A box is about to be placed on cells [x, x+dx) x [y, y+dy), its top at top_m: the
         next view may show it there, within the release's reach."""
