@@ -29,6 +29,13 @@ def generate_launch_description() -> LaunchDescription:
                                     "literature's protocol)"),
         'max_consecutive_no_fit': ('10', 'end the feed after this many no-fit boxes in a row '
                                          '(0: never)'),
+        'n_containers': ('1', 'containers in the cell, each with its own camera (the layout '
+                              'reaches 2 of the default size)'),
+        'change_on_no_fit': ('false', 'a parcel that fits in no container: close the fullest, '
+                                      'put an empty one in its place, try the parcel again'),
+        'change_idle_arrivals': ('0', 'close a used container that took none of the last this '
+                                      'many parcels (0: off)'),
+        'change_fill_level': ('0.0', 'close a container at this share of its volume (0: off)'),
     }
     cfg = {name: LaunchConfiguration(name) for name in args}
     container = [1.2, 0.8, 0.8]
@@ -40,13 +47,17 @@ def generate_launch_description() -> LaunchDescription:
           for name, (default, text) in args.items()],
         Node(package='bpp_sim', executable='cell_node', name='cell_node', output='screen',
              parameters=[{'container_size': container, 'time_scale': cfg['time_scale'],
-                          'depth_rate': cfg['depth_rate']}]),
+                          'depth_rate': cfg['depth_rate'],
+                          'n_containers': cfg['n_containers']}]),
         Node(package='bpp_arm', executable='arm_node', name='arm_node', output='screen',
-             parameters=[sim]),
+             parameters=[{**sim, 'n_containers': cfg['n_containers']}]),
         Node(package='bpp_agent', executable='agent_node', name='agent_node', output='screen',
              parameters=[{**sim, 'policy': cfg['policy'], 'checkpoint': cfg['checkpoint'],
                           'container_size': container, 'rule': 'com', 'orientations': 'yaw',
-                          'generator': 'extreme'}]),
+                          'generator': 'extreme', 'n_containers': cfg['n_containers'],
+                          'change_on_no_fit': cfg['change_on_no_fit'],
+                          'change_idle_arrivals': cfg['change_idle_arrivals'],
+                          'change_fill_level': cfg['change_fill_level']}]),
         Node(package='bpp_sim', executable='conveyor_node', name='conveyor_node',
              output='screen',
              parameters=[{**sim, 'sequence_file': cfg['sequence_file'],
