@@ -1,8 +1,9 @@
-"""`bpp bench arm`: cycle time per pick-and-place, planning time, IK coverage of the container.
+"""`bpp bench arm`: cycle time per pick-and-place, planning time, IK coverage of the containers.
 
-Everything runs in the default CellLayout (bpp_arm.layout) with the default limits (anchors.md:
-UR10 velocities, 5 rad/s^2, jerk 1000 rad/s^3). Each cycle starts and ends at the ready pose
-above the pick station.
+Everything runs in the cell's CellLayout of n containers (bpp_arm.layout: one by default, two
+with the second mirrored on the arm's -y side) with the default limits (anchors.md: UR10
+velocities, 5 rad/s^2, jerk 1000 rad/s^3). Each cycle starts and ends at the ready pose above
+the pick station; every container gets the same sample of placements, so their figures compare.
 """
 
 from __future__ import annotations
@@ -12,15 +13,14 @@ import time
 
 import numpy as np
 
-from bpp_arm.kinematics import inverse_batch, tool_down_pose
-from bpp_arm.layout import CellLayout
+from bpp_arm.layout import CellLayout, READY_BRANCH
 from bpp_arm.planning import PHASES, PickPlaceConfig, plan_pick_and_place, PlanningError
 
 
 def random_placements(layout: CellLayout, n: int, seed: int = 0
-                      ) -> list[tuple[np.ndarray, float, float, float]]:
-    """n placements spread over the container: (box centre in the container frame, height,
-    yaw in the container frame, stack top under the box), boxes 0.1-0.4 m a side."""
+                      ) -> list[tuple[np.ndarray, float, float, float, np.ndarray]]:
+    """n placements spread over a container: (box centre in the container frame, height,
+    yaw in the container frame, stack top under the box, size), boxes 0.1-0.4 m a side."""
     rng = np.random.default_rng(seed)
     length, width, height = layout.container_size
     out = []
@@ -31,7 +31,7 @@ def random_placements(layout: CellLayout, n: int, seed: int = 0
         floor = float(rng.uniform(0.0, height - ext[2]))
         centre = np.array([rng.uniform(ext[0] / 2, length - ext[0] / 2),
                            rng.uniform(ext[1] / 2, width - ext[1] / 2), floor + ext[2] / 2])
-        out.append((centre, float(ext[2]), yaw, floor))
+        out.append((centre, float(ext[2]), yaw, floor, size))
     return out
 
 
@@ -44,67 +44,104 @@ def _stats(values: list[float]) -> dict[str, float]:
             'p90': float(np.percentile(a, 90)), 'max': float(a.max())}
 
 
-def cycle_times(layout: CellLayout, config: PickPlaceConfig, n: int, seed: int = 0) -> dict:
-    """Plan n pick-and-places from and back to the ready pose; durations and planning times."""
-    ready = layout.ready_q(config.robot)
+def plan_into(layout: CellLayout, config: PickPlaceConfig, centre: np.ndarray, height: float,
+              yaw: float, container: int = 0, size: np.ndarray | None = None,
+              q_start: np.ndarray | None = None):
+    """Plan a pick-and-place from the pick station into a container, as the arm node does:
+    the box centre and yaw in the container's frame, the transfer clearing that container's
+    walls and any other it passes over. From and back to the ready pose by default."""
+    ready = layout.ready_q(config.robot) if q_start is None else q_start
+    top, obstacles = layout.transfer_obstacles(container)
+    radius = 0.0 if size is None else 0.5 * float(math.hypot(size[0], size[1]))
+    return plan_pick_and_place(
+        layout.pick_tcp(height), layout.place_tcp(centre, height, container),
+        layout.place_yaw(yaw, container), pick_yaw=layout.pick_yaw, box_height=height,
+        obstacle_top_z=top, obstacles=obstacles, parcel_radius=radius, q_start=ready,
+        config=config)
+
+
+def _cycles(layout: CellLayout, config: PickPlaceConfig, n: int, seed: int, container: int
+            ) -> dict:
     durations, planning, cpu, failures = [], [], [], []
     phase_time: dict[str, list[float]] = {p: [] for p in PHASES}
-    for centre, h, yaw, _floor in random_placements(layout, n, seed):
+    ready = layout.ready_q(config.robot)
+    for centre, h, yaw, _floor, size in random_placements(layout, n, seed):
         cpu_start = time.process_time()
         try:
-            plan = plan_pick_and_place(
-                layout.pick_tcp(h), layout.place_tcp(centre, h), layout.place_yaw(yaw),
-                pick_yaw=layout.pick_yaw, box_height=h, obstacle_top_z=layout.obstacle_top_z(),
-                q_start=ready, config=config)
+            plan = plan_into(layout, config, centre, h, yaw, container, size, ready)
         except PlanningError as exc:
-            failures.append(str(exc))
+            failures.append(f'container {container}: {exc}')
             continue
         cpu.append(time.process_time() - cpu_start)
         durations.append(plan.duration)
         planning.append(plan.planning_time)
         for name, start, end in plan.phases:
             phase_time[name].append(end - start)
-    return {'cycle_time_s': _stats(durations),
-            'planning_time_ms': _stats([1e3 * p for p in planning]),
-            'planning_cpu_ms': _stats([1e3 * p for p in cpu]),
-            'phase_median_s': {k: float(np.median(v)) for k, v in phase_time.items() if v},
-            'planned': len(durations), 'failed': len(failures), 'failures': failures[:5]}
+    return {'durations': durations, 'planning': planning, 'cpu': cpu, 'failures': failures,
+            'phases': phase_time}
+
+
+def _cycle_summary(raw: dict) -> dict:
+    return {'cycle_time_s': _stats(raw['durations']),
+            'planning_time_ms': _stats([1e3 * p for p in raw['planning']]),
+            'planning_cpu_ms': _stats([1e3 * p for p in raw['cpu']]),
+            'phase_median_s': {k: float(np.median(v)) for k, v in raw['phases'].items() if v},
+            'planned': len(raw['durations']), 'failed': len(raw['failures']),
+            'failures': raw['failures'][:5]}
+
+
+def cycle_times(layout: CellLayout, config: PickPlaceConfig, n: int, seed: int = 0) -> dict:
+    """Plan n pick-and-places into each container from and back to the ready pose (the same
+    n placements in every container): durations and planning times over all, and per
+    container under 'per_container'."""
+    raws = [_cycles(layout, config, n, seed, k) for k in range(layout.n_containers)]
+    merged = {key: [v for raw in raws for v in raw[key]]
+              for key in ('durations', 'planning', 'cpu', 'failures')}
+    merged['phases'] = {p: [v for raw in raws for v in raw['phases'][p]] for p in PHASES}
+    out = _cycle_summary(merged)
+    out['per_container'] = [_cycle_summary(raw) for raw in raws]
+    return out
+
+
+def _share(reached: int, total: int) -> dict:
+    return {'poses': int(total), 'reachable': int(reached),
+            'coverage': reached / total if total else 0.0}
 
 
 def ik_coverage(layout: CellLayout, config: PickPlaceConfig, cell: float = 0.1) -> dict:
-    """Share of container cells x stack heights x {0, pi/2} yaw whose place pose has an IK
-    solution within the joint limits (vectorised closed form)."""
-    points = layout.container_to_base(layout.workspace_points(cell))
-    lower, upper = config.limits().position_lower, config.limits().position_upper
-    reached = []
-    for yaw in (0.0, math.pi / 2):
-        poses = np.repeat(tool_down_pose(np.zeros(3), layout.place_yaw(yaw))[None],
-                          len(points), axis=0)
-        poses[:, :3, 3] = points - config.tcp_offset * poses[:, :3, 2]
-        sols, valid = inverse_batch(poses, config.robot)
-        # Angles are in (-pi, pi], inside every joint's range but possibly the elbow's edge.
-        fits = valid & np.all((sols >= lower) & (sols <= upper), axis=2)
-        reached.append(fits.any(axis=1))
-    reached = np.concatenate(reached)
-    return {'poses': int(reached.size), 'reachable': int(reached.sum()),
-            'coverage': float(reached.mean())}
+    """Share of every container's cells x stack heights x {0, pi/2} yaw whose place pose has an
+    IK solution within the joint limits (vectorised closed form): over all containers, and
+    per container (with the share the ready pose's IK branch reaches alone)."""
+    per = []
+    for k in range(layout.n_containers):
+        reached = layout.reachable(k, cell, config.robot)
+        branch = layout.reachable(k, cell, config.robot, branch=READY_BRANCH)
+        per.append({**_share(int(reached.sum()), reached.size),
+                    'ready_branch_coverage': float(branch.mean())})
+    out = _share(sum(c['reachable'] for c in per), sum(c['poses'] for c in per))
+    out['per_container'] = per
+    return out
 
 
 def plan_coverage(layout: CellLayout, config: PickPlaceConfig, cell: float = 0.1) -> dict:
-    """Share of the same grid (yaw 0, a one-cell-high box) for which a full plan succeeds."""
+    """Share of the same grid (yaw 0, a one-cell-high box) for which a full plan succeeds, over
+    all containers and per container."""
     ready = layout.ready_q(config.robot)
-    ok, total = 0, 0
-    for top in layout.workspace_points(cell):
-        total += 1
-        try:
-            plan_pick_and_place(layout.pick_tcp(cell), layout.container_to_base(top),
-                                layout.place_yaw(0.0), pick_yaw=layout.pick_yaw,
-                                box_height=cell, obstacle_top_z=layout.obstacle_top_z(),
-                                q_start=ready, config=config)
-            ok += 1
-        except PlanningError:
-            pass
-    return {'poses': total, 'planned': ok, 'coverage': ok / total if total else 0.0}
+    per = []
+    for k in range(layout.n_containers):
+        ok, total = 0, 0
+        for top in layout.workspace_points(cell):
+            total += 1
+            try:
+                plan_into(layout, config, top - [0.0, 0.0, cell / 2], cell, 0.0, k,
+                          np.array([cell, cell, cell]), ready)
+                ok += 1
+            except PlanningError:
+                pass
+        per.append({'poses': total, 'planned': ok, 'coverage': ok / total if total else 0.0})
+    total, ok = sum(c['poses'] for c in per), sum(c['planned'] for c in per)
+    return {'poses': total, 'planned': ok, 'coverage': ok / total if total else 0.0,
+            'per_container': per}
 
 
 def fk_accuracy(n: int = 200, seed: int = 0) -> dict:
@@ -154,13 +191,17 @@ def fk_accuracy(n: int = 200, seed: int = 0) -> dict:
     return out
 
 
-def bench(quick: bool = False) -> dict:
-    layout = CellLayout()
+def bench(quick: bool = False, n_containers: int = 1) -> dict:
+    from bpp_arm.layout import container_origins
+
+    layout = CellLayout.for_cell(n_containers)
     config = PickPlaceConfig(tcp_offset=layout.tcp_offset)
     n = 20 if quick else 200
     start = time.perf_counter()
-    results = {'layout': {'container_size_m': layout.container_size,
-                          'container_pose_in_base': layout.container_pose,
+    results = {'layout': {'n_containers': layout.n_containers,
+                          'container_size_m': layout.container_size,
+                          'container_poses_in_base': layout.container_poses,
+                          'container_origins_world': container_origins(n_containers),
                           'pick_station_in_base': layout.pick_station,
                           'tcp_offset_m': layout.tcp_offset},
                'cycles': cycle_times(layout, config, n),
@@ -168,26 +209,43 @@ def bench(quick: bool = False) -> dict:
     if not quick:
         results['plan_coverage'] = plan_coverage(layout, config)
         results['fk_vs_pybullet'] = fk_accuracy()
-    c, p = results['cycles']['cycle_time_s'], results['cycles']['planning_time_ms']
-    print(f'arm: {results["cycles"]["planned"]} pick-and-places planned, '
-          f'{results["cycles"]["failed"]} failed (default container, ready pose to ready pose)')
+    cycles = results['cycles']
+    c, p = cycles['cycle_time_s'], cycles['planning_time_ms']
+    where = 'the default container' if n_containers == 1 else \
+        f'{n_containers} containers, the same {n} placements in each'
+    print(f'arm: {cycles["planned"]} pick-and-places planned, {cycles["failed"]} failed '
+          f'({where}, ready pose to ready pose)')
     if c:
         print('  cycle time s     min {min:.2f}  p10 {p10:.2f}  median {median:.2f}  '
               'mean {mean:.2f}  p90 {p90:.2f}  max {max:.2f}'.format(**c))
+        if n_containers > 1:
+            for k, per in enumerate(cycles['per_container']):
+                if per['cycle_time_s']:
+                    print(f'    container {k}    ' + 'median {median:.2f}  p10 {p10:.2f}  '
+                          'p90 {p90:.2f}  max {max:.2f}'.format(**per['cycle_time_s'])
+                          + f'  ({per["planned"]} planned, {per["failed"]} failed)')
         print('  planning ms      min {min:.1f}  median {median:.1f}  p90 {p90:.1f}  '
               'max {max:.1f}  (wall clock; target <= 20)'.format(**p))
         print('  planning cpu ms  min {min:.1f}  median {median:.1f}  p90 {p90:.1f}  '
               'max {max:.1f}  (process CPU time: less sensitive to a loaded machine)'.format(
-                  **results['cycles']['planning_cpu_ms']))
+                  **cycles['planning_cpu_ms']))
         print('  phase median s   ' + '  '.join(
-            f'{k} {v:.2f}' for k, v in results['cycles']['phase_median_s'].items()))
+            f'{k} {v:.2f}' for k, v in cycles['phase_median_s'].items()))
     ik = results['ik_coverage']
+    every = ', all containers' if n_containers > 1 else ''
     print(f'  IK coverage      {ik["reachable"]}/{ik["poses"]} = {100 * ik["coverage"]:.1f}% '
-          f'(0.1 m cells x stack heights x 2 yaws)')
+          f'(0.1 m cells x stack heights x 2 yaws{every})')
+    for k, per in enumerate(ik['per_container'] if n_containers > 1 else []):
+        print(f'    container {k}    {per["reachable"]}/{per["poses"]} = '
+              f'{100 * per["coverage"]:.1f}%  (ready IK branch {READY_BRANCH} alone: '
+              f'{100 * per["ready_branch_coverage"]:.1f}%)')
     if 'plan_coverage' in results:
         pc = results['plan_coverage']
         print(f'  plan coverage    {pc["planned"]}/{pc["poses"]} = {100 * pc["coverage"]:.1f}% '
               f'(same grid, yaw 0, 0.1 m box, full plan)')
+        for k, per in enumerate(pc['per_container'] if n_containers > 1 else []):
+            print(f'    container {k}    {per["planned"]}/{per["poses"]} = '
+                  f'{100 * per["coverage"]:.1f}%')
     for variant, acc in results.get('fk_vs_pybullet', {}).items():
         print(f'  {variant} vs URDF  FK max {acc["fk_max_mm"]:.2e} mm {acc["fk_max_deg"]:.2e} '
               f'deg; every IK solution max {acc["ik_max_mm"]:.2e} mm {acc["ik_max_deg"]:.2e} '

@@ -15,10 +15,12 @@ Phases, each timed by ruckig from rest to rest:
     release   suction off, dwell
     retreat   straight up to the transfer height, then a joint move to q_end (default q_start)
 
-The transfer height keeps the parcel's bottom `clearance` above `obstacle_top_z` (the highest
-container wall or stacked parcel the transfer passes over: the caller takes it from the
-container pose and its heightmap, see `obstacle_top_from_heightmap`). A joint-space transfer
-sags between its ends, so the sampled motion is checked and the height raised until it clears.
+The transfer height keeps the parcel's bottom `clearance` above `obstacle_top_z` (the walls or
+stacked parcels of the container it goes into: the caller takes it from the container pose and
+its heightmap, see `obstacle_top_from_heightmap`) all the way, and above each of `obstacles`
+(footprints with a top, e.g. the cell's other containers: bpp_arm.layout) wherever the parcel
+passes over one. A joint-space transfer sags between its ends, so the sampled motion is checked
+and the height raised until it clears.
 
 Nothing here moves anything: a plan that cannot be made raises PlanningError first.
 """
@@ -28,6 +30,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 import math
 import time
+from typing import Sequence
 
 import numpy as np
 
@@ -48,6 +51,17 @@ MAX_TRANSFER_SAG = 0.25
 
 class PlanningError(RuntimeError):
     """No valid plan (unreachable pose, joint limits, singular path, bad input)."""
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """Something the held parcel must pass above during the transfer: an axis-aligned
+    footprint in base (lo, hi: x, y corners, m) up to top_z (base z, m)."""
+
+    lo: tuple[float, float]
+    hi: tuple[float, float]
+    top_z: float
+    name: str = ''
 
 
 @dataclass(frozen=True)
@@ -240,15 +254,32 @@ def _line(name: str, start_tcp: np.ndarray, end_tcp: np.ndarray, yaw: float,
                         f'({"; ".join(report.violations)})')
 
 
-def _transfer_clearance(segment: SampledTrajectory, cfg: PickPlaceConfig) -> float:
-    """Lowest TCP z over a sampled joint move (m)."""
+def _transfer_tcp(segment: SampledTrajectory, cfg: PickPlaceConfig) -> np.ndarray:
+    """TCP positions (N, 3) over a sampled joint move (m)."""
     poses = forward(segment.positions, cfg.robot)
-    tcp_z = poses[:, 2, 3] + cfg.tcp_offset * poses[:, 2, 2]
-    return float(tcp_z.min())
+    return poses[:, :3, 3] + cfg.tcp_offset * poses[:, :3, 2]
+
+
+def _obstacle_deficit(tcp: np.ndarray, obstacles, clearance: float, box_height: float,
+                      parcel_radius: float) -> tuple[float, str]:
+    """How far (m) the transfer's TCP comes below what the obstacles it passes over need (a
+    parcel of parcel_radius around the TCP over the footprint: its bottom clearance above the
+    top), and the name of the worst one; (-inf, '') when it clears them all."""
+    worst, name = -math.inf, ''
+    for ob in obstacles:
+        over = ((tcp[:, 0] + parcel_radius >= ob.lo[0]) & (tcp[:, 0] - parcel_radius <= ob.hi[0])
+                & (tcp[:, 1] + parcel_radius >= ob.lo[1])
+                & (tcp[:, 1] - parcel_radius <= ob.hi[1]))
+        if over.any():
+            deficit = float(ob.top_z + clearance + box_height - tcp[over, 2].min())
+            if deficit > worst:
+                worst, name = deficit, ob.name
+    return worst, name
 
 
 def plan_pick_and_place(pick_tcp, place_tcp, yaw: float, *, pick_yaw: float = 0.0,
                         box_height: float = 0.0, obstacle_top_z: float = -math.inf,
+                        obstacles: Sequence[Obstacle] = (), parcel_radius: float = 0.0,
                         q_start=HOME, q_end=None,
                         config: PickPlaceConfig | None = None) -> PickPlacePlan:
     """Plan and time a pick-and-place in the UR `base` frame.
@@ -258,8 +289,11 @@ def plan_pick_and_place(pick_tcp, place_tcp, yaw: float, *, pick_yaw: float = 0.
     at the place, pick_yaw its yaw at the pick (rad, about base z; the tool turns by the
     difference, either way round since a box is symmetric under a half turn); box_height:
     the parcel's height (m), hanging below the TCP; obstacle_top_z: highest wall or stack top
-    the transfer passes over (m, base frame); q_start / q_end: joint positions at the start and
-    the end (default: q_end = q_start). Raises PlanningError before anything moves.
+    the whole transfer clears (m, base frame: the container it goes into); obstacles: further
+    footprints the transfer clears where the parcel (parcel_radius m around the TCP in x, y)
+    passes over them (the cell's other containers, CellLayout.transfer_obstacles);
+    q_start / q_end: joint positions at the start and the end (default: q_end = q_start).
+    Raises PlanningError before anything moves.
     """
     started = time.perf_counter()
     cfg = config or PickPlaceConfig()
@@ -277,6 +311,13 @@ def plan_pick_and_place(pick_tcp, place_tcp, yaw: float, *, pick_yaw: float = 0.
         raise PlanningError(f'box_height must be >= 0 m, got {box_height}')
     if math.isnan(obstacle_top_z):
         raise PlanningError('obstacle_top_z is NaN')
+    if not (parcel_radius >= 0 and math.isfinite(parcel_radius)):
+        raise PlanningError(f'parcel_radius must be >= 0 m, got {parcel_radius}')
+    obstacles = tuple(obstacles)
+    for ob in obstacles:
+        if not all(math.isfinite(v) for v in (*ob.lo, *ob.hi, ob.top_z)):
+            raise PlanningError(f'obstacle {ob.name!r} must have finite corners and top, got '
+                                f'{ob!r}')
     limits = cfg.limits()
     lower, upper = limits.position_lower, limits.position_upper
     for label, q in (('q_start', q0), ('q_end', q_final)):
@@ -328,20 +369,26 @@ def plan_pick_and_place(pick_tcp, place_tcp, yaw: float, *, pick_yaw: float = 0.
                                          cfg.sample_dt, names)
         except TimingError as exc:
             raise PlanningError(f'transfer: {exc}') from None
-        deficit = target_clear - _transfer_clearance(transfer, cfg)
+        tcp = _transfer_tcp(transfer, cfg)
+        sag = target_clear - float(tcp[:, 2].min())
+        passed, passed_name = _obstacle_deficit(tcp, obstacles, cfg.clearance, box_height,
+                                                parcel_radius)
+        deficit = max(sag, passed)
         if deficit <= 1e-3:
             break
-        if deficit > MAX_TRANSFER_SAG:
+        if sag > MAX_TRANSFER_SAG:
             # Not a sag a higher transfer fixes: the descend needs another IK branch (wrist or
             # elbow flip) and the joint move between branches sweeps the tool down.
             raise PlanningError(
                 f'transfer: the joint move to the place branch would sweep the parcel '
-                f'{deficit:.2f} m below the clearance (IK branch change; place out of the '
+                f'{sag:.2f} m below the clearance (IK branch change; place out of the '
                 f'comfortable workspace)')
         transfer_z += deficit + 0.01
     else:
-        raise PlanningError(f'transfer: cannot clear obstacles up to z={obstacle_top_z:.3f} m '
-                            f'(the joint move sags {deficit:.3f} m below the clearance)')
+        what = f'{passed_name} (passed over)' if passed >= sag else \
+            f'obstacles up to z={obstacle_top_z:.3f} m'
+        raise PlanningError(f'transfer: cannot clear {what} (the joint move stays '
+                            f'{deficit:.3f} m below the clearance)')
 
     q_place = descend.positions[-1]
     retreat_line = reversed_motion(descend)

@@ -228,3 +228,81 @@ def test_a_retreat_after_an_early_touch_down_rises_straight_and_ends_home():
     top = int(np.argmax(tcp[:, 2] >= plan.transfer_tcp_z - cfg.tcp_offset - 1e-3))
     assert top > 0 and np.abs(tcp[:top, :2] - tcp[0, :2]).max() < 2e-3
     assert np.all(np.diff(tcp[:top, 2]) >= -1e-6)
+
+
+# -- two containers: a plan into container 1, the transfer over what it passes ----------------
+
+LAYOUT_2 = CellLayout.for_cell(2)
+
+
+def _transfer_tcp(plan):
+    tcp, _ = tcp_positions(plan)
+    return tcp[samples_in(plan, 'transfer')]
+
+
+@pytest.mark.parametrize('centre', [(0.6, 0.4, 0.1), (0.15, 0.15, 0.55), (1.05, 0.65, 0.3)])
+def test_a_plan_into_container_1_ends_over_its_target(centre):
+    from bpp_arm.bench import plan_into
+
+    h = 0.2
+    plan = plan_into(LAYOUT_2, CONFIG, np.array(centre), h, math.pi / 2, container=1,
+                     size=np.array([0.3, 0.2, h]))
+    tcp, poses = tcp_positions(plan)
+    at_place = np.argmin(np.abs(plan.trajectory.t - plan.suction_off_time))
+    target = LAYOUT_2.place_tcp(np.array(centre), h, 1)
+    np.testing.assert_allclose(tcp[at_place], target, atol=1e-4)
+    # Over container 1 (base -y side), inside its walls, tool down.
+    assert LAYOUT_2.container_at(tcp[at_place]) == 1
+    np.testing.assert_allclose(poses[at_place, :3, 2], [0, 0, -1], atol=1e-6)
+    # The parcel's bottom clears container 1's walls through the whole transfer.
+    assert (_transfer_tcp(plan)[:, 2] - h).min() >= LAYOUT_2.wall_top_z(1) + CONFIG.clearance \
+        - 1e-3
+    assert check_limits(plan.trajectory, LIMITS).ok
+
+
+def test_the_transfer_clears_an_obstacle_it_passes_over_and_no_other():
+    from bpp_arm.planning import Obstacle
+
+    h, centre = 0.2, np.array([0.6, 0.4, 0.1])
+    args = (LAYOUT_2.pick_tcp(h), LAYOUT_2.place_tcp(centre, h, 1), 0.0)
+    kw = dict(box_height=h, obstacle_top_z=LAYOUT_2.wall_top_z(1), q_start=LAYOUT.ready_q(),
+              config=CONFIG, parcel_radius=0.18)
+    low = plan_pick_and_place(*args, **kw)
+    # A tall footprint where the low transfer goes by, halfway; another one off its path.
+    mid = _transfer_tcp(low)[len(_transfer_tcp(low)) // 2]
+    on_path = Obstacle((mid[0] - 0.05, mid[1] - 0.05), (mid[0] + 0.05, mid[1] + 0.05),
+                       low.transfer_tcp_z, 'tall')
+    off_path = Obstacle((-0.6, 0.3), (0.6, 1.0), 0.4, 'off')
+    high = plan_pick_and_place(*args, obstacles=[on_path, off_path], **kw)
+    tcp = _transfer_tcp(high)
+    over = ((np.abs(tcp[:, 0] - mid[0]) <= 0.05 + 0.18)
+            & (np.abs(tcp[:, 1] - mid[1]) <= 0.05 + 0.18))
+    assert over.any()
+    assert (tcp[over, 2] - h).min() >= on_path.top_z + CONFIG.clearance - 1e-3
+    assert high.transfer_tcp_z > low.transfer_tcp_z
+    # Only the footprint it does not pass over: the same plan as without.
+    same = plan_pick_and_place(*args, obstacles=[off_path], **kw)
+    assert same.transfer_tcp_z == low.transfer_tcp_z
+    np.testing.assert_array_equal(same.trajectory.positions, low.trajectory.positions)
+
+
+def test_container_0_is_not_in_the_way_into_container_1():
+    # The cell's own obstacles change nothing for the transfer into container 1: it turns away
+    # from container 0 (whose walls are no higher than container 1's anyway).
+    h, centre = 0.2, np.array([0.6, 0.4, 0.1])
+    top, obstacles = LAYOUT_2.transfer_obstacles(1)
+    args = (LAYOUT_2.pick_tcp(h), LAYOUT_2.place_tcp(centre, h, 1), 0.0)
+    kw = dict(box_height=h, obstacle_top_z=top, q_start=LAYOUT.ready_q(), config=CONFIG)
+    with_cell = plan_pick_and_place(*args, obstacles=obstacles, parcel_radius=0.2, **kw)
+    alone = plan_pick_and_place(*args, **kw)
+    assert with_cell.transfer_tcp_z == alone.transfer_tcp_z
+
+
+def test_bad_obstacles_are_named():
+    from bpp_arm.planning import Obstacle
+
+    with pytest.raises(PlanningError, match='parcel_radius'):
+        plan_pick_and_place(PICK, PLACE, 0.0, parcel_radius=-0.1, config=CONFIG)
+    with pytest.raises(PlanningError, match="obstacle 'x'"):
+        plan_pick_and_place(PICK, PLACE, 0.0, config=CONFIG,
+                            obstacles=[Obstacle((0.0, 0.0), (1.0, math.nan), 0.0, 'x')])

@@ -43,6 +43,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     plan.add_argument('--out', required=True, metavar='FILE', help='trajectory JSON to write')
     bench = sub.add_parser('bench', help='cycle time, planning time and IK coverage')
     bench.add_argument('--quick', action='store_true', help='fewer placements (smoke run)')
+    bench.add_argument('--containers', type=int, default=1, metavar='N',
+                       help='the cell layout of N containers (bpp_arm.layout; 2: a second '
+                       'one mirrored on the arm\'s -y side); the figures per container and '
+                       'over all (default 1)')
     bench.add_argument('--json', metavar='FILE', help='also write the figures to FILE')
     bench.add_argument('--node', action='store_true',
                        help='also run the arm node against the fake UR driver in this process '
@@ -105,7 +109,12 @@ def run(args: argparse.Namespace) -> int:
         return _plan(args)
     if args.arm_command == 'bench':
         from bpp_arm.bench import bench, node_bench
-        results = bench(quick=args.quick)
+        from bpp_arm.layout import container_origins
+        try:
+            container_origins(args.containers)
+        except ValueError as exc:
+            raise CommandError(str(exc)) from None
+        results = bench(quick=args.quick, n_containers=args.containers)
         if args.node:
             results['node'] = node_bench()
         if args.json:

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import pybullet as pb
 
+from bpp_arm.layout import container_origins
 from bpp_sim.physics.camera import CameraParams, DepthCamera, fit_fov_deg
 from bpp_sim.physics.containers import ContainerGeometry, spawn_container
 from bpp_sim.physics.conveyor import ConveyorParams
@@ -32,13 +33,14 @@ RELEASE_SLACK = 0.04
 
 @dataclass(frozen=True)
 class CellConfig:
-    """Everything that shapes the cell. Containers stand in a row along world +y."""
+    """Everything that shapes the cell. Where its containers stand is bpp_arm.layout's cell
+    (`container_origins`), the definition the arm's planner takes its container poses from:
+    container 0 beside the arm on +y, container 1 its mirror on -y, a third (small ones only)
+    behind the arm."""
 
     n_containers: int = 1
+    # Size and look of every container (its `origin` is ignored: the layout places each).
     container: ContainerGeometry = field(default_factory=ContainerGeometry)
-    # World position of container 0's inner floor corner; the next ones follow along +y.
-    first_container_origin: tuple[float, float, float] = (-0.6, 0.45, 0.02)
-    container_gap: float = 0.3
     camera: CameraParams = field(default_factory=CameraParams)
     physics: PhysicsParams = field(default_factory=PhysicsParams)
     settle: SettleParams = field(default_factory=SettleParams)
@@ -60,11 +62,16 @@ class CellConfig:
             raise ValueError(f'n_containers must be >= 1, got {self.n_containers}')
         if not self.suction_reach > 0:
             raise ValueError(f'suction_reach must be > 0 m, got {self.suction_reach}')
+        self.container_origins()   # too many containers, out of reach: say so now
+
+    def container_origins(self) -> tuple[tuple[float, float, float], ...]:
+        """World position of every container's inner floor corner (bpp_arm.layout's cell)."""
+        g = self.container
+        return container_origins(self.n_containers, (g.length, g.width, g.height),
+                                 g.wall_thickness)
 
     def container_geometry(self, index: int) -> ContainerGeometry:
-        o = np.asarray(self.first_container_origin, dtype=float)
-        step = self.container.width + 2 * self.container.wall_thickness + self.container_gap
-        return replace(self.container, origin=tuple(o + [0.0, index * step, 0.0]))
+        return replace(self.container, origin=self.container_origins()[index])
 
 
 @dataclass
@@ -517,9 +524,8 @@ class Cell:
     def render_view(self, width: int = 640, height: int = 480,
                     distance: float | None = None) -> np.ndarray:
         """An RGB picture of the whole cell from an oblique viewpoint (H, W, 3) uint8."""
-        lo = self.containers[0].origin_array
-        hi = self.containers[-1].origin_array + [self.containers[-1].length,
-                                                 self.containers[-1].width, 0.0]
+        lo = np.min([g.origin_array for g in self.containers], axis=0)
+        hi = np.max([g.origin_array + [g.length, g.width, 0.0] for g in self.containers], axis=0)
         target = (lo + hi) / 2 + [0.0, 0.0, self.containers[0].height / 2]
         if self.arm is not None:
             target = (target + self.arm.base_position) / 2

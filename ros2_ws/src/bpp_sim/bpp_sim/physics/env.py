@@ -149,7 +149,6 @@ class PhysicsPacking(StructuredPacking):
         p = self.physics
         geom = ContainerGeometry(*inner, wall_thickness=p.wall_thickness)
         cfg = CellConfig(n_containers=self.config.n_containers, container=geom,
-                         first_container_origin=(-inner[0] / 2, 0.45, p.wall_thickness),
                          camera=p.camera, physics=p.physics, settle=p.settle,
                          outcome=p.outcome, placement_error=p.placement_error,
                          floor_visual=p.floor_visual, with_arm=p.with_arm)

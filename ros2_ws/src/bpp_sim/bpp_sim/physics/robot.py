@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pybullet as pb
 
+from bpp_arm.layout import BASE_IN_WORLD, DEFAULT_TCP_OFFSET
 from bpp_sim.physics.transforms import rotation_matrices
 from bpp_sim.physics.world import World
 
@@ -21,11 +22,11 @@ JOINT_NAMES = ('shoulder_pan_joint', 'shoulder_lift_joint', 'elbow_joint', 'wris
                'wrist_2_joint', 'wrist_3_joint')
 # Joint torque limits (N m) of the UR10 (UR's technical specification, sizes 4/4/3/2/2/2).
 MAX_TORQUE = np.array([330.0, 330.0, 150.0, 56.0, 56.0, 56.0])
-# The UR `base` frame in the world (bpp_arm.layout default cell).
-BASE_POSITION = (0.0, 0.2, 0.87)
-BASE_YAW = 0.0
-# Suction cup face along tool0 z (m): bpp_arm.layout.DEFAULT_TCP_OFFSET.
-TCP_OFFSET = 0.10
+# The UR `base` frame in the world: bpp_arm.layout's cell, where the planner puts it too.
+BASE_POSITION = tuple(BASE_IN_WORLD[:3])
+BASE_YAW = BASE_IN_WORLD[3]
+# Suction cup face along tool0 z (m): the cell's tool.
+TCP_OFFSET = DEFAULT_TCP_OFFSET
 # Position and velocity gains of PyBullet's joint servos (stiff, like the UR's).
 POSITION_GAIN = 0.6
 VELOCITY_GAIN = 1.0
