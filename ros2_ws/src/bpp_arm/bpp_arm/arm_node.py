@@ -36,9 +36,12 @@ Interfaces (parameters in brackets):
               ur_msgs, which the wheel environment lacks); 'none': no suction calls.
 
 Frames: goals may be stamped in `base`, `base_link` (pi about z) or any frame listed in
-[frame_ids] with its pose in base in [frame_poses] (x, y, z, yaw per frame; defaults: the
-default container `container_0` and the cell's `world`, see bpp_arm.layout). The transfer
-clears the walls of the container the place pose is in ([wall_height] above its floor).
+[frame_ids] with its pose in base in [frame_poses] (x, y, z, yaw per frame). The defaults are
+the simulated cell's, from bpp_arm.layout: `container_0` .. `container_<N-1>` for
+[n_containers] containers of [container_size], and bpp_sim's `world`; explicit [frame_ids] /
+[frame_poses] replace them (the container frames must stay container_0 .. container_<N-1>). A
+place in container_k's frame goes into container k: the whole transfer clears that container's
+walls ([wall_height] above its floor), and any other container the parcel passes over its own.
 """
 
 from __future__ import annotations
@@ -52,6 +55,7 @@ import time
 from bpp_msgs.action import ExecutePlacement
 from bpp_msgs.msg import ArmLockstep
 import numpy as np
+from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
@@ -65,7 +69,8 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from bpp_arm.execution import ExecutionTracker
 from bpp_arm.kinematics import robot_params, T_BASE_LINK_BASE
-from bpp_arm.layout import CellLayout, pose_matrix
+from bpp_arm.layout import (CellLayout, container_frame_index, container_frames,
+                            DEFAULT_CONTAINER_SIZE, MAX_CONTAINERS, pose_matrix)
 from bpp_arm.planning import (PickPlaceConfig, plan_pick_and_place, plan_retreat,
                               PlanningError)
 from bpp_arm.ros_main import spin_node
@@ -74,14 +79,6 @@ from bpp_arm.timing import SampledTrajectory
 
 DEFAULT_TRAJECTORY_TOPIC = '/scaled_joint_trajectory_controller/joint_trajectory'
 DEFAULT_SPEED_SCALING_TOPIC = '/speed_scaling_state_broadcaster/speed_scaling'
-
-
-def _default_frames() -> tuple[list[str], list[float]]:
-    layout = CellLayout()
-    # bpp_sim's default container 0 floor corner is at world (-0.6, 0.45, 0.02).
-    world_in_base = [layout.container_pose[0] + 0.6, layout.container_pose[1] - 0.45,
-                     layout.container_pose[2] - 0.02, 0.0]
-    return ['container_0', 'world'], list(layout.container_pose) + world_in_base
 
 
 def to_joint_trajectory(trajectory: SampledTrajectory, joint_names: list[str] | None = None
@@ -131,9 +128,18 @@ class ArmNode(Node):
     def __init__(self, **overrides) -> None:
         super().__init__('arm_node', parameter_overrides=[
             Parameter(k, value=v) for k, v in overrides.items()])
-        frame_ids, frame_poses = _default_frames()
-        layout = CellLayout()
         d = self.declare_parameter
+        d('n_containers', 1, ParameterDescriptor(
+            description='containers in the cell: the default frames are container_0 .. '
+                        'container_<N-1> where bpp_arm.layout puts them (the simulated cell\'s '
+                        'layout; 2: the second beside the arm on its -y side)',
+            integer_range=[IntegerRange(from_value=1, to_value=MAX_CONTAINERS, step=1)]))
+        d('container_size', list(DEFAULT_CONTAINER_SIZE), ParameterDescriptor(
+            description='inner length, width, wall height of each container (m): the default '
+                        'frames\' layout and the footprints the transfer clears'))
+        cell = CellLayout.for_cell(int(self._p('n_containers')),
+                                   [float(v) for v in self._p('container_size')])
+        frames = cell.frames()
         d('robot', 'ur10')
         d('joint_prefix', '')
         d('action_name', '/execute_placement')
@@ -143,10 +149,14 @@ class ArmNode(Node):
         d('suction_interface', 'set_bool')
         d('suction_service', '/cell/suction')
         d('suction_pin', 0)
-        d('tcp_offset', layout.tcp_offset)
-        d('frame_ids', frame_ids)
-        d('frame_poses', frame_poses)
-        d('wall_height', layout.container_size[2])
+        d('tcp_offset', cell.tcp_offset)
+        d('frame_ids', list(frames), ParameterDescriptor(
+            description='frames a goal may be stamped in besides base and base_link (default: '
+                        'container_0 .. container_<N-1> and world)'))
+        d('frame_poses', [v for pose in frames.values() for v in pose], ParameterDescriptor(
+            description='x, y, z (m), yaw (rad) in base of each of frame_ids, 4 numbers per '
+                        'frame (default: bpp_arm.layout\'s cell)'))
+        d('wall_height', cell.container_size[2])
         d('clearance', 0.05)
         d('approach_height', 0.10)
         d('acceleration', 5.0)
@@ -170,12 +180,21 @@ class ArmNode(Node):
         d('contact_tolerance', 0.05)
         # Where every cycle ends: above the pick station, out of the cameras' view. A goal
         # that failed leaves the arm where it stopped; the next cycle brings it back here.
-        d('home_joints', [float(v) for v in layout.ready_q()])
+        d('home_joints', [float(v) for v in cell.ready_q()])
         p = self._p
         self.sim_time = bool(p('use_sim_time'))
         self.robot = robot_params(p('robot')).name
         self.joint_names = robot_params(self.robot).joint_names(p('joint_prefix'))
-        self.frames = self._frames(list(p('frame_ids')), list(p('frame_poses')))
+        table = self._frame_table(list(p('frame_ids')), list(p('frame_poses')))
+        self.frames = {'base': np.eye(4), 'base_link': np.linalg.inv(T_BASE_LINK_BASE),
+                       **{name: pose_matrix(*pose) for name, pose in table.items()}}
+        length, width, _ = (float(v) for v in p('container_size'))
+        self.layout = CellLayout(container_size=(length, width, float(p('wall_height'))),
+                                 container_poses=container_frames(table),
+                                 tcp_offset=float(p('tcp_offset')))
+        if self.layout.n_containers != int(p('n_containers')):
+            raise ValueError(f'frame_ids name {self.layout.n_containers} container frame(s), '
+                             f'n_containers is {p("n_containers")}')
         self.config = PickPlaceConfig(
             robot=self.robot, tcp_offset=float(p('tcp_offset')),
             approach_height=float(p('approach_height')), clearance=float(p('clearance')),
@@ -230,14 +249,12 @@ class ArmNode(Node):
     def _p(self, name: str):
         return self.get_parameter(name).value
 
-    def _frames(self, ids: list[str], poses: list[float]) -> dict[str, np.ndarray]:
+    @staticmethod
+    def _frame_table(ids: list[str], poses: list[float]) -> dict[str, list[float]]:
         if len(poses) != 4 * len(ids):
             raise ValueError(f'frame_poses needs 4 numbers (x, y, z, yaw) per frame id: '
                              f'{len(ids)} ids, {len(poses)} numbers')
-        frames = {'base': np.eye(4), 'base_link': np.linalg.inv(T_BASE_LINK_BASE)}
-        for k, name in enumerate(ids):
-            frames[name] = pose_matrix(*poses[4 * k:4 * k + 4])
-        return frames
+        return {name: [float(v) for v in poses[4 * k:4 * k + 4]] for k, name in enumerate(ids)}
 
     # --- suction -------------------------------------------------------------------
     def _make_suction(self, kind: str):
@@ -363,13 +380,22 @@ class ArmNode(Node):
         yaw = yaw_from_quaternion(o.x, o.y, o.z, o.w) + math.atan2(t[1, 0], t[0, 0])
         return p, yaw
 
-    def _obstacle_top(self, frame: str) -> float:
-        wall = float(self._p('wall_height'))
-        containers = [f for f in self.frames if f.startswith('container')]
-        chosen = [frame] if frame in containers else containers
-        if not chosen:
-            return -math.inf
-        return max(float(self.frames[f][2, 3]) + wall for f in chosen)
+    def plan_goal(self, goal, q_start: np.ndarray, q_end: np.ndarray | None):
+        """The plan of an ExecutePlacement goal from q_start to q_end (PlanningError if none):
+        its poses in base, the transfer clearing the container the place is in and any other
+        it passes over (bpp_arm.layout)."""
+        if not goal.box.size.z > 0:
+            raise PlanningError(f'box {goal.box.id!r} has height {goal.box.size.z}; '
+                                f'it must be > 0 m')
+        pick, pick_yaw = self._to_base(goal.pick_pose, 'pick_pose')
+        place, place_yaw = self._to_base(goal.place_pose, 'place_pose')
+        top, obstacles = self.layout.transfer_obstacles(
+            container_frame_index(goal.place_pose.header.frame_id))
+        return plan_pick_and_place(
+            pick, place, place_yaw, pick_yaw=pick_yaw, box_height=goal.box.size.z,
+            obstacle_top_z=top, obstacles=obstacles,
+            parcel_radius=0.5 * math.hypot(goal.box.size.x, goal.box.size.y),
+            q_start=q_start, q_end=q_end, config=self.config)
 
     def _now(self) -> float:
         """The node's clock (simulated with use_sim_time), seconds."""
@@ -459,15 +485,7 @@ class ArmNode(Node):
                                 f'{self._p("joint_states_topic")}', started, 0.0)
         q_end = q0 if self.home is None else self.home   # where every trajectory ends
         try:
-            if not goal.box.size.z > 0:
-                raise PlanningError(f'box {goal.box.id!r} has height {goal.box.size.z}; '
-                                    f'it must be > 0 m')
-            pick, pick_yaw = self._to_base(goal.pick_pose, 'pick_pose')
-            place, place_yaw = self._to_base(goal.place_pose, 'place_pose')
-            plan = plan_pick_and_place(
-                pick, place, place_yaw, pick_yaw=pick_yaw, box_height=goal.box.size.z,
-                obstacle_top_z=self._obstacle_top(goal.place_pose.header.frame_id),
-                q_start=q0, q_end=q_end, config=self.config)
+            plan = self.plan_goal(goal, q0, q_end)
         except PlanningError as exc:
             return self._finish(handle, False, f'planning failed: {exc}', started, 0.0)
         contact = float(self._p('contact_tolerance'))

@@ -36,7 +36,7 @@ from std_srvs.srv import SetBool
 from trajectory_msgs.msg import JointTrajectory
 
 from bpp_arm.kinematics import JOINT_NAMES
-from bpp_arm.layout import CellLayout
+from bpp_arm.layout import CellLayout, world_pose_in_base
 from bpp_arm.ros_time import time_msg, to_seconds
 from bpp_arm.timing import barrier_times
 
@@ -170,9 +170,8 @@ def placement_goal(place: tuple[float, float, float], place_frame: str = 'contai
     goal = ExecutePlacement.Goal()
     goal.box.id = 'b1'
     goal.box.size.x, goal.box.size.y, goal.box.size.z = 0.3, 0.2, box_height
-    # The default world is container_0's floor corner at (-0.6, 0.45, 0.02) (bpp_sim).
-    world_in_base = np.asarray(layout.container_pose[:3]) - np.array([-0.6, 0.45, 0.02])
-    top = layout.pick_tcp(box_height) - world_in_base
+    # bpp_sim's world, as the cell's layout puts it (yaw 0).
+    top = layout.pick_tcp(box_height) - np.asarray(world_pose_in_base()[:3])
     goal.pick_pose.header.frame_id = 'world'
     goal.pick_pose.pose.position.x, goal.pick_pose.pose.position.y = top[0], top[1]
     goal.pick_pose.pose.position.z = top[2]

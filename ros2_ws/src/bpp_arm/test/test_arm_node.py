@@ -1,6 +1,8 @@
 """The arm node's action server in one process against bpp_arm.fake_driver: a joint-state
 publisher that follows the published JointTrajectory (joints in reversed order, plus a foreign
-one), a speed-scaling publisher (200%, so goals run twice as fast) and the suction service."""
+one), a speed-scaling publisher (200%, so goals run twice as fast) and the suction service.
+The node runs the two-container cell (n_containers 2): goals go into container_0 and
+container_1."""
 
 import math
 import os
@@ -9,12 +11,14 @@ import os
 os.environ['ROS_DOMAIN_ID'] = str(120 + os.getpid() % 90)
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
+import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 rclpy = pytest.importorskip('rclpy')
 
 from bpp_arm.arm_node import ArmNode, yaw_from_quaternion  # noqa: E402
-from bpp_arm.kinematics import JOINT_NAMES  # noqa: E402
+from bpp_arm.kinematics import forward, JOINT_NAMES  # noqa: E402
+from bpp_arm.layout import CellLayout, pose_matrix  # noqa: E402
 from bpp_arm.fake_driver import (arm_against_driver, FakeDriver, placement_goal,  # noqa: E402
                                  run_goal)
 
@@ -22,14 +26,26 @@ SPEED_PERCENT = 200.0
 
 
 @pytest.fixture(scope='module')
-def graph():
+def running():
     # The node integrates plan time with the driver's speed scaling: start the goals only once
     # it has heard the 200%, as a real cell's driver has been publishing long before.
     with arm_against_driver(lambda: FakeDriver(SPEED_PERCENT),
-                            lambda: ArmNode(joint_state_timeout=3.0),  # tracking 0.2 rad
+                            # tracking 0.2 rad
+                            lambda: ArmNode(joint_state_timeout=3.0, n_containers=2),
                             ready=lambda arm: arm.speed_scaling == SPEED_PERCENT / 100.0,
-                            what='the 200 % speed scaling') as (cell, _, client):
-        yield cell, client
+                            what='the 200 % speed scaling') as (cell, arm, client):
+        yield cell, arm, client
+
+
+@pytest.fixture(scope='module')
+def graph(running):
+    cell, _, client = running
+    return cell, client
+
+
+@pytest.fixture(scope='module')
+def arm(running):
+    return running[1]
 
 
 def make_goal(place=(0.6, 0.4, 0.2), place_frame='container_0'):
@@ -105,3 +121,37 @@ def test_stuck_arm_is_held_and_the_goal_fails(graph):
     assert len(cell.trajectories) == n_before + 2
     hold = cell.trajectories[-1]
     assert len(hold.points) == 1 and max(abs(v) for v in hold.points[0].velocities) == 0.0
+
+
+def test_the_node_has_a_frame_for_each_container(arm):
+    layout = CellLayout.for_cell(2)
+    assert {'base', 'base_link', 'container_0', 'container_1', 'world'} <= set(arm.frames)
+    for k in range(2):
+        np.testing.assert_allclose(arm.frames[f'container_{k}'],
+                                   pose_matrix(*layout.container_poses[k]))
+    assert arm.layout.container_poses == layout.container_poses
+    assert list(arm.get_parameter('frame_ids').value) == ['container_0', 'container_1', 'world']
+
+
+@pytest.mark.flaky(reruns=2)
+def test_a_placement_in_container_1_is_planned_into_container_1(graph):
+    cell, client = graph
+    place = (0.6, 0.4, 0.2)
+    result, _ = run_goal(client, make_goal(place=place, place_frame='container_1'))
+    assert result.success, result.reason
+    # The trajectory passes through the box top in container 1, seen from base.
+    msg = cell.trajectories[-1]
+    order = [list(msg.joint_names).index(n) for n in JOINT_NAMES]
+    q = np.array([p.positions for p in msg.points])[:, order]
+    poses = forward(q)
+    tcp = poses[:, :3, 3] + CellLayout().tcp_offset * poses[:, :3, 2]
+    target = CellLayout.for_cell(2).container_to_base(np.array(place), 1)
+    assert np.linalg.norm(tcp - target, axis=1).min() < 2e-3
+
+
+def test_explicit_frames_replace_the_layout_and_must_match_n_containers(running):
+    with pytest.raises(ValueError, match='1 container frame.*n_containers is 2'):
+        ArmNode(n_containers=2, frame_ids=['container_0', 'world'],
+                frame_poses=[-0.6, 0.25, -0.85, 0.0, 0.0, -0.2, -0.87, 0.0])
+    with pytest.raises(ValueError, match="out of the UR10's reach"):
+        ArmNode(n_containers=3)

@@ -93,17 +93,11 @@ def test_suction_switches_at_the_barrier_instant_in_simulated_time(sim_graph):
 
 def test_a_parcel_that_touches_down_early_is_released_there_and_the_arm_retreats_home(
         sim_graph):
-    from bpp_arm.planning import plan_pick_and_place
-
     driver, client, arm = sim_graph
     goal = placement_goal((0.5, 0.3, 0.2))
     # The node's own plan of this goal (from where the arm is, home at the end), to stop the
     # arm on its way down: the parcel met something the heightmap did not show.
-    pick, pick_yaw = arm._to_base(goal.pick_pose, 'pick')
-    place, yaw = arm._to_base(goal.place_pose, 'place')
-    plan = plan_pick_and_place(pick, place, yaw, pick_yaw=pick_yaw, box_height=0.2,
-                               obstacle_top_z=arm._obstacle_top('container_0'),
-                               q_start=driver.q.copy(), q_end=arm.home, config=arm.config)
+    plan = arm.plan_goal(goal, driver.q.copy(), arm.home)
     start, end = next((s, e) for name, s, e in plan.phases if name == 'descend')
     driver.suction_calls.clear()
     first, ended = len(driver.trajectories), len(driver.goals_ended)
