@@ -29,6 +29,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         metavar=('W', 'H'), help='depth image size (default 320 240)')
     parser.add_argument('--arm', action='store_true',
                         help='show the UR10 and the conveyor in the RGB view')
+    parser.add_argument('--containers', type=int, default=1, metavar='N',
+                        help='containers in the cell (bpp_arm.layout: 2 puts the second on the '
+                        'arm\'s other side), packed in parallel; depth and heightmaps of '
+                        'container k > 0 go to depth_k.png, heightmaps_k.png (default 1)')
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--out', required=True, metavar='DIR', help='output directory')
 
@@ -66,12 +70,18 @@ def run(args: argparse.Namespace) -> int:
         opts = replace(opts, camera=cam)
         kw = {'checkpoint': args.checkpoint} if args.checkpoint else {}
         policy = make_policy(args.policy, **kw)
+        multi = 'off' if args.containers == 1 else 'parallel'
         env = PhysicsPacking(PackingConfig(stability=args.stability,
-                                           resolution=args.resolution).for_sequence(seq),
+                                           resolution=args.resolution,
+                                           n_containers=args.containers,
+                                           multi_container=multi).for_sequence(seq),
                              physics=opts)
     except ValueError as exc:
         raise CommandError(str(exc))
-    obs, info = env.reset(seed=args.seed, options={'sequence': seq})
+    try:
+        obs, info = env.reset(seed=args.seed, options={'sequence': seq})
+    except ValueError as exc:   # e.g. more containers than the arm reaches
+        raise CommandError(str(exc))
     policy.reset(args.seed)
     done, n = False, 0
     while not done and (args.boxes is None or n < args.boxes):
@@ -82,33 +92,38 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     cell = env.cell
     plt.imsave(out / 'cell.png', cell.render_view(960, 720))
-    depth, _ = cell.render_depth(0)
-    fig, ax = plt.subplots(figsize=(6.4, 4.8))
-    im = ax.imshow(depth, cmap='viridis')
-    ax.set_title(f'depth (m), {depth.shape[1]}x{depth.shape[0]}, camera '
-                 f'{cell.cameras[0].params.mount_height:.1f} m above the floor')
-    fig.colorbar(im, ax=ax)
-    fig.savefig(out / 'depth.png', dpi=100, bbox_inches='tight')
-    plt.close(fig)
-    observed = env.observed_m[0] / env.cell_size
-    believed = env.believed[0]
-    height = env.config.container_size[2]
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
-    titles = ('observed (camera, cells)', 'believed (plan, cells)', 'observed - believed')
-    for ax, data, title in zip(axes, (observed, believed, observed - believed), titles):
-        diff = title.startswith('observed -')
-        im = ax.imshow(data, cmap='coolwarm' if diff else 'viridis',
-                       vmin=-5 if diff else 0, vmax=5 if diff else height, origin='upper')
-        ax.set_title(title)
-        ax.set_xlabel('y (cell)')
-        ax.set_ylabel('x (cell)')
-        fig.colorbar(im, ax=ax, fraction=0.046)
-    fig.savefig(out / 'heightmaps.png', dpi=100, bbox_inches='tight')
-    plt.close(fig)
+    written = ['cell.png']
+    for k in range(len(cell.containers)):
+        suffix = '' if k == 0 else f'_{k}'
+        depth, _ = cell.render_depth(k)
+        fig, ax = plt.subplots(figsize=(6.4, 4.8))
+        im = ax.imshow(depth, cmap='viridis')
+        ax.set_title(f'depth (m), {depth.shape[1]}x{depth.shape[0]}, camera '
+                     f'{cell.cameras[k].params.mount_height:.1f} m above the floor'
+                     + (f', container {k}' if len(cell.containers) > 1 else ''))
+        fig.colorbar(im, ax=ax)
+        fig.savefig(out / f'depth{suffix}.png', dpi=100, bbox_inches='tight')
+        plt.close(fig)
+        observed = env.observed_m[k] / env.cell_size
+        believed = env.believed[k]
+        height = env.config.container_size[2]
+        fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
+        titles = ('observed (camera, cells)', 'believed (plan, cells)', 'observed - believed')
+        for ax, data, title in zip(axes, (observed, believed, observed - believed), titles):
+            diff = title.startswith('observed -')
+            im = ax.imshow(data, cmap='coolwarm' if diff else 'viridis',
+                           vmin=-5 if diff else 0, vmax=5 if diff else height, origin='upper')
+            ax.set_title(title + (f', container {k}' if len(cell.containers) > 1 else ''))
+            ax.set_xlabel('y (cell)')
+            ax.set_ylabel('x (cell)')
+            fig.colorbar(im, ax=ax, fraction=0.046)
+        fig.savefig(out / f'heightmaps{suffix}.png', dpi=100, bbox_inches='tight')
+        plt.close(fig)
+        written += [f'depth{suffix}.png', f'heightmaps{suffix}.png']
     rec = env.episode_record()
     env.close()
     counts = rec['physics']['counts']
     print(f'{n} steps, utilization {rec["utilization"]:.3f}, placed {counts["placed"]}, '
           f'toppled {counts["toppled"]}, fallen {counts["fallen"]}, '
-          f'unplaced {len(rec["unplaced"])}; wrote {out}/cell.png, depth.png, heightmaps.png')
+          f'unplaced {len(rec["unplaced"])}; wrote {out}/' + ', '.join(written))
     return 0
