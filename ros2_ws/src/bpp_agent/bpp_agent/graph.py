@@ -462,7 +462,7 @@ def node_params(cfg: DemoConfig) -> dict[str, dict]:
                       'n_containers': int(cfg.n_containers),
                       'depth_rate': float(depth_rate),
                       'input_trace': str(Path(cfg.out_dir).resolve() / INPUT_TRACE)},
-        'arm_node': {**sim, 'n_containers': int(cfg.n_containers)},
+        'arm_node': {**sim, 'n_containers': int(cfg.n_containers), 'container_size': container},
         'agent_node': {**sim, 'policy': cfg.policy, 'checkpoint': cfg.checkpoint,
                        'container_size': container, 'cell_size': float(cfg.cell_size),
                        'n_containers': int(cfg.n_containers),

@@ -92,8 +92,9 @@ class CellNode(Node):
         d('container_size', [1.2, 0.8, 0.8], ParameterDescriptor(
             description='inner length, width, wall height of each container (m)'))
         d('n_containers', 1, ParameterDescriptor(
-            description='containers in a row', integer_range=[
-                IntegerRange(from_value=1, to_value=8, step=1)]))
+            description='containers in the UR10\'s reach, each with its own camera '
+                        '(bpp_arm.layout: 1 or 2 of the default size; 3 of smaller ones)',
+            integer_range=[IntegerRange(from_value=1, to_value=3, step=1)]))
         d('time_scale', 'sync', ParameterDescriptor(
             description='time mode: a number of simulated seconds per wall second (1.0 is '
                         'real time), max (as fast as the CPU allows) or sync (max, and the '
