@@ -62,6 +62,17 @@ MAX_CONTAINERS = len(CONTAINER_SLOTS)
 MIN_REACH = 0.95
 # Grid of `CellLayout.reach` (m).
 REACH_CELL = 0.1
+# What else the arm can hit, as bpp_sim builds it (bpp_arm.collision's planning scene): the
+# pedestal, a cylinder of this radius (m) under the base from the floor (world z = 0) to just
+# below the mounting flange; the conveyor belt, a slab of this length upstream of the pick
+# station plus CONVEYOR_OVERHANG past it, this width and thickness (m), its surface the pick
+# station's.
+PEDESTAL_RADIUS = 0.12
+PEDESTAL_GAP = 0.005
+CONVEYOR_LENGTH = 2.5
+CONVEYOR_WIDTH = 0.6
+CONVEYOR_OVERHANG = 0.15
+CONVEYOR_THICKNESS = 0.04
 
 
 def pose_matrix(x: float, y: float, z: float, yaw: float) -> np.ndarray:
@@ -248,6 +259,25 @@ class CellLayout:
     @property
     def n_containers(self) -> int:
         return len(self.container_poses)
+
+    @property
+    def floor_z(self) -> float:
+        """The cell floor's z in base (bpp_sim's world z = 0)."""
+        return float(world_pose_in_base()[2])
+
+    @property
+    def pedestal(self) -> tuple[float, float, float, float]:
+        """The pedestal in base: axis x, y, radius, top z (m)."""
+        return (0.0, 0.0, PEDESTAL_RADIUS, -PEDESTAL_GAP)
+
+    @property
+    def conveyor_box(self) -> tuple[float, float, float, float, float, float]:
+        """The conveyor belt as a box in base: centre x, y, z and half extents (m). The belt
+        runs along base +x from the pick station (bpp_sim.physics.conveyor)."""
+        sx, sy, sz = self.pick_station
+        half_x = CONVEYOR_LENGTH / 2 + CONVEYOR_OVERHANG
+        return (sx + CONVEYOR_LENGTH / 2 - CONVEYOR_OVERHANG, sy, sz - CONVEYOR_THICKNESS / 2,
+                half_x, CONVEYOR_WIDTH / 2, CONVEYOR_THICKNESS / 2)
 
     @property
     def container_pose(self) -> tuple[float, float, float, float]:

@@ -22,12 +22,19 @@ its heightmap, see `obstacle_top_from_heightmap`) all the way, and above each of
 passes over one. A joint-space transfer sags between its ends, so the sampled motion is checked
 and the height raised until it clears.
 
+With a planning scene (`bpp_arm.collision.PlanningScene`: every container of the layout, their
+stacks, the conveyor, the pedestal, the floor) every plan is checked sample by sample for the
+arm's links, the suction tool and the held parcel; one that collides is replaced by the next
+alternative (the wrist turned by pi, higher transfers, a via point above the container's
+middle, the other IK branches) and when none clears, a CollisionError names the link, the
+obstacle and the phase of the first plan.
+
 Nothing here moves anything: a plan that cannot be made raises PlanningError first.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import math
 import time
 from typing import Sequence
@@ -50,7 +57,8 @@ MAX_TRANSFER_SAG = 0.25
 
 
 class PlanningError(RuntimeError):
-    """No valid plan (unreachable pose, joint limits, singular path, bad input)."""
+    """No valid plan (unreachable pose, joint limits, singular path, bad input, every
+    alternative colliding: CollisionError)."""
 
 
 @dataclass(frozen=True)
@@ -109,6 +117,9 @@ class PickPlacePlan:
     # Joint configurations at the key poses (rad).
     waypoints: dict[str, np.ndarray] = field(default_factory=dict)
     planning_time: float = 0.0
+    # Which alternative it is (with a planning scene: how many were tried before it).
+    variant: str = ''
+    alternatives_tried: int = 0
 
     @property
     def duration(self) -> float:
@@ -175,12 +186,13 @@ def _phased(parts: list[tuple[str, SampledTrajectory]]
 
 def _line(name: str, start_tcp: np.ndarray, end_tcp: np.ndarray, yaw: float,
           q_start: np.ndarray, cfg: PickPlaceConfig, limits: MotionLimits,
-          exact_start: bool = True) -> SampledTrajectory:
+          exact_start: bool = True, branch: int | None = None) -> SampledTrajectory:
     """Straight TCP line at fixed orientation, from rest to rest, on one IK branch.
 
     exact_start: the line starts at q_start (which must solve the start pose); otherwise
     q_start is a reference and the line takes the branch nearest it that reaches along the
-    whole line (the caller then moves to the line's first sample).
+    whole line (the caller then moves to the line's first sample); branch: that IK branch
+    only.
 
     The 1-DoF ruckig profile s(t) is mapped through IK; joint velocities and accelerations
     follow from dq/ds and d2q/ds2 (central differences) by the chain rule. When the joint
@@ -198,6 +210,8 @@ def _line(name: str, start_tcp: np.ndarray, end_tcp: np.ndarray, yaw: float,
     gap[~valid.all(axis=0)] = np.inf
     if exact_start:
         gap[gap > 1e-5] = np.inf
+    if branch is not None:
+        gap[np.arange(len(gap)) != branch] = np.inf
     candidates = [int(k) for k in np.argsort(gap) if np.isfinite(gap[k])]
     if not candidates:
         raise PlanningError(f'{name}: no IK branch reaches both ends of the straight line from '
@@ -277,11 +291,48 @@ def _obstacle_deficit(tcp: np.ndarray, obstacles, clearance: float, box_height: 
     return worst, name
 
 
+@dataclass(frozen=True)
+class _Variant:
+    """One way of making the plan: the place yaw (either way round), the descend's IK branch
+    (None: nearest the lift's), extra transfer height (m) and a via point (TCP, base)."""
+
+    yaw: float
+    branch: int | None = None
+    extra_height: float = 0.0
+    via: tuple[float, float, float] | None = None
+
+    def describe(self) -> str:
+        parts = [f'yaw {self.yaw:.2f}']
+        if self.branch is not None:
+            parts.append(f'IK branch {self.branch}')
+        if self.extra_height:
+            parts.append(f'transfer +{self.extra_height:.2f} m')
+        if self.via is not None:
+            parts.append('via ({:.2f}, {:.2f}, {:.2f})'.format(*self.via))
+        return ', '.join(parts)
+
+
+# Higher transfers tried (m above the lowest that clears) and how many plans at most.
+HIGHER_TRANSFERS: tuple[float, ...] = (0.15, 0.30)
+MAX_ALTERNATIVES = 24
+
+
+class CollisionError(PlanningError):
+    """No plan clears the planning scene: `link` (an arm link, 'suction tool' or 'held
+    parcel') hits `obstacle` in `phase` on the first plan tried."""
+
+    def __init__(self, message: str, link: str, obstacle: str, phase: str) -> None:
+        super().__init__(message)
+        self.link, self.obstacle, self.phase = link, obstacle, phase
+
+
 def plan_pick_and_place(pick_tcp, place_tcp, yaw: float, *, pick_yaw: float = 0.0,
                         box_height: float = 0.0, obstacle_top_z: float = -math.inf,
                         obstacles: Sequence[Obstacle] = (), parcel_radius: float = 0.0,
                         q_start=HOME, q_end=None,
-                        config: PickPlaceConfig | None = None) -> PickPlacePlan:
+                        config: PickPlaceConfig | None = None, scene=None,
+                        box_size: tuple[float, float, float] | None = None,
+                        check_first_move: bool = True) -> PickPlacePlan:
     """Plan and time a pick-and-place in the UR `base` frame.
 
     pick_tcp / place_tcp: TCP positions (m) at the pick (the parcel's top-face centre on the
@@ -293,7 +344,15 @@ def plan_pick_and_place(pick_tcp, place_tcp, yaw: float, *, pick_yaw: float = 0.
     footprints the transfer clears where the parcel (parcel_radius m around the TCP in x, y)
     passes over them (the cell's other containers, CellLayout.transfer_obstacles);
     q_start / q_end: joint positions at the start and the end (default: q_end = q_start).
-    Raises PlanningError before anything moves.
+
+    scene: a `bpp_arm.collision.PlanningScene`; every sample of the plan is then checked for
+    the arm's links, the tool and the held parcel (box_size: its length, width along the
+    pick yaw, and height, m; default a point of box_height) against the scene, and the planner
+    tries its alternatives (the wrist turned by pi, higher transfers, a via point, the other
+    IK branches) until one clears; when none does, a CollisionError names the link, the
+    obstacle and the phase. Raises PlanningError before anything moves. The first joint move
+    (from q_start toward the pick) is not checked when q_start is itself in collision or
+    check_first_move is false (a failed goal left the arm where it stopped).
     """
     started = time.perf_counter()
     cfg = config or PickPlaceConfig()
@@ -323,99 +382,226 @@ def plan_pick_and_place(pick_tcp, place_tcp, yaw: float, *, pick_yaw: float = 0.
     for label, q in (('q_start', q0), ('q_end', q_final)):
         if np.any(q < lower) or np.any(q > upper):
             raise PlanningError(f'{label} is outside the joint limits: {q.round(4).tolist()}')
-    names = robot_params(cfg.robot).joint_names()
+    size = None
+    if scene is not None:
+        size = tuple(float(v) for v in (box_size if box_size is not None
+                                        else (0.0, 0.0, box_height)))
+        if len(size) != 3 or not all(math.isfinite(v) and v >= 0 for v in size):
+            raise PlanningError(f'box_size must be 3 sizes >= 0 m, got {box_size!r}')
 
-    # Transfer height: above both ends by the approach height, the parcel's bottom above the
-    # walls and the stack by the clearance.
-    transfer_z = max(pick[2] + cfg.approach_height, place[2] + cfg.approach_height,
-                     obstacle_top_z + cfg.clearance + box_height)
-    above_pick = np.array([pick[0], pick[1], pick[2] + cfg.approach_height])
-    q_above_pick = _ik('above-pick', above_pick, pick_yaw, q0, cfg)
-    q_pick = _ik('pick', pick, pick_yaw, q_above_pick, cfg)
-    approach_line = _line('approach', above_pick, pick, pick_yaw, q_above_pick, cfg, limits,
-                          exact_start=False)
-    q_above_pick = approach_line.positions[0]
+    ctx = _Context(pick, place, pick_yaw, box_height, obstacle_top_z, obstacles,
+                   parcel_radius, q0, q_final, cfg, limits,
+                   robot_params(cfg.robot).joint_names())
+    first = ctx.first_variant(yaw)
+    if scene is None:
+        plan = ctx.build(first)
+        plan.planning_time = time.perf_counter() - started
+        return plan
 
-    # The place yaw, either way round: the one with the smaller wrist turn.
-    q_lift_guess = _ik('lift', np.array([pick[0], pick[1], transfer_z]), pick_yaw, q_pick, cfg)
-    options = []
-    for place_yaw in (yaw, yaw + math.pi):
-        q = inverse_nearest(_tool0_pose(np.array([place[0], place[1], transfer_z]),
-                                        place_yaw, cfg.tcp_offset), q_lift_guess, cfg.robot)
-        if q is not None:
-            options.append((float(np.abs(q - q_lift_guess).max()), place_yaw))
-    if not options:
-        _ik('place', place, yaw, q_lift_guess, cfg)
-        _ik('above-place', np.array([place[0], place[1], transfer_z]), yaw, q_lift_guess, cfg)
-    place_yaw = min(options)[1]
-
-    # The place itself, before any timing: its own clear reason when out of reach.
-    _ik('place', place, place_yaw, q_lift_guess, cfg)
-    target_clear = obstacle_top_z + cfg.clearance + box_height
-    for _ in range(6):
-        top_pick = np.array([pick[0], pick[1], transfer_z])
-        top_place = np.array([place[0], place[1], transfer_z])
-        if abs(transfer_z - above_pick[2]) < 1e-9:
-            lift = reversed_motion(approach_line)
-        else:
-            lift = _line('lift', pick, top_pick, pick_yaw, approach_line.positions[-1], cfg,
-                         limits)
-        _ik('above-place', top_place, place_yaw, lift.positions[-1], cfg)
-        descend = _line('descend', top_place, place, place_yaw, lift.positions[-1], cfg,
-                        limits, exact_start=False)
-        q_top_place = descend.positions[0]
-        try:
-            transfer = time_joint_motion(lift.positions[-1], q_top_place, limits,
-                                         cfg.sample_dt, names)
-        except TimingError as exc:
-            raise PlanningError(f'transfer: {exc}') from None
-        tcp = _transfer_tcp(transfer, cfg)
-        sag = target_clear - float(tcp[:, 2].min())
-        passed, passed_name = _obstacle_deficit(tcp, obstacles, cfg.clearance, box_height,
-                                                parcel_radius)
-        deficit = max(sag, passed)
-        if deficit <= 1e-3:
+    tried: list[tuple[_Variant, str]] = []
+    collisions = []
+    # A start in collision (a failed goal left the arm touching something): the first joint
+    # move, out of it toward the pick, is not checked; everything after it is.
+    start_clear = check_first_move and scene.check(q0[None]) is None
+    for variant in ctx.alternatives(first, scene):
+        if len(tried) >= MAX_ALTERNATIVES:
             break
-        if sag > MAX_TRANSFER_SAG:
-            # Not a sag a higher transfer fixes: the descend needs another IK branch (wrist or
-            # elbow flip) and the joint move between branches sweeps the tool down.
-            raise PlanningError(
-                f'transfer: the joint move to the place branch would sweep the parcel '
-                f'{sag:.2f} m below the clearance (IK branch change; place out of the '
-                f'comfortable workspace)')
-        transfer_z += deficit + 0.01
-    else:
-        what = f'{passed_name} (passed over)' if passed >= sag else \
-            f'obstacles up to z={obstacle_top_z:.3f} m'
-        raise PlanningError(f'transfer: cannot clear {what} (the joint move stays '
-                            f'{deficit:.3f} m below the clearance)')
+        try:
+            plan = ctx.build(variant, allow_branch_change=True)
+        except PlanningError as exc:
+            tried.append((variant, str(exc)))
+            continue
+        skip = 0
+        if not start_clear:
+            skip = int(np.searchsorted(plan.trajectory.t, ctx.first_move_duration))
+        hit = scene.check(plan.trajectory.positions[skip:], size,
+                          parcel_modes(plan)[skip:])
+        if hit is None:
+            plan.planning_time = time.perf_counter() - started
+            plan.alternatives_tried = len(tried)
+            return plan
+        hit = replace(hit, sample=hit.sample + skip)
+        phase = plan.phase_at(float(plan.trajectory.t[hit.sample]))
+        collisions.append((hit, phase))
+        tried.append((variant, f'{hit.describe()} in the {phase}'))
+    if not collisions:
+        raise PlanningError(tried[0][1] if tried else 'no plan')
+    hit, phase = collisions[0]
+    raise CollisionError(
+        f'every plan collides: the {hit.body} hits the {hit.obstacle} in the {phase} '
+        f'({hit.describe()}); {len(tried)} alternatives tried: '
+        + '; '.join(f'[{v.describe()}] {why}' for v, why in tried[1:4])
+        + (' ...' if len(tried) > 4 else ''), hit.body, hit.obstacle, phase)
 
-    q_place = descend.positions[-1]
-    retreat_line = reversed_motion(descend)
-    try:
-        to_above_pick = time_joint_motion(q0, q_above_pick, limits, cfg.sample_dt, names)
-        to_end = time_joint_motion(retreat_line.positions[-1], q_final, limits, cfg.sample_dt,
-                                   names)
-    except TimingError as exc:
-        raise PlanningError(str(exc)) from None
 
-    parts = [('approach', to_above_pick), ('approach', approach_line),
-             ('pick', hold(approach_line.positions[-1], cfg.pick_dwell, names)),
-             ('lift', lift), ('transfer', transfer), ('descend', descend),
-             ('release', hold(q_place, cfg.release_dwell, names)),
-             ('retreat', retreat_line), ('retreat', to_end)]
-    trajectory, phases = _phased(parts)
-    report = check_limits(trajectory, limits)
-    if not report.ok:
-        raise PlanningError('the timed plan breaks the limits: ' + '; '.join(report.violations))
-    timing = {name: (start, end) for name, start, end in phases}
-    return PickPlacePlan(
-        trajectory=trajectory, phases=phases, suction_on_time=timing['pick'][0],
-        suction_off_time=timing['release'][0], robot=cfg.robot, tcp_offset=cfg.tcp_offset,
-        transfer_tcp_z=float(transfer_z),
-        waypoints={'start': q0, 'above_pick': q_above_pick, 'pick': q_pick,
-                   'above_place': q_top_place, 'place': q_place, 'end': q_final},
-        planning_time=time.perf_counter() - started)
+def parcel_modes(plan: PickPlacePlan) -> np.ndarray:
+    """Per sample of a plan: 0 not held, 1 held in the transfer, 2 held while lifted off the
+    belt or set down (bpp_arm.collision.PlanningScene.check's parcel_mode)."""
+    t = plan.trajectory.t
+    mode = np.zeros(len(t), dtype=np.int8)
+    for name, start, end in plan.phases:
+        m = {'lift': 2, 'transfer': 1, 'descend': 2}.get(name)
+        if m:
+            lo, hi = np.searchsorted(t, [start - 1e-9, end + 1e-9])
+            mode[lo:hi] = np.maximum(mode[lo:hi], m) if m == 2 else m
+    return mode
+
+
+class _Context:
+    """What every variant of one pick-and-place shares."""
+
+    def __init__(self, pick, place, pick_yaw, box_height, obstacle_top_z, obstacles,
+                 parcel_radius, q0, q_final, cfg, limits, names) -> None:
+        self.pick, self.place, self.pick_yaw = pick, place, pick_yaw
+        self.box_height, self.obstacle_top_z = box_height, obstacle_top_z
+        self.obstacles, self.parcel_radius = obstacles, parcel_radius
+        self.q0, self.q_final, self.cfg, self.limits = q0, q_final, cfg, limits
+        self.names = names
+        self.first_move_duration = 0.0
+        # Transfer height: above both ends by the approach height, the parcel's bottom above
+        # the walls and the stack by the clearance.
+        self.transfer_z = max(pick[2] + cfg.approach_height, place[2] + cfg.approach_height,
+                              obstacle_top_z + cfg.clearance + box_height)
+        self.above_pick = np.array([pick[0], pick[1], pick[2] + cfg.approach_height])
+        q_above_pick = _ik('above-pick', self.above_pick, pick_yaw, q0, cfg)
+        self.q_pick = _ik('pick', pick, pick_yaw, q_above_pick, cfg)
+        self.approach_line = _line('approach', self.above_pick, pick, pick_yaw, q_above_pick,
+                                   cfg, limits, exact_start=False)
+        self.q_above_pick = self.approach_line.positions[0]
+        self.q_lift_guess = _ik('lift', np.array([pick[0], pick[1], self.transfer_z]),
+                                pick_yaw, self.q_pick, cfg)
+
+    def first_variant(self, yaw: float) -> _Variant:
+        """The place yaw, either way round: the one with the smaller wrist turn."""
+        cfg, place = self.cfg, self.place
+        options = []
+        for place_yaw in (yaw, yaw + math.pi):
+            q = inverse_nearest(_tool0_pose(np.array([place[0], place[1], self.transfer_z]),
+                                            place_yaw, cfg.tcp_offset), self.q_lift_guess,
+                                cfg.robot)
+            if q is not None:
+                options.append((float(np.abs(q - self.q_lift_guess).max()), place_yaw))
+        if not options:
+            _ik('place', place, yaw, self.q_lift_guess, cfg)
+            _ik('above-place', np.array([place[0], place[1], self.transfer_z]), yaw,
+                self.q_lift_guess, cfg)
+        place_yaw = min(options)[1]
+        # The place itself, before any timing: its own clear reason when out of reach.
+        _ik('place', place, place_yaw, self.q_lift_guess, cfg)
+        return _Variant(place_yaw)
+
+    def alternatives(self, first: _Variant, scene):
+        """The variants in the order tried: as planned, the wrist turned by pi, higher
+        transfers, through a via point above the middle of the container the place is in,
+        then every other IK branch that reaches the place (each way round)."""
+        other = first.yaw + math.pi if first.yaw < math.pi else first.yaw - math.pi
+        yield first
+        yield _Variant(other)
+        for extra in HIGHER_TRANSFERS:
+            yield _Variant(first.yaw, extra_height=extra)
+        lay = scene.layout
+        k = lay.container_at(self.place)
+        if k is not None:
+            mid = lay.container_to_base(np.array([lay.container_size[0] / 2,
+                                                  lay.container_size[1] / 2, 0.0]), k)
+            via = (float(mid[0]), float(mid[1]),
+                   float(self.transfer_z + HIGHER_TRANSFERS[0]))
+            yield _Variant(first.yaw, extra_height=HIGHER_TRANSFERS[0], via=via)
+        sols, valid = inverse_batch(_tool0_pose(self.place, first.yaw,
+                                                self.cfg.tcp_offset)[None], self.cfg.robot)
+        for branch in np.flatnonzero(valid[0]).tolist():
+            for place_yaw in (first.yaw, other):
+                yield _Variant(place_yaw, branch=int(branch),
+                               extra_height=HIGHER_TRANSFERS[0])
+
+    def build(self, v: _Variant, allow_branch_change: bool = False) -> PickPlacePlan:
+        cfg, limits, names = self.cfg, self.limits, self.names
+        pick, place, pick_yaw = self.pick, self.place, self.pick_yaw
+        place_yaw = v.yaw
+        transfer_z = self.transfer_z + v.extra_height
+        approach_line = self.approach_line
+        target_clear = self.obstacle_top_z + cfg.clearance + self.box_height
+        for _ in range(6):
+            top_pick = np.array([pick[0], pick[1], transfer_z])
+            top_place = np.array([place[0], place[1], transfer_z])
+            if abs(transfer_z - self.above_pick[2]) < 1e-9:
+                lift = reversed_motion(approach_line)
+            else:
+                lift = _line('lift', pick, top_pick, pick_yaw, approach_line.positions[-1],
+                             cfg, limits)
+            q_lift = lift.positions[-1]
+            if v.branch is None:
+                _ik('above-place', top_place, place_yaw, q_lift, cfg)
+            descend = _line('descend', top_place, place, place_yaw, q_lift, cfg, limits,
+                            exact_start=False, branch=v.branch)
+            q_top_place = descend.positions[0]
+            try:
+                if v.via is None:
+                    transfer = time_joint_motion(q_lift, q_top_place, limits, cfg.sample_dt,
+                                                 names)
+                else:
+                    q_via = _ik('via', np.asarray(v.via, float), pick_yaw, q_lift, cfg)
+                    transfer = concatenate([
+                        ('transfer', time_joint_motion(q_lift, q_via, limits, cfg.sample_dt,
+                                                       names)),
+                        ('transfer', time_joint_motion(q_via, q_top_place, limits,
+                                                       cfg.sample_dt, names))])
+            except TimingError as exc:
+                raise PlanningError(f'transfer: {exc}') from None
+            tcp = _transfer_tcp(transfer, cfg)
+            sag = target_clear - float(tcp[:, 2].min())
+            passed, passed_name = _obstacle_deficit(tcp, self.obstacles, cfg.clearance,
+                                                    self.box_height, self.parcel_radius)
+            deficit = max(sag, passed)
+            if deficit <= 1e-3:
+                break
+            if sag > MAX_TRANSFER_SAG:
+                if allow_branch_change:
+                    break   # the collision check judges the sweep
+                # Not a sag a higher transfer fixes: the descend needs another IK branch
+                # (wrist or elbow flip) and the joint move between branches sweeps the tool
+                # down.
+                raise PlanningError(
+                    f'transfer: the joint move to the place branch would sweep the parcel '
+                    f'{sag:.2f} m below the clearance (IK branch change; place out of the '
+                    f'comfortable workspace)')
+            transfer_z += deficit + 0.01
+        else:
+            what = f'{passed_name} (passed over)' if passed >= sag else \
+                f'obstacles up to z={self.obstacle_top_z:.3f} m'
+            raise PlanningError(f'transfer: cannot clear {what} (the joint move stays '
+                                f'{deficit:.3f} m below the clearance)')
+
+        q_place = descend.positions[-1]
+        retreat_line = reversed_motion(descend)
+        try:
+            to_above_pick = time_joint_motion(self.q0, self.q_above_pick, limits,
+                                              cfg.sample_dt, names)
+            self.first_move_duration = to_above_pick.duration
+            to_end = time_joint_motion(retreat_line.positions[-1], self.q_final, limits,
+                                       cfg.sample_dt, names)
+        except TimingError as exc:
+            raise PlanningError(str(exc)) from None
+
+        parts = [('approach', to_above_pick), ('approach', approach_line),
+                 ('pick', hold(approach_line.positions[-1], cfg.pick_dwell, names)),
+                 ('lift', lift), ('transfer', transfer), ('descend', descend),
+                 ('release', hold(q_place, cfg.release_dwell, names)),
+                 ('retreat', retreat_line), ('retreat', to_end)]
+        trajectory, phases = _phased(parts)
+        report = check_limits(trajectory, limits)
+        if not report.ok:
+            raise PlanningError('the timed plan breaks the limits: '
+                                + '; '.join(report.violations))
+        timing = {name: (start, end) for name, start, end in phases}
+        return PickPlacePlan(
+            trajectory=trajectory, phases=phases, suction_on_time=timing['pick'][0],
+            suction_off_time=timing['release'][0], robot=cfg.robot, tcp_offset=cfg.tcp_offset,
+            transfer_tcp_z=float(transfer_z),
+            waypoints={'start': self.q0, 'above_pick': self.q_above_pick,
+                       'pick': self.q_pick, 'above_place': q_top_place, 'place': q_place,
+                       'end': self.q_final},
+            variant=v.describe())
 
 
 def plan_retreat(q_now: np.ndarray, transfer_tcp_z: float, q_end: np.ndarray,

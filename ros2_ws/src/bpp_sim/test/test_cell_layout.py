@@ -43,6 +43,24 @@ def test_the_cell_and_the_planner_share_the_container_poses(cell):
     np.testing.assert_allclose(cell.containers[1].origin_array, [-0.6, -0.85, 0.02])
 
 
+def test_the_planning_scene_has_the_conveyor_and_the_pedestal_where_the_cell_has_them(cell):
+    # bpp_arm.collision builds them from CellLayout.conveyor_box / pedestal / floor_z (base).
+    layout = layout_mod.CellLayout.for_cell(2)
+    base = np.asarray(cell.arm.base_position)
+    c = cell.world.client
+    cx, cy, cz, hx, hy, hz = layout.conveyor_box
+    lo, hi = pb.getAABB(cell.conveyor.belt, physicsClientId=c)
+    np.testing.assert_allclose(np.asarray(lo) - base, [cx - hx, cy - hy, cz - hz], atol=2e-3)
+    np.testing.assert_allclose(np.asarray(hi) - base, [cx + hx, cy + hy, cz + hz], atol=2e-3)
+    px, py, radius, top = layout.pedestal
+    lo, hi = pb.getAABB(cell.arm.pedestal, physicsClientId=c)
+    bottom = layout.floor_z - layout_mod.PEDESTAL_GAP   # 5 mm into the floor
+    np.testing.assert_allclose(np.asarray(lo) - base, [px - radius, py - radius, bottom],
+                               atol=2e-3)
+    np.testing.assert_allclose(np.asarray(hi) - base, [px + radius, py + radius, top],
+                               atol=2e-3)
+
+
 def test_each_container_has_its_camera_over_its_centre(cell):
     for cam, geom in zip(cell.cameras, cell.containers):
         np.testing.assert_allclose(cam.position[:2], geom.centre_world[:2], atol=1e-9)

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pybullet as pb
 
-from bpp_arm.layout import BASE_IN_WORLD, DEFAULT_TCP_OFFSET
+from bpp_arm.layout import BASE_IN_WORLD, DEFAULT_TCP_OFFSET, PEDESTAL_GAP, PEDESTAL_RADIUS
 from bpp_sim.physics.transforms import rotation_matrices
 from bpp_sim.physics.world import World
 
@@ -80,11 +80,13 @@ class UR10Arm:
 
     def _pedestal(self, c: int) -> None:
         h = float(self.base_position[2])
-        col = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=0.12, height=h, physicsClientId=c)
-        vis = pb.createVisualShape(pb.GEOM_CYLINDER, radius=0.12, length=h,
+        col = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=PEDESTAL_RADIUS, height=h,
+                                      physicsClientId=c)
+        vis = pb.createVisualShape(pb.GEOM_CYLINDER, radius=PEDESTAL_RADIUS, length=h,
                                    rgbaColor=[0.3, 0.3, 0.32, 1.0], physicsClientId=c)
         self.pedestal = pb.createMultiBody(0.0, col, vis, basePosition=[
-            self.base_position[0], self.base_position[1], h / 2 - 0.005], physicsClientId=c)
+            self.base_position[0], self.base_position[1], h / 2 - PEDESTAL_GAP],
+            physicsClientId=c)
 
     def reset_joints(self, q: np.ndarray) -> None:
         for j, v in zip(self.joints, q):

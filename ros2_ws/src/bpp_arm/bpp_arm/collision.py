@@ -1,0 +1,457 @@
+"""The planning scene: collision checks of the UR10's links, the suction tool and the held
+parcel against the cell, with PyBullet's own distance queries in a planning client of its own.
+
+The client (`pybullet.connect(DIRECT)`, separate from any simulation) holds the UR10 URDF with
+its collision meshes, its `base` frame at the client's origin, so everything here is in the
+planner's `base` frame. The scene (`PlanningScene`) is what the arm can hit:
+
+    container_k the floor slab and the four walls of every container of the layout
+                (`CellLayout`: inner size, each container's pose, wall thickness)
+    stack       the parcels in each container, from its heightmap: runs of equal height
+                merged into boxes (cells rounded up to `height_step`)
+    conveyor    the belt at the pick station (`CellLayout.conveyor_box`)
+    pedestal    the column the arm stands on (`CellLayout.pedestal`)
+    floor       the cell's floor (`CellLayout.floor_z`)
+
+Checked bodies: every moving link of the arm (shoulder to wrist 3), the suction tool (a
+cylinder from tool0 to the cup face) and the held parcel (a box hanging under the cup). The
+whole sampled trajectory is checked with `getClosestPoints` at the clearance, every sample
+that moved a joint by more than `max_joint_step` since the last one looked at; the first pair
+closer than the clearance is returned as a `Collision` naming the link and the obstacle
+(e.g. `forearm_link` and `container_0 wall y- (arm side)`).
+
+The held parcel is checked from the lift to the release: with the clearance in the transfer,
+and a `place_slack` smaller on every side with no clearance while it is lifted off the belt
+and set down into its place (beside its neighbours and on what is under it, which the packing
+rules chose).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+import pybullet as pb
+
+from bpp_arm.kinematics import forward, JOINT_NAMES
+from bpp_arm.layout import CellLayout
+
+# The arm links that move (base_link stands on the pedestal).
+MOVING_LINKS: tuple[str, ...] = ('shoulder_link', 'upper_arm_link', 'forearm_link',
+                                 'wrist_1_link', 'wrist_2_link', 'wrist_3_link')
+TOOL = 'suction tool'
+PARCEL = 'held parcel'
+
+
+@dataclass(frozen=True)
+class CollisionConfig:
+    """What the planner keeps clear, and how finely it looks (SI units)."""
+
+    # Least distance (m) between a link, the tool or the held parcel and the scene.
+    clearance: float = 0.01
+    # The suction tool: a cylinder of this radius (m) from tool0 to the cup face.
+    tool_radius: float = 0.03
+    # The held parcel in its last approach is checked this much (m) smaller on every side
+    # (it goes down beside its neighbours), with no clearance.
+    place_slack: float = 0.015
+    # Heights of the stack are rounded up to this step (m) before runs are merged into boxes.
+    height_step: float = 0.01
+    # The stack grown by this many cells on every side (a camera's heightmap reads a box's
+    # edge cells low: the steep pixels of its sides are dropped).
+    stack_dilation: int = 1
+    # Largest joint move (rad, any joint) between two checked samples of a trajectory: at the
+    # arm's reach (1.3 m) 0.02 rad moves a point at most 2.6 cm, less than a link's or a
+    # wall's thickness.
+    max_joint_step: float = 0.02
+
+    def __post_init__(self) -> None:
+        for name in ('clearance', 'tool_radius', 'place_slack', 'height_step',
+                     'max_joint_step', 'stack_dilation'):
+            if not getattr(self, name) >= 0 or not math.isfinite(getattr(self, name)):
+                raise ValueError(f'{name} must be a finite number >= 0, got '
+                                 f'{getattr(self, name)}')
+
+
+@dataclass(frozen=True)
+class Collision:
+    """The first pair found closer than the clearance."""
+
+    body: str          # an arm link name, 'suction tool' or 'held parcel'
+    obstacle: str      # e.g. 'container_0 wall y- (arm side)', 'container_1 stack at ...'
+    distance: float    # m (negative: penetration)
+    sample: int        # index into the checked trajectory
+    point: tuple[float, float, float]   # on the obstacle, base frame (m)
+
+    def describe(self) -> str:
+        return (f'{self.body} {"touches" if self.distance <= 0 else "comes within"} the '
+                f'{self.obstacle} ({self.distance * 100:.1f} cm at '
+                f'({self.point[0]:.2f}, {self.point[1]:.2f}, {self.point[2]:.2f}) m in base)')
+
+
+def stack_boxes(heightmap_m: np.ndarray, cell: float, step: float = 0.01
+                ) -> list[tuple[int, int, int, int, float]]:
+    """The heightmap as boxes (x0, y0, x1, y1 cells, exclusive ends; top m): runs of equal
+    height (rounded up to `step`) along y in each row, merged over consecutive rows where a run
+    repeats. Zero-height cells give no box."""
+    h = np.asarray(heightmap_m, dtype=float)
+    if h.ndim != 2 or h.size == 0:
+        return []
+    q = np.ceil(np.maximum(h, 0.0) / step - 1e-6) if step > 0 else h.copy()
+    boxes: list[list] = []
+    open_runs: dict[tuple[int, int, float], list] = {}
+    for x in range(q.shape[0]):
+        row = q[x]
+        edges = np.flatnonzero(np.diff(row)) + 1
+        starts = np.concatenate([[0], edges])
+        ends = np.concatenate([edges, [row.size]])
+        now: dict[tuple[int, int, float], list] = {}
+        for y0, y1 in zip(starts.tolist(), ends.tolist()):
+            v = float(row[y0])
+            if v <= 0:
+                continue
+            key = (y0, y1, v)
+            run = open_runs.get(key)
+            if run is None:
+                run = [x, y0, x + 1, y1, v]
+                boxes.append(run)
+            else:
+                run[2] = x + 1
+            now[key] = run
+        open_runs = now
+    scale = step if step > 0 else 1.0
+    return [(b[0], b[1], b[2], b[3], b[4] * scale) for b in boxes]
+
+
+def dilate(heightmap: np.ndarray, cells: int) -> np.ndarray:
+    """Each cell the highest of the (2 cells + 1)^2 around it (vectorised, edges clamped)."""
+    h = np.asarray(heightmap, dtype=float)
+    if cells <= 0 or h.ndim != 2 or h.size == 0:
+        return h
+    out = h.copy()
+    p = np.pad(h, cells, mode='edge')
+    n, m = h.shape
+    for dx in range(2 * cells + 1):
+        for dy in range(2 * cells + 1):
+            np.maximum(out, p[dx:dx + n, dy:dy + m], out=out)
+    return out
+
+
+def heightmap_from_image(data: bytes, height: int, width: int, step: int,
+                         bigendian: bool = False, encoding: str = '32FC1') -> np.ndarray:
+    """A heightmap (rows = x cells, columns = y cells, m) from a sensor_msgs/Image's fields
+    (`32FC1`, as the agent publishes /agent/heightmap/observed)."""
+    if encoding != '32FC1':
+        raise ValueError(f'heightmap image encoding {encoding!r} is not 32FC1')
+    dtype = np.dtype(np.float32).newbyteorder('>' if bigendian else '<')
+    raw = np.frombuffer(data, dtype=np.uint8, count=step * height)
+    rows = raw.reshape(height, step)[:, :width * 4]
+    return np.ascontiguousarray(rows).view(dtype).reshape(height, width).astype(float)
+
+
+class PlanningScene:
+    """A PyBullet planning client with the UR10, the tool, the held parcel and the cell."""
+
+    def __init__(self, layout: CellLayout | None = None, robot: str = 'ur10',
+                 config: CollisionConfig | None = None) -> None:
+        from bpp_arm.urdf import ur10_urdf_path
+
+        self.layout = layout or CellLayout()
+        self.robot = robot
+        self.config = config or CollisionConfig()
+        self.client = pb.connect(pb.DIRECT)
+        c = self.client
+        # base_link is base turned by pi: base coincides with the client's origin.
+        self.arm = pb.loadURDF(ur10_urdf_path(robot), [0, 0, 0],
+                               pb.getQuaternionFromEuler([0, 0, math.pi]), useFixedBase=True,
+                               physicsClientId=c)
+        joints, links = {}, {}
+        for j in range(pb.getNumJoints(self.arm, physicsClientId=c)):
+            info = pb.getJointInfo(self.arm, j, physicsClientId=c)
+            joints[info[1].decode()] = j
+            links[info[12].decode()] = j
+        self.joints = [joints[n] for n in JOINT_NAMES]
+        self.link_names = {i: n for n, i in links.items()}
+        self.link_names[-1] = 'base_link'
+        self._checked_links = {links[n] for n in MOVING_LINKS}
+        tcp = self.layout.tcp_offset
+        shape = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=self.config.tool_radius,
+                                        height=max(tcp, 1e-3), physicsClientId=c)
+        self.tool = pb.createMultiBody(0.0, shape, physicsClientId=c)
+        self._parcels: dict[tuple[float, float, float], int] = {}
+        self.obstacles: dict[int, str] = {}
+        self._stack_bodies: dict[int, int] = {}     # container -> its stack body
+        self._stack_boxes: dict[int, list] = {}
+        self._stack_cell: dict[int, float] = {}
+        self._build_static()
+
+    # -- the scene ---------------------------------------------------------------------------
+
+    def close(self) -> None:
+        if self.client is not None and pb.isConnected(self.client):
+            pb.disconnect(self.client)
+        self.client = None
+
+    def __enter__(self) -> 'PlanningScene':
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _static_body(self, name: str, halves: list, centres: list,
+                     base: np.ndarray | None = None) -> int:
+        c = self.client
+        if base is None:
+            base = np.eye(4)
+        col = pb.createCollisionShapeArray([pb.GEOM_BOX] * len(halves), halfExtents=halves,
+                                           collisionFramePositions=centres, physicsClientId=c)
+        quat = _quat_from_matrix(base[:3, :3])
+        body = pb.createMultiBody(0.0, col, basePosition=base[:3, 3].tolist(),
+                                  baseOrientation=quat, physicsClientId=c)
+        self.obstacles[body] = name
+        return body
+
+    def _build_static(self) -> None:
+        """One static body of the cell (every container's floor and walls, the conveyor, the
+        pedestal, the floor), in base; a contact is named by the part nearest its point."""
+        lay = self.layout
+        L, W, H = lay.container_size
+        t = lay.wall_thickness
+        walls = {
+            'floor': ((L / 2 + t, W / 2 + t, t / 2), (L / 2, W / 2, -t / 2)),
+            'wall x-': ((t / 2, W / 2 + t, H / 2), (-t / 2, W / 2, H / 2)),
+            'wall x+': ((t / 2, W / 2 + t, H / 2), (L + t / 2, W / 2, H / 2)),
+            'wall y-': ((L / 2, t / 2, H / 2), (L / 2, -t / 2, H / 2)),
+            'wall y+': ((L / 2, t / 2, H / 2), (L / 2, W + t / 2, H / 2)),
+        }
+        # (name, centre in base, rotation, half extents; a cylinder: radius, half height).
+        self._parts: list[tuple[str, np.ndarray, np.ndarray, np.ndarray, bool]] = []
+        self._arm_side: set[str] = set()
+        for k in range(lay.n_containers):
+            base = lay.base_from_container(k)
+            rot = base[:3, :3]
+            parts = [(f'container_{k} {name}', rot @ np.asarray(centre) + base[:3, 3], rot,
+                      np.asarray(half, float), False)
+                     for name, (half, centre) in walls.items()]
+            # The wall nearest the robot's base axis.
+            near = min((p for p in parts if 'wall' in p[0]),
+                       key=lambda p: np.linalg.norm(p[1][:2]))
+            self._arm_side.add(near[0])
+            self._parts.extend(parts)
+        cx, cy, cz, hx, hy, hz = lay.conveyor_box
+        self._parts.append(('conveyor', np.array([cx, cy, cz]), np.eye(3),
+                            np.array([hx, hy, hz]), False))
+        self._parts.append(('floor', np.array([0.0, 0.0, lay.floor_z - 0.01]), np.eye(3),
+                            np.array([5.0, 5.0, 0.01]), False))
+        px, py, radius, top = lay.pedestal
+        height = top - lay.floor_z
+        self._parts.append(('pedestal', np.array([px, py, lay.floor_z + height / 2]), np.eye(3),
+                            np.array([radius, height / 2]), True))
+        c = self.client
+        kinds = [pb.GEOM_CYLINDER if cyl else pb.GEOM_BOX for *_, cyl in self._parts]
+        col = pb.createCollisionShapeArray(
+            kinds, radii=[float(h[0]) if cyl else 0.0 for *_, h, cyl in self._parts],
+            halfExtents=[h.tolist() if not cyl else [0.0, 0.0, 0.0]
+                         for *_, h, cyl in self._parts],
+            lengths=[2.0 * float(h[1]) if cyl else 0.0 for *_, h, cyl in self._parts],
+            collisionFramePositions=[p[1].tolist() for p in self._parts],
+            collisionFrameOrientations=[_quat_from_matrix(p[2]) for p in self._parts],
+            physicsClientId=c)
+        body = pb.createMultiBody(0.0, col, physicsClientId=c)
+        self.obstacles[body] = 'cell'
+        self._cell_body = body
+
+    def _part_name(self, point: np.ndarray) -> str:
+        """The part of the cell body nearest a point (base frame)."""
+        best, name = np.inf, 'cell'
+        for part, centre, rot, half, cyl in self._parts:
+            local = rot.T @ (np.asarray(point) - centre)
+            if cyl:
+                d = np.hypot(max(np.hypot(local[0], local[1]) - half[0], 0.0),
+                             max(abs(local[2]) - half[1], 0.0))
+            else:
+                d = float(np.linalg.norm(np.maximum(np.abs(local) - half, 0.0)))
+            if d < best:
+                best, name = d, part
+        return name
+
+    def set_stack(self, heightmap_m: np.ndarray | None, cell: float | None = None,
+                  container: int = 0) -> int:
+        """The parcels in container `container`, from its heightmap (metres above its floor
+        per cell, container frame; cell: the cell size in m, default the container's length
+        over the heightmap's rows). None: that container is empty. Returns the number of
+        boxes the stack became."""
+        k = self.layout._index(container)
+        c = self.client
+        old = self._stack_bodies.pop(k, None)
+        if old is not None:
+            pb.removeBody(old, physicsClientId=c)
+            del self.obstacles[old]
+        self._stack_boxes[k] = []
+        if heightmap_m is None or np.size(heightmap_m) == 0:
+            return 0
+        h = np.asarray(heightmap_m, dtype=float)
+        if cell is None:
+            cell = self.layout.container_size[0] / h.shape[0]
+        boxes = stack_boxes(dilate(h, self.config.stack_dilation), cell,
+                            self.config.height_step)
+        if not boxes:
+            return 0
+        b = np.asarray(boxes, dtype=float)
+        halves = np.stack([(b[:, 2] - b[:, 0]) * cell / 2, (b[:, 3] - b[:, 1]) * cell / 2,
+                           b[:, 4] / 2], axis=1)
+        centres = np.stack([(b[:, 2] + b[:, 0]) * cell / 2, (b[:, 3] + b[:, 1]) * cell / 2,
+                            b[:, 4] / 2], axis=1)
+        self._stack_boxes[k] = boxes
+        self._stack_cell[k] = cell
+        self._stack_bodies[k] = self._static_body(f'container_{k} stack', halves.tolist(),
+                                                  centres.tolist(),
+                                                  self.layout.base_from_container(k))
+        return len(boxes)
+
+    def set_stacks(self, heightmaps, cell: float | None = None) -> int:
+        """Every container's stack at once (heightmaps[k] or None); the number of boxes."""
+        n = 0
+        for k in range(self.layout.n_containers):
+            hm = heightmaps[k] if heightmaps is not None and k < len(heightmaps) else None
+            n += self.set_stack(hm, cell, k)
+        return n
+
+    def _parcel(self, size: tuple[float, float, float]) -> int:
+        key = tuple(round(float(s), 4) for s in size)
+        body = self._parcels.get(key)
+        if body is None:
+            shape = pb.createCollisionShape(pb.GEOM_BOX,
+                                            halfExtents=[max(s / 2, 1e-3) for s in key],
+                                            physicsClientId=self.client)
+            body = pb.createMultiBody(0.0, shape, basePosition=[0, 0, -50],
+                                      physicsClientId=self.client)
+            self._parcels[key] = body
+        return body
+
+    def _name(self, body: int, point: np.ndarray) -> str:
+        name = self.obstacles.get(body, f'body {body}')
+        if body == self._cell_body:
+            name = self._part_name(point)
+        for k, stack in self._stack_bodies.items():
+            if body != stack:
+                continue
+            p = np.linalg.inv(self.layout.base_from_container(k)) @ np.append(point, 1.0)
+            x, y = (p[:2] / self._stack_cell[k]).astype(int)
+            for x0, y0, x1, y1, top in self._stack_boxes[k]:
+                if x0 - 1 <= x <= x1 and y0 - 1 <= y <= y1 and abs(p[2] - top) < 0.5:
+                    return (f'container_{k} stack at cells x {x0}-{x1 - 1}, y {y0}-{y1 - 1} '
+                            f'(top {top:.2f} m)')
+        if name in self._arm_side:
+            return name + ' (arm side)'
+        return name
+
+    # -- queries -----------------------------------------------------------------------------
+
+    def set_joints(self, q: np.ndarray) -> None:
+        pb.resetJointStatesMultiDof(self.arm, self.joints, [[float(v)] for v in q],
+                                    physicsClientId=self.client)
+
+    def check(self, positions: np.ndarray, parcel: tuple[float, float, float] | None = None,
+              parcel_mode: np.ndarray | None = None, every: bool = False
+              ) -> Collision | None:
+        """The first collision along joint positions (N, 6), or None when every checked sample
+        clears. parcel: the held parcel's size (m, along tool0 x, y and hanging down z);
+        parcel_mode (N,): per sample 0 = not held, 1 = held, checked with the clearance,
+        2 = held and being lifted off or set down (place_slack smaller, no clearance); default
+        all 1. Samples within max_joint_step (every joint) of the last checked one are skipped,
+        but never the first or the last, nor a change of mode; every: check every sample."""
+        cfg = self.config
+        q = np.asarray(positions, dtype=float).reshape(-1, 6)
+        n = len(q)
+        if n == 0:
+            return None
+        mode = np.ones(n, dtype=np.int8) if parcel_mode is None else \
+            np.asarray(parcel_mode, dtype=np.int8)
+        if parcel is None:
+            mode = np.zeros(n, dtype=np.int8)
+        picked = _subsample(q, 0.0 if every else cfg.max_joint_step, mode)
+        poses = forward(q[picked], self.robot)
+        held = {}
+        if parcel is not None:
+            held[1] = self._parcel(parcel)
+            held[2] = self._parcel(tuple(max(s - 2 * cfg.place_slack, 1e-3) for s in parcel))
+        obstacles = list(self.obstacles)
+        tcp = self.layout.tcp_offset
+        c = self.client
+        for k, i in enumerate(picked.tolist()):
+            self.set_joints(q[i])
+            pose = poses[k]
+            quat = _quat_from_matrix(pose[:3, :3])
+            pb.resetBasePositionAndOrientation(
+                self.tool, (pose[:3, 3] + pose[:3, 2] * (tcp / 2)).tolist(), quat,
+                physicsClientId=c)
+            bodies = [(self.arm, None, cfg.clearance), (self.tool, TOOL, cfg.clearance)]
+            m = int(mode[i])
+            if m:
+                centre = pose[:3, 3] + pose[:3, 2] * (tcp + parcel[2] / 2)
+                pb.resetBasePositionAndOrientation(held[m], centre.tolist(), quat,
+                                                   physicsClientId=c)
+                bodies.append((held[m], PARCEL, cfg.clearance if m == 1 else 0.0))
+            hit = None
+            for body, label, need in bodies:
+                for obstacle in obstacles:
+                    for pt in pb.getClosestPoints(body, obstacle, need, physicsClientId=c):
+                        if label is None and pt[3] not in self._checked_links:
+                            continue
+                        if pt[8] < need and (hit is None or pt[8] < hit[1][8]):
+                            hit = (self.link_names[pt[3]] if label is None else label, pt)
+                if hit is not None:
+                    break
+            for body in held.values():
+                pb.resetBasePositionAndOrientation(body, [0, 0, -50], [0, 0, 0, 1],
+                                                   physicsClientId=c)
+            if hit is not None:
+                return self._collision(hit[0], hit[1], i)
+        return None
+
+    def _collision(self, label: str, pt, sample: int) -> Collision:
+        point = np.asarray(pt[6], dtype=float)
+        return Collision(body=label, obstacle=self._name(pt[2], point), distance=float(pt[8]),
+                         sample=int(sample), point=tuple(float(v) for v in point))
+
+
+def _subsample(q: np.ndarray, step: float, mode: np.ndarray) -> np.ndarray:
+    """Indices of the samples to check: the first, the last, each where the parcel mode
+    changes, and one each time the path (the largest joint move, summed over samples) has
+    gone another `step` rad: no joint moves more than `step` between two checked samples."""
+    n = len(q)
+    if step <= 0 or n <= 2:
+        return np.arange(n)
+    travel = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(q, axis=0)).max(axis=1))])
+    bucket = np.floor(travel / step)
+    keep = np.zeros(n, dtype=bool)
+    keep[[0, n - 1]] = True
+    # The sample before the path passes a whole step (so the move between kept samples
+    # stays within it) and every change of mode.
+    keep[:-1] |= bucket[1:] != bucket[:-1]
+    keep[1:] |= mode[1:] != mode[:-1]
+    return np.flatnonzero(keep)
+
+
+def _quat_from_matrix(r: np.ndarray) -> list[float]:
+    """Quaternion (x, y, z, w) of a rotation matrix."""
+    m = np.asarray(r, dtype=float)
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        w, x = 0.25 * s, (m[2, 1] - m[1, 2]) / s
+        y, z = (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
+        w, x = (m[2, 1] - m[1, 2]) / s, 0.25 * s
+        y, z = (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s
+    elif m[1, 1] > m[2, 2]:
+        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
+        w, x = (m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s
+        y, z = 0.25 * s, (m[1, 2] + m[2, 1]) / s
+    else:
+        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
+        w, x = (m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s
+        y, z = (m[1, 2] + m[2, 1]) / s, 0.25 * s
+    return [x, y, z, w]

@@ -1,0 +1,109 @@
+"""Collision-checked planning: the planning scene (bpp_arm.collision) and the planner's
+alternatives (bpp_arm.planning) in the cell's two-container layout."""
+
+import numpy as np
+import pytest
+
+from bpp_arm.collision import PlanningScene, stack_boxes
+from bpp_arm.layout import CellLayout
+from bpp_arm.planning import (CollisionError, parcel_modes, PickPlaceConfig,
+                              plan_pick_and_place, PlanningError)
+
+LAYOUT = CellLayout.for_cell(2)
+CFG = PickPlaceConfig(tcp_offset=LAYOUT.tcp_offset)
+
+
+@pytest.fixture(scope='module')
+def scene():
+    s = PlanningScene(LAYOUT)
+    yield s
+    s.close()
+
+
+def _plan(centre, size, k=0, stacks=None, scene=None, yaw=0.0):
+    centre = np.asarray(centre, float)
+    top, obstacles = LAYOUT.transfer_obstacles(k, stacks)
+    return plan_pick_and_place(
+        LAYOUT.pick_tcp(size[2]), LAYOUT.place_tcp(centre, size[2] + 0.01, k),
+        LAYOUT.place_yaw(yaw, k), box_height=size[2], obstacle_top_z=top,
+        obstacles=obstacles, parcel_radius=0.5 * float(np.hypot(size[0], size[1])),
+        q_start=LAYOUT.ready_q(), config=CFG, scene=scene, box_size=size)
+
+
+def _clear(scene, plan, size):
+    return scene.check(plan.trajectory.positions, size, parcel_modes(plan), every=True) is None
+
+
+def test_stack_boxes_merge_runs_into_rectangles():
+    h = np.zeros((6, 5))
+    h[1:4, 1:3] = 0.2
+    h[4, 0:5] = 0.5
+    boxes = stack_boxes(h, 0.1)
+    assert sorted(boxes) == [(1, 1, 4, 3, pytest.approx(0.2)), (4, 0, 5, 5, pytest.approx(0.5))]
+
+
+def test_the_scene_holds_every_container_the_conveyor_and_the_pedestal(scene):
+    names = {part[0] for part in scene._parts}
+    for k in range(LAYOUT.n_containers):
+        assert {f'container_{k} floor', f'container_{k} wall y-',
+                f'container_{k} wall y+'} <= names
+    assert {'conveyor', 'pedestal', 'floor'} <= names
+    # The wall of each container next to the arm is the one facing the base.
+    assert scene._arm_side == {'container_0 wall y-', 'container_1 wall y+'}
+
+
+@pytest.mark.parametrize('k', [0, 1])
+def test_a_plan_found_clears_the_arm_side_wall_the_first_plan_sweeps_through(scene, k):
+    # A low box 11 cm from the arm-side wall: the straight plan's forearm passes through the
+    # wall's top; another IK branch with a higher transfer clears every sample.
+    scene.set_stacks(None)
+    size = (0.2, 0.2, 0.2)
+    centre = (0.60, 0.11 if k == 0 else 0.69, 0.1)
+    first = _plan(centre, size, k)
+    hit = scene.check(first.trajectory.positions, size, parcel_modes(first))
+    assert hit is not None and hit.obstacle == f'container_{k} wall {"y-" if k == 0 else "y+"}' \
+        ' (arm side)'
+    plan = _plan(centre, size, k, scene=scene)
+    assert plan.alternatives_tried >= 1
+    assert _clear(scene, plan, size)
+
+
+def test_the_plan_clears_a_stack_beside_the_place(scene):
+    heights = np.zeros((120, 80))
+    heights[:, :30] = 0.3        # the arm's side of container 0
+    scene.set_stack(heights, 0.01, 0)
+    size = (0.2, 0.2, 0.2)
+    plan = _plan((0.6, 0.6, 0.1), size, stacks=[heights, None], scene=scene)
+    assert _clear(scene, plan, size)
+    scene.set_stacks(None)
+
+
+def test_no_plan_is_a_collision_error_naming_link_and_obstacle(scene):
+    # A tall parcel low in the corner by the arm: the forearm cannot get past the wall.
+    scene.set_stacks(None)
+    with pytest.raises(CollisionError) as err:
+        _plan((0.10, 0.095, 0.16), (0.17, 0.16, 0.32), scene=scene, yaw=np.pi / 2)
+    assert isinstance(err.value, PlanningError)
+    assert err.value.link.endswith('_link')
+    assert err.value.obstacle == 'container_0 wall y- (arm side)'
+    assert err.value.link in str(err.value) and err.value.obstacle in str(err.value)
+
+
+def test_no_plan_over_a_tall_stack_names_the_stack(scene):
+    heights = np.zeros((120, 80))
+    heights[:, 35:] = 0.6        # the arm's side of container 1 (its y+ half)
+    scene.set_stack(heights, 0.01, 1)
+    with pytest.raises(CollisionError) as err:
+        _plan((0.6, 0.15, 0.05), (0.2, 0.2, 0.1), k=1, stacks=[None, heights], scene=scene)
+    assert err.value.obstacle.startswith('container_1 stack')
+    scene.set_stacks(None)
+
+
+def test_plans_without_a_scene_are_unchanged(scene):
+    # The scene only adds a check (and alternatives when it fails): a plan that clears it is
+    # the plan made without it.
+    size = (0.2, 0.2, 0.2)
+    a = _plan((0.6, 0.4, 0.1), size)
+    b = _plan((0.6, 0.4, 0.1), size, scene=scene)
+    assert b.alternatives_tried == 0
+    np.testing.assert_array_equal(a.trajectory.positions, b.trajectory.positions)
