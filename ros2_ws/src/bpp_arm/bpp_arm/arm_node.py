@@ -62,7 +62,7 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import SetBool
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -181,6 +181,14 @@ class ArmNode(Node):
         # Where every cycle ends: above the pick station, out of the cameras' view. A goal
         # that failed leaves the arm where it stopped; the next cycle brings it back here.
         d('home_joints', [float(v) for v in cell.ready_q()])
+        # The planning scene (bpp_arm.collision): every plan is checked for the arm's links,
+        # the tool and the held parcel against every container, its stack (from the agent's
+        # observed heightmaps on heightmap_topic, frame container_k), the conveyor and the
+        # pedestal; nothing moves before the check passes.
+        d('collision_check', True)
+        d('collision_clearance', 0.01)
+        d('tool_radius', 0.03)
+        d('heightmap_topic', '/agent/heightmap/observed')
         p = self._p
         self.sim_time = bool(p('use_sim_time'))
         self.robot = robot_params(p('robot')).name
@@ -238,6 +246,17 @@ class ArmNode(Node):
                                  callback_group=self.group)
         self.create_subscription(Float64, p('speed_scaling_topic'), self._on_scaling, 10,
                                  callback_group=self.group)
+        self.scene = None
+        # container -> (stamp s, heightmap m) of its latest observed heightmap
+        self.stacks: dict[int, tuple[float, np.ndarray]] = {}
+        if p('collision_check'):
+            from bpp_arm.collision import CollisionConfig, PlanningScene
+            self.scene = PlanningScene(self.layout, self.robot, CollisionConfig(
+                clearance=float(p('collision_clearance')),
+                tool_radius=float(p('tool_radius'))))
+            if p('heightmap_topic'):
+                self.create_subscription(Image, p('heightmap_topic'), self._on_heightmap, 10,
+                                         callback_group=self.group)
         self.suction = self._make_suction(p('suction_interface'))
         self.server = ActionServer(
             self, ExecutePlacement, p('action_name'), execute_callback=self._execute,
@@ -369,6 +388,37 @@ class ArmNode(Node):
             self.busy = True
         return GoalResponse.ACCEPT
 
+    def _on_heightmap(self, msg) -> None:
+        k = container_frame_index(msg.header.frame_id)
+        if k is None or k >= self.layout.n_containers:
+            return
+        from bpp_arm.collision import heightmap_from_image
+        try:
+            heights = heightmap_from_image(bytes(msg.data), msg.height, msg.width, msg.step,
+                                           bool(msg.is_bigendian), msg.encoding)
+        except ValueError as exc:
+            self.get_logger().warning(f'heightmap of container_{k} ignored: {exc}')
+            return
+        with self.lock:
+            self.stacks[k] = (to_seconds(msg.header.stamp), heights)
+
+    def _wait_stacks(self, since: float, timeout: float) -> None:
+        """In simulated time, wait (up to timeout wall s) until every container's heightmap
+        is stamped at or after `since` (the goal's stamp: the agent publishes the heightmaps
+        it decided from with that stamp), so every run plans against the same stack."""
+        topic = self._p('heightmap_topic')
+        if not (self.sim_time and since > 0 and topic and self.count_publishers(topic)):
+            return
+        until = time.monotonic() + timeout
+        while time.monotonic() < until:
+            with self.lock:
+                if all(self.stacks.get(k, (-1.0,))[0] >= since - 1e-9
+                       for k in range(self.layout.n_containers)):
+                    return
+            time.sleep(0.005)
+        self.get_logger().warning(f'no heightmap of every container stamped at or after '
+                                  f'{since:.3f} s in {timeout} s; planning against the latest')
+
     def _to_base(self, stamped, what: str) -> tuple[np.ndarray, float]:
         frame = stamped.header.frame_id or 'base'
         if frame not in self.frames:
@@ -389,13 +439,21 @@ class ArmNode(Node):
                                 f'it must be > 0 m')
         pick, pick_yaw = self._to_base(goal.pick_pose, 'pick_pose')
         place, place_yaw = self._to_base(goal.place_pose, 'place_pose')
+        stacks = None
+        if self.scene is not None:
+            with self.lock:
+                stacks = [self.stacks.get(k, (0.0, None))[1]
+                          for k in range(self.layout.n_containers)]
+            self.scene.set_stacks(stacks)
         top, obstacles = self.layout.transfer_obstacles(
-            container_frame_index(goal.place_pose.header.frame_id))
+            container_frame_index(goal.place_pose.header.frame_id), stacks)
+        size = (goal.box.size.x, goal.box.size.y, goal.box.size.z)
         return plan_pick_and_place(
             pick, place, place_yaw, pick_yaw=pick_yaw, box_height=goal.box.size.z,
             obstacle_top_z=top, obstacles=obstacles,
             parcel_radius=0.5 * math.hypot(goal.box.size.x, goal.box.size.y),
-            q_start=q_start, q_end=q_end, config=self.config)
+            q_start=q_start, q_end=q_end, config=self.config, scene=self.scene,
+            box_size=size)
 
     def _now(self) -> float:
         """The node's clock (simulated with use_sim_time), seconds."""
@@ -484,6 +542,8 @@ class ArmNode(Node):
             return self._finish(handle, False, f'no joint states for {self.joint_names} on '
                                 f'{self._p("joint_states_topic")}', started, 0.0)
         q_end = q0 if self.home is None else self.home   # where every trajectory ends
+        if self.scene is not None:
+            self._wait_stacks(since, float(self._p('joint_state_timeout')))
         try:
             plan = self.plan_goal(goal, q0, q_end)
         except PlanningError as exc:
