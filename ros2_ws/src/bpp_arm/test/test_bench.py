@@ -13,7 +13,16 @@ def test_quick_bench_reports_every_figure(capsys):
     assert 0 < cycles['cycle_time_s']['min'] <= cycles['cycle_time_s']['max']
     assert cycles['planning_time_ms']['median'] > 0
     assert 0.9 < results['ik_coverage']['coverage'] <= 1.0
-    assert 'cycle time s' in capsys.readouterr().out
+    checked = results['cycles_checked']
+    assert checked['planned'] + checked['failed'] == 20
+    assert checked['planning_cpu_ms']['median'] > 0
+    cf = results['collision_free_coverage']
+    assert 0.5 < cf['coverage'] <= 1.0
+    # Refusals name a link and an obstacle.
+    for why in cf['per_container'][0]['refused_by']:
+        assert ' / ' in why
+    out = capsys.readouterr().out
+    assert 'cycle time s' in out and 'collision-free coverage' in out
 
 
 def test_placements_fit_the_container():
@@ -43,3 +52,4 @@ def test_quick_bench_of_two_containers_reports_each(capsys):
         assert c['coverage'] > 0.99 and c['ready_branch_coverage'] > 0.99
     out = capsys.readouterr().out
     assert 'container 1' in out and 'all containers' in out
+    assert len(results['collision_free_coverage']['per_container']) == 2

@@ -41,7 +41,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       help='fraction of the UR velocity limits, (0, 1]')
     plan.add_argument('--dt', type=float, default=0.02, metavar='S', help='sample period (s)')
     plan.add_argument('--out', required=True, metavar='FILE', help='trajectory JSON to write')
-    bench = sub.add_parser('bench', help='cycle time, planning time and IK coverage')
+    bench = sub.add_parser('bench', help='cycle time, planning time (with and without the '
+                           'collision checks), IK and collision-free coverage')
     bench.add_argument('--quick', action='store_true', help='fewer placements (smoke run)')
     bench.add_argument('--containers', type=int, default=1, metavar='N',
                        help='the cell layout of N containers (bpp_arm.layout; 2: a second '
