@@ -15,6 +15,7 @@ import json
 import math
 import os
 from pathlib import Path
+import re
 import signal
 import subprocess
 import threading
@@ -721,6 +722,16 @@ def summarise(log: EpisodeLog, cfg: DemoConfig, wall_s: float, domain: int) -> d
     depth_hz = None
     if len(log.depth_times) > 1:
         depth_hz = (len(log.depth_times) - 1) / (log.depth_times[-1] - log.depth_times[0])
+    # The arm's contacts (links with a container, a filed parcel, the conveyor, the
+    # pedestal): per box from the outcomes' reasons, in all from the cell's diagnostics (which
+    # also count those after a box's outcome went out, e.g. in its retreat).
+    by_box = {}
+    for o in log.outcomes:
+        m = re.search(r'arm contacts (\d+): (.*)', o.get('reason') or '')
+        if m:
+            by_box[o['id']] = {'contacts': int(m.group(1)), 'pairs': m.group(2)}
+    arm_contacts = max(int(_float_or_none(log.cell_time.get('arm_contacts')) or 0),
+                       sum(v['contacts'] for v in by_box.values()))
     return {
         'policy': cfg.policy,
         'sequence': str(cfg.sequence_file),
@@ -733,6 +744,10 @@ def summarise(log: EpisodeLog, cfg: DemoConfig, wall_s: float, domain: int) -> d
         'fallen': counts['fell'],
         'toppled': counts['toppled'],
         'arm_failed': counts['arm_failed'],
+        'arm_failed_collision': sum(1 for o in log.outcomes if o['status'] == 'arm_failed'
+                                    and 'collides' in (o.get('reason') or '')),
+        'arm_contacts': arm_contacts,
+        'arm_contacts_by_box': by_box,
         'not_arrived': n_seq - arrived,
         'outcomes': len(ids),
         'all_accounted': len(ids) == arrived == len(set(ids)),

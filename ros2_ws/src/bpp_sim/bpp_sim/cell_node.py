@@ -152,10 +152,11 @@ class CellNode(Node):
         d('conveyor_speed', 0.3, ParameterDescriptor(
             description='belt speed (m/s)',
             floating_point_range=[FloatingPointRange(from_value=0.01, to_value=5.0)]))
-        d('arm_collisions', False, ParameterDescriptor(
-            description='let the UR10\'s links collide with the containers and parcels; off '
-                        'by default because the arm planner has no collision model of the '
-                        'arm (the held parcel always collides)'))
+        d('arm_collisions', True, ParameterDescriptor(
+            description='the UR10\'s links collide with the containers, the parcels, the '
+                        'conveyor and the pedestal (every contact counted per placement and '
+                        'in arm_contacts); false makes them ghosts, for experiments only: it '
+                        'hides what a real arm would hit (the held parcel always collides)'))
         # Fault injection (bpp faults, tests): set at run time with set_parameters.
         d('fault_depth_silent', 0.0, ParameterDescriptor(
             description='fault: no depth image goes out for this many wall seconds from now'))

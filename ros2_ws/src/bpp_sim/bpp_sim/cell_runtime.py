@@ -198,7 +198,9 @@ class CellRuntimeParams:
     suction_reach: float = 0.04
     conveyor_length: float = 0.6
     conveyor_speed: float = 0.3
-    arm_collisions: bool = False
+    # The UR10's links collide (and every contact is counted); False: ghosts, for
+    # experiments only (it hides what a real arm would hit).
+    arm_collisions: bool = True
     # Simulated seconds a container change takes (the arm waits; the world runs).
     change_duration: float = 10.0
     seed: int = 0
@@ -339,6 +341,11 @@ class CellRuntime:
         self.known: set[str] = set()
         self.counts = {name: 0 for name in STATUSES}
         self.arrived = 0
+        # The arm's contacts with walls, filed parcels, the conveyor, the pedestal: the pairs
+        # touching now, those that began per box being handled, and how many in all.
+        self.touching: set[tuple[str, str]] = set()
+        self.arm_contact_log: dict[str, list[tuple[str, str]]] = {}
+        self.arm_contacts_total = 0
         # Container changes: the id of the container in each slot (ids grow with age, as in
         # the packing env), the closed ones, and until when a change runs (simulated s).
         self.slot_ids = list(range(len(self.cell.containers)))
@@ -509,6 +516,7 @@ class CellRuntime:
     def _after_step(self, target) -> None:
         """What happens at simulated times: publications, the station, settling, images."""
         now = self.sim_time
+        self._record_contacts()
         box = self.station_box
         if box is not None and self.station_pose is None and \
                 self.cell.at_pick_station() == box:
@@ -662,6 +670,21 @@ class CellRuntime:
             tracker.reported = True
             self.log.info(f'trajectory done: largest tracking error {tracker.max_error:.3f} '
                           f'rad')
+
+    def _record_contacts(self) -> None:
+        """Each contact of an arm link with a container, a parcel in a container, the
+        conveyor or the pedestal, counted once when it begins, against the box being handled
+        (the one held, else the one whose trajectory runs)."""
+        touching = self.cell.arm_contacts()
+        new = touching - self.touching
+        self.touching = touching
+        if not new:
+            return
+        box = self.cell.held or self.trajectory_box or ''
+        self.arm_contact_log.setdefault(box, []).extend(sorted(new))
+        self.arm_contacts_total += len(new)
+        self.log.warning(f'arm contact while handling {box or "no parcel"}: ' + ', '.join(
+            f'{link} -> {what}' for link, what in sorted(new)))
 
     def _arm_contacts(self) -> list[str]:
         names = {r.body: i for i, r in self.cell.parcels.items()}
@@ -867,6 +890,11 @@ class CellRuntime:
             return
         self.done.add(box_id)
         self.counts[status] += 1
+        contacts = self.arm_contact_log.get(box_id, [])
+        if contacts:
+            pairs = sorted(set(contacts))
+            reason = (reason + '; ' if reason else '') + f'arm contacts {len(contacts)}: ' + \
+                ', '.join(f'{link} -> {what}' for link, what in pairs)
         self.trace.record(self.sim_time, 'outcome', box=box_id, status=status)
         self.last_outcome_time = self.sim_time
         # Sync: the conveyor feeds the next box in answer to this outcome; the world waits for
@@ -993,6 +1021,7 @@ class CellRuntime:
                     f'{self.rtf_moving[0] / max(self.rtf_moving[1], 1e-9):.3f}',
                 'step_cpu_s': f'{self.step_cpu:.3f}', 'waiting': self.waiting or 'no',
                 'decision_images_with_arm': str(self.decision_images_with_arm),
+                'arm_contacts': str(self.arm_contacts_total),
                 **{f'wait_wall_s_{k}': f'{v:.3f}' for k, v in self.hold_wall.items()}}
 
     def report(self) -> str:

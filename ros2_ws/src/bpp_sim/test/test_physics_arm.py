@@ -194,3 +194,40 @@ def test_queries_between_steps_leave_the_physics_bit_for_bit_the_same():
     reference = _drop_and_step(None)
     assert np.array_equal(reference, _drop_and_step(7))
     assert np.array_equal(reference, _drop_and_step(53))
+
+
+def _place_by_the_arm_side_wall(cell, box_id, scene):
+    """A 0.2 m box 1 cm from container 0's arm-side wall (where the straight plan's forearm
+    passes through the wall's top), planned with or without the planning scene."""
+    layout = layout_mod.CellLayout()
+    q0 = layout.ready_q()
+    cell.arm.reset_joints(q0)
+    size = (0.2, 0.2, 0.2)
+    cell.spawn_at_pick(ParcelSpec.from_size(box_id, size))
+    cell.step(0.1)
+    centre = np.array([0.60, 0.11, 0.10])
+    top, obstacles = layout.transfer_obstacles(0)
+    plan = planning.plan_pick_and_place(
+        layout.pick_tcp(size[2]), layout.place_tcp(centre, size[2] + 0.01),
+        layout.place_yaw(0.0), box_height=size[2], obstacle_top_z=top, obstacles=obstacles,
+        parcel_radius=0.15, q_start=q0,
+        config=planning.PickPlaceConfig(tcp_offset=layout.tcp_offset), scene=scene,
+        box_size=size)
+    return plan, cell.execute_plan(box_id, plan, 0, centre, 0.0)
+
+
+def test_colliding_links_are_counted_and_a_checked_plan_makes_no_contact(cell):
+    collision = pytest.importorskip('bpp_arm.collision')
+    # Unchecked: the forearm runs into the wall; the contact names the link and the container.
+    _, report = _place_by_the_arm_side_wall(cell, 'w0', None)
+    assert any(obstacle == 'container_0' for _, obstacle in report['arm_contacts'])
+    assert all(link.endswith('_link') for link, _ in report['arm_contacts'])
+    cell.remove_parcel('w0')
+    # Checked: another IK branch clears the wall; the arm follows it without a contact.
+    with collision.PlanningScene(layout_mod.CellLayout()) as scene:
+        plan, report = _place_by_the_arm_side_wall(cell, 'w1', scene)
+    assert plan.alternatives_tried >= 1
+    assert report['arm_contacts'] == []
+    assert report['max_tracking_error'] < 0.05
+    assert cell.outcomes()['w1']['status'] == 'placed'
+    cell.remove_parcel('w1')

@@ -174,7 +174,8 @@ def run(args: argparse.Namespace) -> int:
         print(f'demo: partial results in {out}')
         return 1
     keys = ('time_mode', 'sequence_boxes', 'arrived', 'placed', 'rejected', 'reject_lane',
-            'fallen', 'toppled', 'arm_failed', 'not_arrived', 'all_accounted', 'utilization',
+            'fallen', 'toppled', 'arm_failed', 'arm_failed_collision', 'arm_contacts',
+            'not_arrived', 'all_accounted', 'utilization',
             'sequence_fill', 'utilization_of_optimum', 'cycle_time_s_mean',
             'cycle_wall_s_mean', 'decision_ms_median', 'height_error_mm_mean',
             'realtime_factor', 'realtime_factor_arm_moving', 'depth_rate_hz', 'wall_time_s')

@@ -401,6 +401,25 @@ class Cell:
             self.conveyor.take(held)
         return box_id
 
+    def arm_contacts(self) -> set[tuple[str, str]]:
+        """What the arm's links (the suction tool is wrist 3's end) touch now among the
+        containers' walls, the parcels filed in a container, the conveyor and the pedestal,
+        as (link, obstacle) pairs; the held parcel and the parcels on the belt are not
+        counted (the held one touches the cup by design)."""
+        self._need_arm()
+        c = self.world.client
+        names = {b: f'container_{k}' for k, b in enumerate(self.container_bodies)}
+        held = self.arm.held
+        names.update({r.body: f'parcel {i}' for i, r in self.parcels.items()
+                      if r.body != held and r.container >= 0})
+        names[self.conveyor.belt] = 'conveyor'
+        names[self.arm.pedestal] = 'pedestal'
+        out = set()
+        for pt in pb.getContactPoints(bodyA=self.arm.body, physicsClientId=c):
+            if pt[2] in names:
+                out.add((self.arm.link_names.get(pt[3], f'link {pt[3]}'), names[pt[2]]))
+        return out
+
     def held_contacts(self, names: dict[int, str] | None = None) -> list[str]:
         """What the parcel in the cup touches now besides the cup, as 'box->name' (names:
         body -> name), for diagnostics."""
@@ -447,13 +466,16 @@ class Cell:
                suction_off_time: float | None = None) -> dict:
         """Track a sampled joint trajectory (t, positions, velocities, joint_names) with
         position control, one physics step at a time, switching suction at the given times.
-        Returns the largest tracking error (rad) and the id grasped, if any."""
+        Returns the largest tracking error (rad), the id grasped, if any, and the arm's
+        contacts (`arm_contacts`: each (link, obstacle) pair counted when it begins)."""
         self._need_arm()
         names = list(trajectory.joint_names)
         order = [names.index(n) for n in self.arm_joint_names]
         dt = self.world.params.time_step
         steps = int(np.ceil(trajectory.duration / dt)) + 1
         grasped, worst = None, 0.0
+        contacts: list[tuple[str, str]] = []
+        touching: set[tuple[str, str]] = set()
         for k in range(steps):
             t = k * dt
             q, qd = trajectory.state_at(t)
@@ -468,7 +490,11 @@ class Cell:
             self.world.step(1)
             _, measured, _ = self.arm.joint_states()
             worst = max(worst, float(np.abs(measured - np.asarray(q)[order]).max()))
-        return {'grasped': grasped, 'max_tracking_error': worst, 'steps': steps}
+            now = self.arm_contacts()
+            contacts.extend(sorted(now - touching))   # each contact counted when it begins
+            touching = now
+        return {'grasped': grasped, 'max_tracking_error': worst, 'steps': steps,
+                'arm_contacts': contacts}
 
     def execute_plan(self, box_id: str, plan, container: int, centre: np.ndarray,
                      orientation: float | np.ndarray) -> dict:

@@ -5,8 +5,9 @@ bpp_arm.layout's default cell: the UR `base` frame at world (0, 0.2, 0.87), yaw 
 `base_link` (the URDF's root) is turned by pi. Joints are addressed by name, never by index.
 The servos are held to the UR10's torque and speed limits and take velocity feed-forward (the
 UR's own joint servos are stiff; a lagging simulated arm would fail a tracking check). The
-links may be made ghosts (`collisions=False`): a planner without a collision model of the arm
-then decides where boxes go, not the arm brushing a stack; a held parcel always collides.
+links collide with everything, as a real arm's do (bpp_arm's planner checks them before the
+arm moves); ghost links (`collisions=False`) are for experiments only: they hide what a real
+arm would hit. A held parcel always collides.
 """
 
 from __future__ import annotations
@@ -66,6 +67,8 @@ class UR10Arm:
             raise RuntimeError(f'the UR10 URDF has no joint(s) {missing}')
         self.joints = [names[n] for n in JOINT_NAMES]
         self.tool0 = links['tool0']
+        self.link_names = {i: n for n, i in links.items()}
+        self.link_names[-1] = 'base_link'
         # The servos never exceed the joint speed limits (a PD catching up would).
         for j, limit in zip(self.joints, robot_params(variant).velocity_limits):
             pb.changeDynamics(self.body, j, maxJointVelocity=float(limit), physicsClientId=c)
