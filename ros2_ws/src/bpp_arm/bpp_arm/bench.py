@@ -206,8 +206,10 @@ def collision_free_coverage(layout: CellLayout, config: PickPlaceConfig, scene,
         lowest = np.full((2, len(xs), len(ys)), np.inf)
         for h_i in range(len(tops) - 1, -1, -1):
             lowest[ok[h_i]] = tops[h_i]
+        inner = ok[:, :, 1:-1, 1:-1]   # the cells not against a wall
         per.append({'poses': int(ok.size), 'reachable': int(ok.sum()),
                     'coverage': float(ok.mean()),
+                    'inner_poses': int(inner.size), 'inner_reachable': int(inner.sum()),
                     'by_height_yaw': {f'{t:.1f}': [float(ok[h_i, 0].mean()),
                                                    float(ok[h_i, 1].mean())]
                                       for h_i, t in enumerate(tops)},
@@ -362,9 +364,11 @@ def _print_checked(results: dict, n_containers: int) -> None:
           f'one-cell box set on the stack, full plan checked)')
     for k, per in enumerate(cf['per_container']):
         print(f'    container {k}    {per["reachable"]}/{per["poses"]} = '
-              f'{100 * per["coverage"]:.1f}%; by stack top m (yaw 0 / pi/2): ' + '  '.join(
-                  f'{t}: {100 * a:.0f}/{100 * b:.0f}%'
-                  for t, (a, b) in per['by_height_yaw'].items()))
+              f'{100 * per["coverage"]:.1f}%; the cells not against a wall '
+              f'{per["inner_reachable"]}/{per["inner_poses"]} = '
+              f'{100 * per["inner_reachable"] / max(per["inner_poses"], 1):.1f}%')
+        print('      by stack top m (yaw 0 / pi/2): ' + '  '.join(
+            f'{t}: {100 * a:.0f}/{100 * b:.0f}%' for t, (a, b) in per['by_height_yaw'].items()))
         if per['refused_by']:
             print('      refused by   ' + '; '.join(
                 f'{w}: {v}' for w, v in list(per['refused_by'].items())[:4]))

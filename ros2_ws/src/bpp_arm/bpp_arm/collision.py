@@ -14,7 +14,9 @@ planner's `base` frame. The scene (`PlanningScene`) is what the arm can hit:
     floor       the cell's floor (`CellLayout.floor_z`)
 
 Checked bodies: every moving link of the arm (shoulder to wrist 3), the suction tool (a
-cylinder from tool0 to the cup face) and the held parcel (a box hanging under the cup). The
+cylinder from tool0 to the cup face) and the held parcel (a box hanging under the cup), which
+is also checked against the arm's own links up to wrist 2 (a wrist swung down beside a wide
+parcel). The
 whole sampled trajectory is checked with `getClosestPoints` at the clearance, every sample
 that moved a joint by more than `max_joint_step` since the last one looked at; the first pair
 closer than the clearance is returned as a `Collision` naming the link and the obstacle
@@ -57,9 +59,11 @@ class CollisionConfig:
     place_slack: float = 0.015
     # Heights of the stack are rounded up to this step (m) before runs are merged into boxes.
     height_step: float = 0.01
-    # The stack grown by this many cells on every side (a camera's heightmap reads a box's
-    # edge cells low: the steep pixels of its sides are dropped).
-    stack_dilation: int = 1
+    # The stack grown by this many cells on every side and raised by stack_margin (m): a
+    # camera's heightmap reads a box's edge cells low (the steep pixels of its sides are
+    # dropped) and its top to within about a centimetre.
+    stack_dilation: int = 2
+    stack_margin: float = 0.01
     # Largest joint move (rad, any joint) between two checked samples of a trajectory: at the
     # arm's reach (1.3 m) 0.02 rad moves a point at most 2.6 cm, less than a link's or a
     # wall's thickness.
@@ -67,7 +71,7 @@ class CollisionConfig:
 
     def __post_init__(self) -> None:
         for name in ('clearance', 'tool_radius', 'place_slack', 'height_step',
-                     'max_joint_step', 'stack_dilation'):
+                     'max_joint_step', 'stack_dilation', 'stack_margin'):
             if not getattr(self, name) >= 0 or not math.isfinite(getattr(self, name)):
                 raise ValueError(f'{name} must be a finite number >= 0, got '
                                  f'{getattr(self, name)}')
@@ -174,6 +178,8 @@ class PlanningScene:
         self.link_names = {i: n for n, i in links.items()}
         self.link_names[-1] = 'base_link'
         self._checked_links = {links[n] for n in MOVING_LINKS}
+        # Links the held parcel may hit (wrist 3 holds it, 0.1 m of tool between them).
+        self._self_links = {links[n] for n in MOVING_LINKS if n != 'wrist_3_link'}
         tcp = self.layout.tcp_offset
         shape = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=self.config.tool_radius,
                                         height=max(tcp, 1e-3), physicsClientId=c)
@@ -293,8 +299,9 @@ class PlanningScene:
         h = np.asarray(heightmap_m, dtype=float)
         if cell is None:
             cell = self.layout.container_size[0] / h.shape[0]
-        boxes = stack_boxes(dilate(h, self.config.stack_dilation), cell,
-                            self.config.height_step)
+        grown = dilate(h, self.config.stack_dilation)
+        grown = np.where(grown > 0, grown + self.config.stack_margin, 0.0)
+        boxes = stack_boxes(grown, cell, self.config.height_step)
         if not boxes:
             return 0
         b = np.asarray(boxes, dtype=float)
@@ -403,6 +410,13 @@ class PlanningScene:
                             hit = (self.link_names[pt[3]] if label is None else label, pt)
                 if hit is not None:
                     break
+            if hit is None and m:
+                # The held parcel against the arm's own links (a wrist swung down beside a
+                # wide parcel): touching, no clearance (the cup holds it against wrist 3).
+                for pt in pb.getClosestPoints(held[m], self.arm, 0.0, physicsClientId=c):
+                    if pt[4] in self._self_links and pt[8] < 0.0 and \
+                            (hit is None or pt[8] < hit[1][8]):
+                        hit = (PARCEL, pt)
             for body in held.values():
                 pb.resetBasePositionAndOrientation(body, [0, 0, -50], [0, 0, 0, 1],
                                                    physicsClientId=c)
@@ -412,7 +426,9 @@ class PlanningScene:
 
     def _collision(self, label: str, pt, sample: int) -> Collision:
         point = np.asarray(pt[6], dtype=float)
-        return Collision(body=label, obstacle=self._name(pt[2], point), distance=float(pt[8]),
+        obstacle = f"arm's {self.link_names.get(pt[4], pt[4])}" if pt[2] == self.arm else \
+            self._name(pt[2], point)
+        return Collision(body=label, obstacle=obstacle, distance=float(pt[8]),
                          sample=int(sample), point=tuple(float(v) for v in point))
 
 

@@ -4,9 +4,9 @@ alternatives (bpp_arm.planning) in the cell's two-container layout."""
 import numpy as np
 import pytest
 
-from bpp_arm.collision import PlanningScene, stack_boxes
+from bpp_arm.collision import MOVING_LINKS, PARCEL, PlanningScene, stack_boxes, TOOL
 from bpp_arm.layout import CellLayout
-from bpp_arm.planning import (CollisionError, parcel_modes, PickPlaceConfig,
+from bpp_arm.planning import (CollisionError, parcel_modes, PHASES, PickPlaceConfig,
                               plan_pick_and_place, PlanningError)
 
 LAYOUT = CellLayout.for_cell(2)
@@ -84,9 +84,11 @@ def test_no_plan_is_a_collision_error_naming_link_and_obstacle(scene):
     with pytest.raises(CollisionError) as err:
         _plan((0.10, 0.095, 0.16), (0.17, 0.16, 0.32), scene=scene, yaw=np.pi / 2)
     assert isinstance(err.value, PlanningError)
-    assert err.value.link.endswith('_link')
-    assert err.value.obstacle == 'container_0 wall y- (arm side)'
+    assert err.value.link in MOVING_LINKS + (TOOL, PARCEL)
+    assert err.value.obstacle and err.value.phase in PHASES
     assert err.value.link in str(err.value) and err.value.obstacle in str(err.value)
+    # The plans that pass the wall's top: a link against the arm-side wall.
+    assert 'container_0 wall y- (arm side)' in str(err.value)
 
 
 def test_no_plan_over_a_tall_stack_names_the_stack(scene):
@@ -97,6 +99,17 @@ def test_no_plan_over_a_tall_stack_names_the_stack(scene):
         _plan((0.6, 0.15, 0.05), (0.2, 0.2, 0.1), k=1, stacks=[None, heights], scene=scene)
     assert err.value.obstacle.startswith('container_1 stack')
     scene.set_stacks(None)
+
+
+def test_the_held_parcel_is_checked_against_the_arm_s_own_links(scene):
+    # The straight plan to the corner by the arm folds the arm over its upper arm in the
+    # transfer: the tall parcel hanging under the cup meets the upper arm.
+    scene.set_stacks(None)
+    size = (0.17, 0.16, 0.32)
+    first = _plan((0.10, 0.095, 0.16), size, yaw=np.pi / 2)
+    hit = scene.check(first.trajectory.positions, size, parcel_modes(first))
+    assert hit is not None
+    assert (hit.body, hit.obstacle) == (PARCEL, "arm's upper_arm_link")
 
 
 def test_plans_without_a_scene_are_unchanged(scene):
