@@ -148,6 +148,15 @@ class AgentNode(Node):
             description='the box is let go this far (m) above where it will rest, so the arm '
                         'never presses it into what is below',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=0.1)]))
+        d('robot_packable', True, ParameterDescriptor(
+            description='offer the policy only placements the arm can make without a '
+                        'collision: the reachability map (bpp_arm.reachability, of the cell\'s '
+                        'layout for n_containers and container_size) masks the candidates, '
+                        'then the choice is planned with collision checks against the observed '
+                        'stacks (the next choice if it fails; docs/arm.md)'))
+        d('refine_tries', 5, ParameterDescriptor(
+            description='choices planned in full before the box counts as fitting nowhere',
+            integer_range=[IntegerRange(from_value=1, to_value=100, step=1)]))
         d('wait_for_outcome', True, ParameterDescriptor(
             description='after the arm is done, wait for the cell\'s PlacementOutcome of the '
                         'box (the simulated cell); false for a lab cell without an outcome '
@@ -274,6 +283,12 @@ class AgentNode(Node):
         from bpp_agent.container_changes import ChangeRule, ContainerLedger
 
         size = tuple(float(v) for v in p('container_size'))
+        self.refine_tries = int(p('refine_tries'))
+        self.checker = None
+        if bool(p('robot_packable')):
+            from bpp_arm.layout import CellLayout
+            from bpp_arm.reachability import PlaceChecker
+            self.checker = PlaceChecker(CellLayout.for_cell(self.n_containers, size))
         self.ledger = ContainerLedger(
             self.n_containers, size[0] * size[1] * size[2],
             ChangeRule(on_no_fit=bool(p('change_on_no_fit')),
@@ -405,6 +420,26 @@ class AgentNode(Node):
             raise ValueError(f'size {list(size_m)} is not three finite positive numbers (m)')
         return self.spec.box_cells(size_m, self.margin)
 
+    def _plannable(self, cands, index: int, size_m, heights_m) -> str | None:
+        """None when the pick-and-place to candidate `index` plans clear of the observed
+        stacks, the walls, the conveyor and the pedestal (as the arm node will plan it, from
+        the ready pose); else why not."""
+        from bpp_arm.planning import PlanningError
+
+        c = cands.at(index)
+        cs = self.cell_size
+        dx, dy, _ = c['size']
+        centre = np.array([(c['x'] + dx / 2) * cs, (c['y'] + dy / 2) * cs,
+                           c['z'] * cs + size_m[2] / 2])
+        try:
+            self.checker.plan(int(c['container']), centre, tuple(size_m),
+                              int(c['orientation'] != 0), list(heights_m),
+                              self.release_height)
+        except PlanningError as exc:
+            self.get_logger().info(f'candidate {index} is not robot-packable: {exc}')
+            return str(exc)
+        return None
+
     def next_box_cells(self, boxes) -> np.ndarray:
         """(k, 3) cells of the visible next boxes, leaving out those with a bad size: the cell
         rejects them when they arrive, and they must never stop this node."""
@@ -418,6 +453,7 @@ class AgentNode(Node):
 
     def _decide(self, q: BoxQueue) -> None:
         from bpp_sim.packing.candidates import heightmap_candidates, heightmaps_after
+        from bpp_sim.robot_packable import reach_mask, select
         from bpp_sim.ros_conversions import heightmap_to_image_msg, pose_msg, yaw_quaternion
 
         start = time.perf_counter()
@@ -458,13 +494,34 @@ class AgentNode(Node):
                          f'(rule {self.rule})')
             self.decision_pub.publish(Float64(data=(time.perf_counter() - start) * 1e3))
             return
+        check = None
+        if self.checker is not None:
+            mask = reach_mask(self.checker, cands, mask, self.cell_size, size_m[2],
+                              self.release_height, self.orientations)
+            check = lambda i: self._plannable(cands, i, size_m, heights_m)  # noqa: E731
+            if not mask.any():
+                self.ledger.arrival(None)
+                self._reject(box.id, PlacementOutcome.REJECTED_NO_FIT,
+                             f'no robot-packable placement for {box_cells} cells (the arm '
+                             f'reaches none of the feasible ones without a collision)')
+                self.decision_pub.publish(Float64(data=(time.perf_counter() - start) * 1e3))
+                return
         next_boxes = self.next_box_cells(q.boxes[1:])
         obs = {'heightmaps': cells.astype(np.float32),
                'box': np.asarray(box_cells, dtype=np.float32), 'next_boxes': next_boxes}
         # The containers' ages (ids grow with each change): the multi-container heuristics
         # fill the oldest first.
-        action, score = self.policy.select(obs, {'action_mask': mask, 'candidates': cands,
-                                                 'container_ids': list(self.ledger.ids)})
+        action, score, failed = select(self.policy, obs,
+                                       {'action_mask': mask, 'candidates': cands,
+                                        'container_ids': list(self.ledger.ids)},
+                                       check, self.refine_tries)
+        if action is None:
+            self.ledger.arrival(None)
+            self._reject(box.id, PlacementOutcome.REJECTED_NO_FIT,
+                         f'no robot-packable placement: {len(failed)} choices could not be '
+                         f'planned; first: {failed[0] if failed else "none"}')
+            self.decision_pub.publish(Float64(data=(time.perf_counter() - start) * 1e3))
+            return
         c = cands.at(action)
         self.ledger.arrival(int(c['container']))
         self.placed_volume[box.id] = (int(c['container']), size_m[0] * size_m[1] * size_m[2])

@@ -332,7 +332,8 @@ def plan_pick_and_place(pick_tcp, place_tcp, yaw: float, *, pick_yaw: float = 0.
                         q_start=HOME, q_end=None,
                         config: PickPlaceConfig | None = None, scene=None,
                         box_size: tuple[float, float, float] | None = None,
-                        check_first_move: bool = True) -> PickPlacePlan:
+                        check_first_move: bool = True,
+                        max_alternatives: int = MAX_ALTERNATIVES) -> PickPlacePlan:
     """Plan and time a pick-and-place in the UR `base` frame.
 
     pick_tcp / place_tcp: TCP positions (m) at the pick (the parcel's top-face centre on the
@@ -352,7 +353,8 @@ def plan_pick_and_place(pick_tcp, place_tcp, yaw: float, *, pick_yaw: float = 0.
     IK branches) until one clears; when none does, a CollisionError names the link, the
     obstacle and the phase. Raises PlanningError before anything moves. The first joint move
     (from q_start toward the pick) is not checked when q_start is itself in collision or
-    check_first_move is false (a failed goal left the arm where it stopped).
+    check_first_move is false (a failed goal left the arm where it stopped). max_alternatives:
+    how many plans at most (a quick check of a candidate tries fewer).
     """
     started = time.perf_counter()
     cfg = config or PickPlaceConfig()
@@ -404,7 +406,7 @@ def plan_pick_and_place(pick_tcp, place_tcp, yaw: float, *, pick_yaw: float = 0.
     # move, out of it toward the pick, is not checked; everything after it is.
     start_clear = check_first_move and scene.check(q0[None]) is None
     for variant in ctx.alternatives(first, scene):
-        if len(tried) >= MAX_ALTERNATIVES:
+        if len(tried) >= max_alternatives:
             break
         try:
             plan = ctx.build(variant, allow_branch_change=True)

@@ -1,0 +1,192 @@
+"""Which placements the arm can make without a collision: a precomputed reachability map of
+each container, refined by the planner's full, swept check for the few placements a policy
+wants.
+
+`ReachabilityMap` holds, per container, per node of a 5 cm grid over its floor (from one node
+inside the walls to one node inside) and per yaw (0 and pi/2 in the container frame), the
+lowest TCP height (the parcel's top above the container's floor, m) from which the straight
+descend from above the walls is free of collisions of the arm's links and the tool with the
+cell (every container, the conveyor, the pedestal; no stack), on some IK branch and either
+way round (the suction cup is symmetric). Below that height, or at a node never reached, the
+place is masked. Built once per layout and collision settings with the planning scene's
+queries, and cached on disk (BPP_CACHE_DIR, else ~/.cache/bpp_cell).
+
+`PlaceChecker` is what the agent uses: `mask(...)` (a vectorised map look-up for every
+candidate) and `plan(...)` (the full pick-and-place against the scene with the observed
+stacks, bpp_arm.planning). bpp_sim.robot_packable's `select` is the refine loop.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+import hashlib
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from bpp_arm.collision import CollisionConfig, PlanningScene
+from bpp_arm.kinematics import inverse_batch
+from bpp_arm.layout import CellLayout, READY_BRANCH
+from bpp_arm.planning import _tool0_pose, PickPlaceConfig, PickPlacePlan, plan_pick_and_place
+
+YAWS = (0.0, math.pi / 2)
+# How many of the planner's alternatives the refine check tries (the arm node tries them
+# all, so what the check accepts, the arm node plans too).
+CHECK_ALTERNATIVES = 8
+
+
+@dataclass
+class ReachabilityMap:
+    """Lowest reachable TCP height per container, map node and container yaw (inf: none)."""
+
+    cell: float                 # node spacing (m)
+    min_top: np.ndarray         # (n_containers, nx, ny, 2) m above each container's floor
+    height_step: float          # m between the heights checked
+
+    def nodes(self) -> tuple[np.ndarray, np.ndarray]:
+        """x and y (m, container frame) of the map's nodes: every `cell` from one cell inside
+        the walls to one cell inside the opposite wall."""
+        _, nx, ny, _ = self.min_top.shape
+        return self.cell * np.arange(1, nx + 1), self.cell * np.arange(1, ny + 1)
+
+    def lookup(self, container: np.ndarray, x: np.ndarray, y: np.ndarray, top: np.ndarray,
+               yaw_index: np.ndarray) -> np.ndarray:
+        """Whether TCP positions (x, y container frame, top above its floor, m) at yaw index
+        0 / 1 are reachable, by the next node toward the container's middle (optimistic by
+        less than a node; the swept check of the chosen placement refines it)."""
+        _, nx, ny, _ = self.min_top.shape
+        i = _toward_middle(np.asarray(x, float) / self.cell, (nx + 1) / 2.0, nx)
+        j = _toward_middle(np.asarray(y, float) / self.cell, (ny + 1) / 2.0, ny)
+        k = np.asarray(container, int)
+        return np.asarray(top, float) >= self.min_top[k, i, j, np.asarray(yaw_index, int)] \
+            - 1e-9
+
+    def coverage(self, container: int, heights: np.ndarray) -> np.ndarray:
+        """(len(heights), 2) share of a container's nodes reachable at each TCP height, per
+        yaw."""
+        h = np.asarray(heights, float)
+        return (h[:, None, None, None] >= self.min_top[container][None]).mean(axis=(1, 2))
+
+
+def _toward_middle(f: np.ndarray, middle: float, n: int) -> np.ndarray:
+    """Node index (0-based; node k at (k + 1) cells) of positions f (in cells), rounded
+    toward the middle."""
+    k = np.where(f < middle, np.ceil(f - 1e-9), np.floor(f + 1e-9)).astype(int) - 1
+    return np.clip(k, 0, n - 1)
+
+
+def _key(layout: CellLayout, robot: str, config: CollisionConfig, cell: float,
+         height_step: float) -> str:
+    text = json.dumps([asdict(layout), robot, asdict(config), cell, height_step, 3],
+                      sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _cache_path(key: str) -> Path:
+    base = os.environ.get('BPP_CACHE_DIR') or os.path.join(
+        os.environ.get('XDG_CACHE_HOME') or os.path.expanduser('~/.cache'), 'bpp_cell')
+    return Path(base) / 'reach' / f'reach_{key}.npz'
+
+
+def build_map(scene: PlanningScene, cell: float = 0.05, height_step: float = 0.05,
+              cache: bool = True) -> ReachabilityMap:
+    """The reachability map of every container of the scene's layout (walls, no stack)."""
+    lay = scene.layout
+    key = _key(lay, scene.robot, scene.config, cell, height_step)
+    path = _cache_path(key)
+    if cache and path.is_file():
+        data = np.load(path)
+        return ReachabilityMap(float(data['cell']), data['min_top'],
+                               float(data['height_step']))
+    length, width, height = lay.container_size
+    xs = cell * np.arange(1, int(round(length / cell)))
+    ys = cell * np.arange(1, int(round(width / cell)))
+    # From above the walls down to the floor, top first.
+    tops = np.arange(height + height_step, -1e-9, -height_step)
+    min_top = np.full((lay.n_containers, len(xs), len(ys), len(YAWS)), np.inf)
+    scene.set_stacks(None)
+    for c in range(lay.n_containers):
+        for k, yaw in enumerate(YAWS):
+            place_yaw = lay.place_yaw(yaw, c)
+            for i, x in enumerate(xs):
+                for j, y in enumerate(ys):
+                    points = lay.container_to_base(np.stack([np.full_like(tops, x),
+                                                             np.full_like(tops, y), tops], 1),
+                                                   c)
+                    min_top[c, i, j, k] = _lowest_clear(scene, points, tops, place_yaw)
+    if cache:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f'.{os.getpid()}.tmp.npz')
+        np.savez(tmp, cell=cell, min_top=min_top, height_step=height_step)
+        os.replace(tmp, path)
+    return ReachabilityMap(cell, min_top, height_step)
+
+
+def _lowest_clear(scene: PlanningScene, points: np.ndarray, tops: np.ndarray,
+                  place_yaw: float) -> float:
+    """Lowest top reached along the vertical line (points from the top down) without a
+    collision of the links or the tool, over IK branches (the ready one first) and both
+    ways round; inf when not even the top is clear."""
+    best = math.inf
+    tcp = scene.layout.tcp_offset
+    for yaw in (place_yaw, place_yaw + math.pi):
+        poses = np.stack([_tool0_pose(p, yaw, tcp) for p in points])
+        sols, valid = inverse_batch(poses, scene.robot)
+        order = [READY_BRANCH] + [b for b in range(8) if b != READY_BRANCH]
+        for b in order:
+            lowest = math.inf
+            for n in range(len(points)):
+                if not valid[n, b] or scene.check(sols[n, b][None], every=True) is not None:
+                    break
+                lowest = tops[n]
+            best = min(best, lowest)
+            if best <= tops[-1] + 1e-9:
+                return best
+    return best
+
+
+class PlaceChecker:
+    """The reachability mask and the swept check, in the container frames of the layout."""
+
+    def __init__(self, layout: CellLayout | None = None, robot: str = 'ur10',
+                 collision: CollisionConfig | None = None,
+                 config: PickPlaceConfig | None = None, map_cell: float = 0.05) -> None:
+        self.layout = layout or CellLayout()
+        self.robot = robot
+        self.scene = PlanningScene(self.layout, robot, collision)
+        self.config = config or PickPlaceConfig(robot=robot, tcp_offset=self.layout.tcp_offset)
+        self.map = build_map(self.scene, cell=map_cell)
+        self.ready = self.layout.ready_q(robot)
+
+    def close(self) -> None:
+        self.scene.close()
+
+    def mask(self, container: np.ndarray, x_m: np.ndarray, y_m: np.ndarray,
+             top_m: np.ndarray, yaw_index: np.ndarray) -> np.ndarray:
+        """Reachable per candidate: TCP (the parcel's top-face centre) at x, y, top (m, its
+        container's frame), yaw index 0 (along the container) or 1 (turned by pi/2)."""
+        return self.map.lookup(container, x_m, y_m, top_m, yaw_index)
+
+    def plan(self, container: int, centre: np.ndarray, size: tuple[float, float, float],
+             yaw_index: int, heightmaps_m, release: float = 0.01,
+             q_start: np.ndarray | None = None,
+             max_alternatives: int = CHECK_ALTERNATIVES) -> PickPlacePlan:
+        """The full pick-and-place of a parcel (size l, w, h as it arrives, m) to a box centre
+        (container frame) at yaw index, against the cell and every container's stack
+        (heightmaps_m[k], m, or None), as the arm node plans it. Raises PlanningError."""
+        lay = self.layout
+        h = float(size[2])
+        self.scene.set_stacks(heightmaps_m)
+        top_z, obstacles = lay.transfer_obstacles(container, heightmaps_m)
+        top = np.asarray(centre, float) + np.array([0.0, 0.0, h / 2 + release])
+        return plan_pick_and_place(
+            lay.pick_tcp(h), lay.container_to_base(top, container),
+            lay.place_yaw(YAWS[yaw_index], container), pick_yaw=lay.pick_yaw, box_height=h,
+            obstacle_top_z=top_z, obstacles=obstacles,
+            parcel_radius=0.5 * math.hypot(size[0], size[1]),
+            q_start=self.ready if q_start is None else q_start, config=self.config,
+            scene=self.scene, box_size=tuple(float(s) for s in size),
+            max_alternatives=max_alternatives)

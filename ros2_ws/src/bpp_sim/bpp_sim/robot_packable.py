@@ -1,0 +1,72 @@
+"""Robot-packable placements: every policy chooses only among placements the arm can make.
+
+Two layers, both from bpp_arm.reachability:
+
+1. `reach_mask`: the precomputed reachability map, looked up for every candidate at once (the
+   TCP at the candidate's top-face centre, its yaw, in its container): candidates the arm
+   cannot reach without a link or tool collision with the cell are masked before the policy
+   sees them.
+2. `select`: the policy picks among the rest; its choice is planned in full against the
+   observed stacks (`check(index)`: None when the plan clears, else the reason); a choice that
+   fails is masked and the policy asked again, at most `tries` times.
+
+The agent node uses these (its `robot_packable` parameter).
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from bpp_sim.packing.candidates import Candidates, ORIENTATIONS
+
+# How many of the policy's choices are planned in full before the box counts as unplaceable.
+REFINE_TRIES = 5
+
+
+def candidate_tcp(cands: Candidates, cell: float, box_height: float, release: float,
+                  orientations: str
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(x, y, top, yaw index) of the TCP (the parcel's top-face centre, its container's frame,
+    m) for every candidate: centred on its cells, its bottom on the drop height plus the
+    release height, yaw index 1 where the box's length and width are swapped."""
+    x = (cands.x + cands.size[:, 0] / 2.0) * cell
+    y = (cands.y + cands.size[:, 1] / 2.0) * cell
+    top = cands.z * cell + box_height + release
+    swapped = np.array([perm[0] == 1 for perm in ORIENTATIONS[orientations]], dtype=bool)
+    yaw = swapped[np.clip(cands.orientation, 0, len(swapped) - 1)].astype(int)
+    return x, y, top, yaw
+
+
+def reach_mask(checker, cands: Candidates, mask: np.ndarray, cell: float,
+               box_height: float, release: float, orientations: str) -> np.ndarray:
+    """mask AND the reachability map (checker: bpp_arm.reachability.PlaceChecker)."""
+    out = np.asarray(mask, dtype=bool).copy()
+    idx = np.flatnonzero(out)
+    if idx.size == 0:
+        return out
+    x, y, top, yaw = candidate_tcp(cands, cell, box_height, release, orientations)
+    out[idx] = checker.mask(cands.container[idx], x[idx], y[idx], top[idx], yaw[idx])
+    return out
+
+
+def select(policy, obs: dict, info: dict, check: Callable[[int], str | None] | None,
+           tries: int = REFINE_TRIES) -> tuple[int | None, float, list[str]]:
+    """(action, score, reasons of the choices that failed the swept check); action None when
+    none of `tries` choices could be planned (they are masked in info['action_mask'])."""
+    if check is None:
+        action, score = policy.select(obs, info)
+        return action, score, []
+    mask = info['action_mask']
+    reasons: list[str] = []
+    for _ in range(tries):
+        if not mask.any():
+            break
+        action, score = policy.select(obs, info)
+        why = check(int(action))
+        if why is None:
+            return int(action), float(score), reasons
+        reasons.append(why)
+        mask[int(action)] = False
+    return None, 0.0, reasons

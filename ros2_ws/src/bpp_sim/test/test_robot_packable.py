@@ -1,0 +1,79 @@
+"""Robot-packable placements (bpp_sim.robot_packable with bpp_arm.reachability): the TCP of
+candidates, the reachability mask of the two-container cell, the refine loop."""
+
+import numpy as np
+import pytest
+
+from bpp_sim.packing.candidates import Candidates
+from bpp_sim.robot_packable import candidate_tcp, reach_mask, select
+
+reachability = pytest.importorskip('bpp_arm.reachability')
+layout_mod = pytest.importorskip('bpp_arm.layout')
+planning = pytest.importorskip('bpp_arm.planning')
+
+
+@pytest.fixture(scope='module')
+def checker():
+    c = reachability.PlaceChecker(layout_mod.CellLayout.for_cell(2))
+    yield c
+    c.close()
+
+
+def _cands(rows):
+    """Candidates from (container, x, y, z, orientation, dx, dy, dz) rows (cells)."""
+    n = len(rows)
+    c = Candidates.empty(n)
+    for i, (k, x, y, z, o, dx, dy, dz) in enumerate(rows):
+        c.container[i], c.x[i], c.y[i], c.z[i], c.orientation[i] = k, x, y, z, o
+        c.size[i] = (dx, dy, dz)
+    c.count = n
+    return c
+
+
+def test_candidate_tcp_is_the_top_face_centre():
+    c = _cands([(0, 10, 20, 30, 1, 16, 17, 32)])
+    x, y, top, yaw = candidate_tcp(c, 0.01, 0.32, 0.01, 'yaw')
+    assert (x[0], y[0], top[0], yaw[0]) == pytest.approx((0.18, 0.285, 0.63, 1))
+
+
+def test_the_near_arm_side_corner_under_a_tall_stack_is_masked(checker):
+    # A tall parcel (top 0.4 m) in the corner by the arm of each container (y = 0 in container
+    # 0, y = 0.8 m in its mirror, container 1), and the same parcel in the middle.
+    box = (17, 16, 32)
+    rows = [(0, 0, 0, 8, 1, *box), (1, 0, 80 - box[1], 8, 1, *box),
+            (0, 52, 32, 8, 1, *box), (1, 52, 32, 8, 1, *box)]
+    mask = reach_mask(checker, _cands(rows), np.ones(4, dtype=bool), 0.01, 0.32, 0.01, 'yaw')
+    assert mask.tolist() == [False, False, True, True]
+    # High enough, the corner is reached: the forearm passes over the wall.
+    high = [(0, 0, 0, 40, 1, *box)]
+    assert reach_mask(checker, _cands(high), np.ones(1, dtype=bool), 0.01, 0.32, 0.01,
+                      'yaw').tolist() == [True]
+
+
+def test_the_swept_check_refuses_what_the_map_lets_through(checker):
+    # Over a tall stack on the arm's side of container 1, the far side's floor: the forearm
+    # meets the stack (the map knows only the walls).
+    heights = np.zeros((120, 80))
+    heights[:, 35:] = 0.6
+    with pytest.raises(planning.PlanningError):
+        checker.plan(1, np.array([0.6, 0.15, 0.05]), (0.2, 0.2, 0.1), 0, [None, heights])
+    plan = checker.plan(1, np.array([0.6, 0.15, 0.05]), (0.2, 0.2, 0.1), 0, [None, None])
+    assert plan.duration > 0
+
+
+class _Ranked:
+    """A policy that takes the first unmasked candidate."""
+
+    def select(self, obs, info):
+        i = int(np.flatnonzero(info['action_mask'])[0])
+        return i, float(-i)
+
+
+def test_select_asks_again_when_the_choice_cannot_be_planned():
+    mask = np.ones(4, dtype=bool)
+    info = {'action_mask': mask}
+    action, _, failed = select(_Ranked(), {}, info, lambda i: None if i == 2 else f'no {i}')
+    assert action == 2 and failed == ['no 0', 'no 1']
+    action, _, failed = select(_Ranked(), {}, {'action_mask': np.ones(4, dtype=bool)},
+                               lambda i: 'never', tries=3)
+    assert action is None and len(failed) == 3
