@@ -23,9 +23,9 @@ closer than the clearance is returned as a `Collision` naming the link and the o
 (e.g. `forearm_link` and `container_0 wall y- (arm side)`).
 
 The held parcel is checked from the lift to the release: with the clearance in the transfer,
-and a `place_slack` smaller on every side with no clearance while it is lifted off the belt
-and set down into its place (beside its neighbours and on what is under it, which the packing
-rules chose).
+and a `place_slack` smaller on every side with no clearance against the cell (not the stacks)
+while it is lifted off the belt and set down into its place (beside its neighbours and on what
+is under it, which the packing rules chose).
 """
 
 from __future__ import annotations
@@ -43,6 +43,8 @@ from bpp_arm.layout import CellLayout
 MOVING_LINKS: tuple[str, ...] = ('shoulder_link', 'upper_arm_link', 'forearm_link',
                                  'wrist_1_link', 'wrist_2_link', 'wrist_3_link')
 TOOL = 'suction tool'
+# Heights (m) up to this in a heightmap are the floor (a depth camera's noise), no stack.
+NOISE_FLOOR = 0.015
 PARCEL = 'held parcel'
 
 
@@ -300,7 +302,8 @@ class PlanningScene:
         if cell is None:
             cell = self.layout.container_size[0] / h.shape[0]
         grown = dilate(h, self.config.stack_dilation)
-        grown = np.where(grown > 0, grown + self.config.stack_margin, 0.0)
+        # Raised where there is a parcel (not the floor's few millimetres of depth noise).
+        grown = np.where(grown > NOISE_FLOOR, grown + self.config.stack_margin, 0.0)
         boxes = stack_boxes(grown, cell, self.config.height_step)
         if not boxes:
             return 0
@@ -401,8 +404,11 @@ class PlanningScene:
                                                    physicsClientId=c)
                 bodies.append((held[m], PARCEL, cfg.clearance if m == 1 else 0.0))
             hit = None
+            stacks = set(self._stack_bodies.values())
             for body, label, need in bodies:
                 for obstacle in obstacles:
+                    if m == 2 and body == held[2] and obstacle in stacks:
+                        continue   # set down beside its neighbours: the packing rules' call
                     for pt in pb.getClosestPoints(body, obstacle, need, physicsClientId=c):
                         if label is None and pt[3] not in self._checked_links:
                             continue

@@ -321,9 +321,12 @@ class CollisionError(PlanningError):
     """No plan clears the planning scene: `link` (an arm link, 'suction tool' or 'held
     parcel') hits `obstacle` in `phase` on the first plan tried."""
 
-    def __init__(self, message: str, link: str, obstacle: str, phase: str) -> None:
+    def __init__(self, message: str, link: str, obstacle: str, phase: str,
+                 tried: Sequence[tuple[str, str]] = ()) -> None:
         super().__init__(message)
         self.link, self.obstacle, self.phase = link, obstacle, phase
+        # Every alternative tried: (its description, why it failed).
+        self.tried = list(tried)
 
 
 def plan_pick_and_place(pick_tcp, place_tcp, yaw: float, *, pick_yaw: float = 0.0,
@@ -433,7 +436,8 @@ def plan_pick_and_place(pick_tcp, place_tcp, yaw: float, *, pick_yaw: float = 0.
         f'every plan collides: the {hit.body} hits the {hit.obstacle} in the {phase} '
         f'({hit.describe()}); {len(tried)} alternatives tried: '
         + '; '.join(f'[{v.describe()}] {why}' for v, why in tried[1:4])
-        + (' ...' if len(tried) > 4 else ''), hit.body, hit.obstacle, phase)
+        + (' ...' if len(tried) > 4 else ''), hit.body, hit.obstacle, phase,
+        [(v.describe(), why) for v, why in tried])
 
 
 def parcel_modes(plan: PickPlacePlan) -> np.ndarray:

@@ -87,8 +87,9 @@ def test_no_plan_is_a_collision_error_naming_link_and_obstacle(scene):
     assert err.value.link in MOVING_LINKS + (TOOL, PARCEL)
     assert err.value.obstacle and err.value.phase in PHASES
     assert err.value.link in str(err.value) and err.value.obstacle in str(err.value)
-    # The plans that pass the wall's top: a link against the arm-side wall.
-    assert 'container_0 wall y- (arm side)' in str(err.value)
+    # Every alternative was tried; those that come past the wall's top put a link on it.
+    assert len(err.value.tried) >= 10
+    assert any('container_0 wall y- (arm side)' in why for _, why in err.value.tried)
 
 
 def test_no_plan_over_a_tall_stack_names_the_stack(scene):
