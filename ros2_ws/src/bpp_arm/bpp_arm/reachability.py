@@ -55,27 +55,27 @@ class ReachabilityMap:
     def lookup(self, container: np.ndarray, x: np.ndarray, y: np.ndarray, top: np.ndarray,
                yaw_index: np.ndarray) -> np.ndarray:
         """Whether TCP positions (x, y container frame, top above its floor, m) at yaw index
-        0 / 1 are reachable, by the next node toward the container's middle (optimistic by
-        less than a node; the swept check of the chosen placement refines it)."""
+        0 / 1 are reachable: at or above the map's height at each of the (up to four) nodes
+        around the position (a position between nodes is as hard as the harder; the swept
+        check of the chosen placement refines it)."""
         _, nx, ny, _ = self.min_top.shape
-        i = _toward_middle(np.asarray(x, float) / self.cell, (nx + 1) / 2.0, nx)
-        j = _toward_middle(np.asarray(y, float) / self.cell, (ny + 1) / 2.0, ny)
+        fx = np.asarray(x, float) / self.cell - 1.0     # node index as a real number
+        fy = np.asarray(y, float) / self.cell - 1.0
         k = np.asarray(container, int)
-        return np.asarray(top, float) >= self.min_top[k, i, j, np.asarray(yaw_index, int)] \
-            - 1e-9
+        w = np.asarray(yaw_index, int)
+        need = np.full(np.shape(fx), -np.inf)
+        for i in (np.floor(fx + 1e-9), np.ceil(fx - 1e-9)):
+            for j in (np.floor(fy + 1e-9), np.ceil(fy - 1e-9)):
+                ii = np.clip(i.astype(int), 0, nx - 1)
+                jj = np.clip(j.astype(int), 0, ny - 1)
+                need = np.maximum(need, self.min_top[k, ii, jj, w])
+        return np.asarray(top, float) >= need - 1e-9
 
     def coverage(self, container: int, heights: np.ndarray) -> np.ndarray:
         """(len(heights), 2) share of a container's nodes reachable at each TCP height, per
         yaw."""
         h = np.asarray(heights, float)
         return (h[:, None, None, None] >= self.min_top[container][None]).mean(axis=(1, 2))
-
-
-def _toward_middle(f: np.ndarray, middle: float, n: int) -> np.ndarray:
-    """Node index (0-based; node k at (k + 1) cells) of positions f (in cells), rounded
-    toward the middle."""
-    k = np.where(f < middle, np.ceil(f - 1e-9), np.floor(f + 1e-9)).astype(int) - 1
-    return np.clip(k, 0, n - 1)
 
 
 def _key(layout: CellLayout, robot: str, config: CollisionConfig, cell: float,
