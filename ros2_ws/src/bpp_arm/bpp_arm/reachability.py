@@ -36,6 +36,10 @@ YAWS = (0.0, math.pi / 2)
 # How many of the planner's alternatives the refine check tries (the arm node tries them
 # all, so what the check accepts, the arm node plans too).
 CHECK_ALTERNATIVES = 8
+# The agent's checks keep this much more clearance (m) than the arm node's 1 cm: the arm node
+# plans the same goal again from the measured joints (a few mrad from the ready pose), and a
+# plan the check passed by a hair must still pass there.
+CHECK_MARGIN = 0.005
 
 
 @dataclass
@@ -80,7 +84,9 @@ class ReachabilityMap:
 
 def _key(layout: CellLayout, robot: str, config: CollisionConfig, cell: float,
          height_step: float) -> str:
-    text = json.dumps([asdict(layout), robot, asdict(config), cell, height_step, 3],
+    # The map has no stack: only what the links and the tool clear matters.
+    scene = {k: v for k, v in asdict(config).items() if not k.startswith('stack')}
+    text = json.dumps([asdict(layout), robot, scene, cell, height_step, 3],
                       sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -156,6 +162,8 @@ class PlaceChecker:
                  config: PickPlaceConfig | None = None, map_cell: float = 0.05) -> None:
         self.layout = layout or CellLayout()
         self.robot = robot
+        if collision is None:
+            collision = CollisionConfig(clearance=CollisionConfig().clearance + CHECK_MARGIN)
         self.scene = PlanningScene(self.layout, robot, collision)
         self.config = config or PickPlaceConfig(robot=robot, tcp_offset=self.layout.tcp_offset)
         self.map = build_map(self.scene, cell=map_cell)
