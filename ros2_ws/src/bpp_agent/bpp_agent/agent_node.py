@@ -420,7 +420,16 @@ class AgentNode(Node):
             raise ValueError(f'size {list(size_m)} is not three finite positive numbers (m)')
         return self.spec.box_cells(size_m, self.margin)
 
-    def _plannable(self, cands, index: int, size_m, heights_m) -> str | None:
+    def _pick_in_base(self, stamped) -> tuple[np.ndarray, float] | None:
+        """Where the parcel waits (the conveyor's pick pose) in the arm's base, as the arm node
+        will read it; None (the layout's pick station) when it has no known frame."""
+        p, o = stamped.pose.position, stamped.pose.orientation
+        if not stamped.header.frame_id and not (p.x or p.y or p.z):
+            return None
+        yaw = math.atan2(2.0 * (o.w * o.z + o.x * o.y), 1.0 - 2.0 * (o.y * o.y + o.z * o.z))
+        return self.checker.pick_in_base(stamped.header.frame_id, (p.x, p.y, p.z), yaw)
+
+    def _plannable(self, cands, index: int, size_m, heights_m, pick=None) -> str | None:
         """None when the pick-and-place to candidate `index` plans clear of the observed
         stacks, the walls, the conveyor and the pedestal (as the arm node will plan it, from
         the ready pose); else why not."""
@@ -434,7 +443,7 @@ class AgentNode(Node):
         try:
             self.checker.plan(int(c['container']), centre, tuple(size_m),
                               int(c['orientation'] != 0), list(heights_m),
-                              self.release_height)
+                              self.release_height, pick=pick)
         except PlanningError as exc:
             self.get_logger().info(f'candidate {index} is not robot-packable: {exc}')
             return str(exc)
@@ -498,7 +507,8 @@ class AgentNode(Node):
         if self.checker is not None:
             mask = reach_mask(self.checker, cands, mask, self.cell_size, size_m[2],
                               self.release_height, self.orientations)
-            check = lambda i: self._plannable(cands, i, size_m, heights_m)  # noqa: E731
+            pick = self._pick_in_base(q.pick_pose)
+            check = lambda i: self._plannable(cands, i, size_m, heights_m, pick)  # noqa: E731
             if not mask.any():
                 self.ledger.arrival(None)
                 self._reject(box.id, PlacementOutcome.REJECTED_NO_FIT,

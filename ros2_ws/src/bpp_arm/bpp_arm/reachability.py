@@ -172,6 +172,19 @@ class PlaceChecker:
     def close(self) -> None:
         self.scene.close()
 
+    def pick_in_base(self, frame_id: str, position, yaw: float
+                     ) -> tuple[np.ndarray, float] | None:
+        """A pick pose stamped in `world`, `container_k` or base -> (TCP in base, yaw); None
+        for a frame the layout does not know."""
+        frames = {'base': (0.0, 0.0, 0.0, 0.0), '': (0.0, 0.0, 0.0, 0.0),
+                  **self.layout.frames()}
+        if frame_id not in frames:
+            return None
+        from bpp_arm.layout import pose_matrix
+        t = pose_matrix(*frames[frame_id])
+        p = t[:3, :3] @ np.asarray(position, float) + t[:3, 3]
+        return p, float(yaw + frames[frame_id][3])
+
     def mask(self, container: np.ndarray, x_m: np.ndarray, y_m: np.ndarray,
              top_m: np.ndarray, yaw_index: np.ndarray) -> np.ndarray:
         """Reachable per candidate: TCP (the parcel's top-face centre) at x, y, top (m, its
@@ -181,18 +194,22 @@ class PlaceChecker:
     def plan(self, container: int, centre: np.ndarray, size: tuple[float, float, float],
              yaw_index: int, heightmaps_m, release: float = 0.01,
              q_start: np.ndarray | None = None,
-             max_alternatives: int = CHECK_ALTERNATIVES) -> PickPlacePlan:
+             max_alternatives: int = CHECK_ALTERNATIVES,
+             pick: tuple[np.ndarray, float] | None = None) -> PickPlacePlan:
         """The full pick-and-place of a parcel (size l, w, h as it arrives, m) to a box centre
         (container frame) at yaw index, against the cell and every container's stack
-        (heightmaps_m[k], m, or None), as the arm node plans it. Raises PlanningError."""
+        (heightmaps_m[k], m, or None), as the arm node plans it; pick: the parcel's top-face
+        centre (base, m) and yaw where it waits (default the layout's pick station). Raises
+        PlanningError."""
         lay = self.layout
         h = float(size[2])
+        pick_tcp, pick_yaw = (lay.pick_tcp(h), lay.pick_yaw) if pick is None else pick
         self.scene.set_stacks(heightmaps_m)
         top_z, obstacles = lay.transfer_obstacles(container, heightmaps_m)
         top = np.asarray(centre, float) + np.array([0.0, 0.0, h / 2 + release])
         return plan_pick_and_place(
-            lay.pick_tcp(h), lay.container_to_base(top, container),
-            lay.place_yaw(YAWS[yaw_index], container), pick_yaw=lay.pick_yaw, box_height=h,
+            np.asarray(pick_tcp, float), lay.container_to_base(top, container),
+            lay.place_yaw(YAWS[yaw_index], container), pick_yaw=float(pick_yaw), box_height=h,
             obstacle_top_z=top_z, obstacles=obstacles,
             parcel_radius=0.5 * math.hypot(size[0], size[1]),
             q_start=self.ready if q_start is None else q_start, config=self.config,
