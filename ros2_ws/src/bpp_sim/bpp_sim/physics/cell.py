@@ -74,6 +74,10 @@ class CellConfig:
         return replace(self.container, origin=self.container_origins()[index])
 
 
+# An arm link and an obstacle closer than this (m; negative: penetrating) touch.
+CONTACT_DISTANCE = 0.0
+
+
 @dataclass
 class ParcelRecord:
     """One parcel in the cell: its spec, body and what was planned for it (container frame)."""
@@ -416,7 +420,9 @@ class Cell:
         names[self.arm.pedestal] = 'pedestal'
         out = set()
         for pt in pb.getContactPoints(bodyA=self.arm.body, physicsClientId=c):
-            if pt[2] in names:
+            # The contact manifolds also hold points still apart (up to Bullet's contact
+            # breaking threshold, about 2 cm): only touching or penetrating ones count.
+            if pt[2] in names and pt[8] <= CONTACT_DISTANCE:
                 out.add((self.arm.link_names.get(pt[3], f'link {pt[3]}'), names[pt[2]]))
         return out
 
