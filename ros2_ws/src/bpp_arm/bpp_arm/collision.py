@@ -64,8 +64,7 @@ class CollisionConfig:
     # The stack grown by this many cells on every side and raised by stack_margin (m): a
     # camera's heightmap reads a box's edge cells low (the steep pixels of its sides are
     # dropped) and its top to within about a centimetre, and the arm follows its plan to about
-    # 0.01 rad (a centimetre at the forearm); with 2 cells and 1 cm, demos' forearms still
-    # brushed the tops of parcels standing by the arm-side wall.
+    # 0.01 rad (a centimetre at the forearm's end).
     stack_dilation: int = 3
     stack_margin: float = 0.02
     # Largest joint move (rad, any joint) between two checked samples of a trajectory: at the
