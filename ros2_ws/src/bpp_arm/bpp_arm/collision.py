@@ -302,6 +302,12 @@ class PlanningScene:
         h = np.asarray(heightmap_m, dtype=float)
         if cell is None:
             cell = self.layout.container_size[0] / h.shape[0]
+        # A top-down camera reads the walls' top edges into the outermost cells: they are the
+        # walls, already in the scene (a parcel against a wall still reaches it by the
+        # dilation from its inner cells).
+        h = h.copy()
+        h[:1, :] = h[-1:, :] = 0.0
+        h[:, :1] = h[:, -1:] = 0.0
         grown = dilate(h, self.config.stack_dilation)
         # Raised where there is a parcel (not the floor's few millimetres of depth noise).
         grown = np.where(grown > NOISE_FLOOR, grown + self.config.stack_margin, 0.0)
