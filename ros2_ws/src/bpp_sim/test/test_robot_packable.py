@@ -45,7 +45,7 @@ def test_the_near_arm_side_corner_under_a_tall_stack_is_masked(checker):
     mask = reach_mask(checker, _cands(rows), np.ones(4, dtype=bool), 0.01, 0.32, 0.01, 'yaw')
     assert mask.tolist() == [False, False, True, True]
     # High enough, the corner is reached: the forearm passes over the wall.
-    high = [(0, 0, 0, 40, 1, *box)]
+    high = [(0, 0, 0, 44, 1, *box)]   # top 0.77 m
     assert reach_mask(checker, _cands(high), np.ones(1, dtype=bool), 0.01, 0.32, 0.01,
                       'yaw').tolist() == [True]
 
