@@ -353,3 +353,26 @@ def test_a_domain_id_dds_cannot_use_is_a_clear_error_before_any_node_starts(tmp_
     with pytest.raises(GraphError, match=f'ROS_DOMAIN_ID {domain} is out of range: use 0 to 232'):
         run_graph(DemoConfig(out_dir=tmp_path / 'run', sequence_file=seq, domain_id=domain))
     assert not (tmp_path / 'run' / 'logs' / 'cell_node.log').exists()
+
+
+def test_containers_record_counts_closed_and_open_containers_by_their_ids():
+    from bpp_agent.graph import container_id_at, containers_record
+
+    log = EpisodeLog()
+    log.changes = [{'slot': 0, 'closed_id': 0, 'boxes': 30, 'utilization': 0.8, 'new_id': 2,
+                    'sim_time': 100.0, 'ready_at': 110.0},
+                   {'slot': 1, 'closed_id': 1, 'boxes': 20, 'utilization': 0.6, 'new_id': 3,
+                    'sim_time': 200.0, 'ready_at': 210.0}]
+    log.packing_state = {0: {'utilization': 0.3, 'boxes_placed': 9},
+                         1: {'utilization': 0.0, 'boxes_placed': 0}}
+    log.outcomes = [{'id': 'x', 'status': 'placed', 'container': 0, 'sim_time': 250.0}]
+    # An outcome belongs to the container that stood in its slot then.
+    assert [container_id_at(log, 0, t) for t in (50.0, 100.0, 150.0)] == [0, 0, 2]
+    assert container_id_at(log, 1, 250.0) == 3
+    rec = containers_record(log, 2)
+    assert rec['containers_closed'] == 2 and rec['containers_used'] == 3
+    assert rec['open_containers'] == [{'container': 2, 'slot': 0, 'boxes': 9,
+                                       'utilization': 0.3}]
+    assert rec['closed_utilization_mean'] == pytest.approx(0.7)
+    assert rec['used_utilization_mean'] == pytest.approx(1.7 / 3)
+    assert rec['closed_per_1000_parcels'] == pytest.approx(1000 * 2 / 50)

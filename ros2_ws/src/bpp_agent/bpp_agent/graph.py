@@ -668,7 +668,8 @@ def container_id_at(log: EpisodeLog, slot: int, sim_time: float) -> int:
 def containers_record(log: EpisodeLog, n_containers: int) -> dict:
     """The containers the episode used: each one closed (in closing order) and each one still
     open that holds a parcel, with its id, slot, parcels and utilization; the mean utilization
-    of the closed ones and of all used ones, and containers used per 1,000 parcels placed."""
+    of the closed ones and of all used ones, and closed containers per 1,000 parcels packed
+    into them."""
     closed = [{'container': c['closed_id'], 'slot': c['slot'], 'boxes': c['boxes'],
                'utilization': c['utilization']} for c in log.changes]
     end = max([o.get('sim_time', 0.0) for o in log.outcomes]
@@ -679,14 +680,15 @@ def containers_record(log: EpisodeLog, n_containers: int) -> dict:
                   for k, state in sorted(log.packing_state.items())
                   if k < n_containers and state.get('boxes_placed', 0)]
     used = closed + still_open
-    placed = sum(o['status'] == 'placed' for o in log.outcomes)
+    in_closed = sum(c['boxes'] for c in closed)
     return {'closed_containers': closed, 'open_containers': still_open,
             'containers_used': len(used), 'containers_closed': len(closed),
             'closed_utilization_mean': float(np.mean([c['utilization'] for c in closed]))
             if closed else None,
             'used_utilization_mean': float(np.mean([c['utilization'] for c in used]))
             if used else None,
-            'containers_per_1000_placed': 1000.0 * len(used) / placed if placed else None}
+            # The steady rate, free of the partly filled containers at the end (as bpp eval).
+            'closed_per_1000_parcels': 1000.0 * len(closed) / in_closed if in_closed else None}
 
 
 def summarise(log: EpisodeLog, cfg: DemoConfig, wall_s: float, domain: int) -> dict:

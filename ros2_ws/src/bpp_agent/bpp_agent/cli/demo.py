@@ -181,7 +181,7 @@ def run(args: argparse.Namespace) -> int:
     if args.containers > 1 or summary.get('containers_closed'):
         keys += ('n_containers', 'containers_used', 'containers_closed',
                  'closed_utilization_mean', 'used_utilization_mean',
-                 'containers_per_1000_placed', 'containers_optimum')
+                 'closed_per_1000_parcels', 'containers_optimum')
     width = max(len(k) for k in keys)
     for k in keys:
         v = summary.get(k)
