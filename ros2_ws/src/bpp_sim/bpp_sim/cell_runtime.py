@@ -451,11 +451,11 @@ class CellRuntime:
             if self._peer_alive('barrier'):
                 return 'barrier'
             self.tracker.barriers.times.pop(0)
-        if self.mode.kind == 'sync' and self.tracker.lockstep and \
-                self.acked < self.last_joint_stamp - 1e-9:
+        if self.tracker.lockstep and self.acked < self.last_joint_stamp - 1e-9:
             _, q, qd = self.cell.joint_states()
-            # Sync: while a trajectory runs the arm node acts on every joint state before the
-            # world goes on, so what it does (a failure, a hold) happens at the same instant.
+            # While a goal runs the arm node acts on every joint state before the world goes on
+            # (in every time mode), so what it does (a touch-down release, a failure, a hold)
+            # happens at the same instant whatever the machine's load.
             if (self.tracker.active(now, q, qd) or self.arm_goal_running) and \
                     self._peer_alive('lockstep'):
                 return 'lockstep'
@@ -709,8 +709,8 @@ class CellRuntime:
         if goal_ended:
             self.trace.record(self.sim_time, 'goal_ended', box=box_id,
                               succeeded=bool(goal_succeeded), on_state=stamp)
-        if goal_ended and not goal_succeeded and self.mode.kind == 'sync' and \
-                box_id in self.known and box_id not in self.done:
+        if goal_ended and not goal_succeeded and box_id in self.known and \
+                box_id not in self.done:
             # The box's outcome (the agent's rejection) follows through the agent; until it
             # comes the world stands at the state the goal failed on, in every run.
             self.awaiting_outcome = box_id

@@ -153,3 +153,22 @@ def test_a_container_change_takes_its_parcels_and_is_refused_while_unsafe(runtim
     assert not ok and 'change runs until' in why
     # Its outcome stays: the parcel was placed, then left with its container.
     assert [o.status for o in out.outcomes] == ['placed']
+
+
+@pytest.mark.parametrize('mode', ['sync', 'max', '1.0'])
+def test_the_world_keeps_in_lockstep_with_a_running_goal_in_every_time_mode(mode):
+    out = Outputs()
+    rt = CellRuntime(CellRuntimeParams(time_mode=TimeMode.parse(mode)), out,
+                     logging.getLogger('cell'))
+    try:
+        rt.tracker.lockstep = True           # the arm node acknowledges what it acts on
+        rt.arm_goal_running = True
+        rt.last_joint_stamp, rt.acked = rt.sim_time, rt.sim_time - 0.01
+        assert rt.wait_reason() == 'lockstep'
+        before = rt.sim_time
+        rt.tick()
+        assert rt.sim_time == before          # not one step before the acknowledgement
+        rt.acknowledged(rt.last_joint_stamp, 'a', goal_ended=False, goal_succeeded=False)
+        assert rt.wait_reason() != 'lockstep'
+    finally:
+        rt.close()
