@@ -9,8 +9,16 @@ physics env (placement-error seeds 0, 1, 2; boxes that fit nowhere skipped, as t
 does). The first sequence is run once more in sync mode beside two CPU-bound processes (started
 and stopped here): its outcome must be the idle run's, parcel for parcel.
 
+`bench(seeds=..., physics_seeds=..., modes=...)` (`bpp bench graph --seeds / --sequences N /
+--physics-seeds / --modes`) chooses the sequences, the placement-error seeds and which graph
+runs to make: `sync`, `max`, `load` (the sync rerun beside the CPU-bound processes).
+`--sequences N` takes N seeds from UNSEEN_SEED0.
+
 Printed: wall time, real-time factor (in all and while the arm moves), placed / reject lane /
-arm failed, utilization; direct-mode utilization min / median / max and the graph's difference.
+toppled / fell / arm failed, utilization; direct-mode utilization min / median / max and the
+graph's difference; then per mode, over the sequences, that difference's min / median / max and
+how many sequences are within 2 points of the direct median and inside the direct env's own
+min..max.
 """
 
 from __future__ import annotations
@@ -21,17 +29,89 @@ from pathlib import Path
 import subprocess
 import sys
 import tempfile
+from typing import Sequence
 
 import numpy as np
 
 # Sequence seeds: the demo's, then two of the evaluation range (never used in training).
 SEEDS = (7, 1_000_001, 1_000_002)
 PHYSICS_SEEDS = (0, 1, 2)
+# `--sequences N` starts here: metric cuts of the evaluation range (training uses seeds 0-4999)
+# past the ones this bench, the physics bench's fidelity section (1,000,000-1,000,019) and the
+# fault matrix (1,000,003) run: sequences no setting was tuned on.
+UNSEEN_SEED0 = 1_000_101
+# Graph runs: sync (the demo's mode), max, and load: the first sequence's sync run again beside
+# two CPU-bound processes (its outcome must not change).
+MODES = ('sync', 'max', 'load')
+# The simulated-time target: the graph's utilization within 2 points of the direct env's.
+TARGET_POINTS = 0.02
 SUMMARY_KEYS = ('placed', 'reject_lane', 'arm_failed', 'fallen', 'toppled', 'all_accounted',
                 'utilization', 'wall_time_s', 'realtime_factor', 'realtime_factor_arm_moving',
                 'cycle_time_s_mean', 'cycle_wall_s_mean', 'decision_ms_median',
                 'height_error_mm_mean')
 BURN = 'import time\nend = time.monotonic() + 1800\nwhile time.monotonic() < end:\n    pass\n'
+
+
+def parse_seeds(text: str) -> tuple[int, ...]:
+    """'1000101,1000102' or '1000101-1000110' (inclusive), or a mix -> the seeds in order;
+    ValueError naming the bad part (a negative, a repeat, an empty or reversed range)."""
+    seeds: list[int] = []
+    for part in text.split(','):
+        part = part.strip()
+        lo, dash, hi = part.partition('-')
+        try:
+            first = int(lo)
+            last = int(hi) if dash else first
+        except ValueError:
+            raise ValueError(f'{part!r} is not a seed or a range A-B of seeds') from None
+        if last < first:
+            raise ValueError(f'range {part!r} is empty: write the lower seed first')
+        seeds.extend(range(first, last + 1))
+    repeated = sorted({s for s in seeds if seeds.count(s) > 1})
+    if repeated:
+        # Results are keyed by seed: a repeat would overwrite its first run.
+        raise ValueError(f'seed(s) given twice: {", ".join(map(str, repeated))}')
+    return tuple(seeds)
+
+
+def parse_modes(text: str) -> tuple[str, ...]:
+    """'sync,max,load' or any subset -> the modes in MODES' order; ValueError otherwise."""
+    asked = {m.strip() for m in text.split(',') if m.strip()}
+    unknown = sorted(asked - set(MODES))
+    if unknown or not asked:
+        raise ValueError(f'unknown mode(s) {", ".join(unknown) or "(none given)"}; '
+                         f'choose from {", ".join(MODES)}')
+    if 'load' in asked and 'sync' not in asked:
+        # The loaded run is judged against the idle sync run of the same sequence.
+        raise ValueError('mode load compares with the sync run: add sync')
+    return tuple(m for m in MODES if m in asked)
+
+
+def spread_summary(graph: Sequence[float], direct: Sequence[Sequence[float]],
+                   points: float = TARGET_POINTS) -> dict:
+    """Over sequences: graph utilization - direct-mode median, its min / median / max, how many
+    are within `points` of that median, and how many inside the direct env's own min..max over
+    its placement-error seeds (the spread from placement noise alone)."""
+    diffs = [g - float(np.median(d)) for g, d in zip(graph, direct, strict=True)]
+    # A tolerance for the float sums: a difference printed as 0.020 counts as within 2 points.
+    eps = 1e-9
+    within = sum(abs(x) <= points + eps for x in diffs)
+    inside = sum(min(d) - eps <= g <= max(d) + eps for g, d in zip(graph, direct))
+    stats = ({'min': min(diffs), 'median': float(np.median(diffs)), 'max': max(diffs)}
+             if diffs else {'min': None, 'median': None, 'max': None})
+    return {'sequences': len(diffs), **stats, 'points': points, 'within_points': within,
+            'inside_direct_range': inside}
+
+
+def summary_line(mode: str, s: dict, failed: int = 0) -> str:
+    if not s['sequences']:
+        return f'{mode}: no graph run completed ({failed} failed)'
+    n = s['sequences']
+    failures = f'; {failed} graph run(s) failed, left out' if failed else ''
+    return (f'{mode}: graph - direct median over {n} sequence(s): min {s["min"]:+.3f} / '
+            f'median {s["median"]:+.3f} / max {s["max"]:+.3f}; within '
+            f'{s["points"] * 100:g} points: {s["within_points"]} of {n}; inside the direct '
+            f'env\'s own min..max: {s["inside_direct_range"]} of {n}{failures}')
 
 
 def _sequence(seed: int, out: Path, boxes: int | None = None) -> Path:
@@ -45,7 +125,8 @@ def _sequence(seed: int, out: Path, boxes: int | None = None) -> Path:
     return path
 
 
-def _graph(path: Path, out: Path, mode: str, load: bool = False) -> dict:
+def _graph(path: Path, out: Path, mode: str, load: bool = False,
+           domain_id: int | None = None) -> dict:
     from bpp_agent.cli.demo import choose_policy
     from bpp_agent.graph import DemoConfig, run_graph
     from bpp_sim.packing.container import ContainerSpec
@@ -58,7 +139,7 @@ def _graph(path: Path, out: Path, mode: str, load: bool = False) -> dict:
     # not the demo's end after ten no-fits in a row: the same protocol on both sides.
     cfg = DemoConfig(out_dir=out, sequence_file=path, policy=policy, checkpoint=checkpoint,
                      time_scale=mode, record_bag=False, container_size=container,
-                     timeout_s=1800.0, max_consecutive_no_fit=0)
+                     timeout_s=1800.0, max_consecutive_no_fit=0, domain_id=domain_id)
     burners = [subprocess.Popen([sys.executable, '-c', BURN]) for _ in range(2 if load else 0)]
     try:
         summary = run_graph(cfg, progress=lambda line: None)
@@ -98,39 +179,103 @@ def _same(a: list[dict], b: list[dict]) -> bool:
     return key(a) == key(b)
 
 
-def bench(quick: bool = False) -> dict:
-    seeds = SEEDS[:1] if quick else SEEDS
-    physics_seeds = PHYSICS_SEEDS[:1] if quick else PHYSICS_SEEDS
+def _progress(line: str) -> None:
+    # Stderr, as each run ends: a long bench can be followed while the table waits for the end.
+    print(f'bench graph: {line}', file=sys.stderr, flush=True)
+
+
+def bench(quick: bool = False, seeds: Sequence[int] | None = None,
+          physics_seeds: Sequence[int] | None = None, modes: Sequence[str] = MODES,
+          domain_id: int | None = None, out_dir: Path | None = None) -> dict:
+    """Run the graph and the direct-mode env on each sequence; print the table and the summary.
+
+    seeds / physics_seeds default to SEEDS / PHYSICS_SEEDS (their first under `quick`);
+    modes is a subset of MODES; domain_id the graph's ROS_DOMAIN_ID (default: graph.py's, from
+    the pid); out_dir keeps every run's directory (default: a temporary one, removed)."""
+    from bpp_agent.graph import GraphError
+    from bpp_sim.packing.sequence import load
+
+    seeds = tuple(seeds) if seeds is not None else (SEEDS[:1] if quick else SEEDS)
+    if physics_seeds is not None:
+        physics_seeds = tuple(physics_seeds)
+    else:
+        physics_seeds = PHYSICS_SEEDS[:1] if quick else PHYSICS_SEEDS
+    graph_modes = [m for m in ('sync', 'max') if m in modes]
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     rows, results = [], {}
     with tempfile.TemporaryDirectory(prefix='bpp_bench_graph_') as tmp:
-        tmp = Path(tmp)
+        tmp = Path(out_dir) if out_dir is not None else Path(tmp)
+        tmp.mkdir(parents=True, exist_ok=True)
         for seed in seeds:
             path = _sequence(seed, tmp, boxes=8 if quick else None)
-            runs = {mode: _graph(path, tmp / f'{seed}_{mode}', mode) for mode in ('sync', 'max')}
+            boxes = len(load(path).boxes)
+            runs = {}
+            for mode in graph_modes:
+                run_dir = tmp / f'{seed}_{mode}'
+                try:
+                    runs[mode] = _graph(path, run_dir, mode, domain_id=domain_id)
+                except GraphError as exc:
+                    # One failed run (a node that exits, a stall) is reported in its row; the
+                    # other sequences still run.
+                    runs[mode] = {'failed': str(exc)}
+                _progress(f'{seed} {mode}: ' + (
+                    f'utilization {runs[mode]["utilization"]:.3f}, '
+                    f'{runs[mode]["wall_time_s"]:.0f} s' if 'failed' not in runs[mode]
+                    else f'FAILED: {runs[mode]["failed"].splitlines()[0]}'))
             direct = [_direct(path, s) for s in physics_seeds]
-            entry = {'boxes': runs['sync']['sequence_boxes'], 'direct_physics': direct}
+            _progress(f'{seed} direct: ' + ' / '.join(f'{u:.3f}' for u in direct))
+            entry = {'boxes': boxes, 'direct_physics': direct}
             for mode, s in runs.items():
-                entry[mode] = {k: s[k] for k in SUMMARY_KEYS}
-                rows.append((seed, mode, s, direct))
-            if seed == seeds[0]:
-                loaded = _graph(path, tmp / f'{seed}_sync_loaded', 'sync', load=True)
-                entry['sync_under_load'] = {
-                    'identical': _same(runs['sync']['outcomes'], loaded['outcomes']),
-                    **{k: loaded[k] for k in SUMMARY_KEYS}}
-                rows.append((seed, 'sync, 2 CPU burners', loaded, direct))
+                entry[mode] = dict(s) if 'failed' in s else {k: s[k] for k in SUMMARY_KEYS}
+                rows.append((seed, boxes, mode, s, direct))
+            if seed == seeds[0] and 'load' in modes and 'failed' not in runs['sync']:
+                try:
+                    loaded = _graph(path, tmp / f'{seed}_sync_loaded', 'sync', load=True,
+                                    domain_id=domain_id)
+                    entry['sync_under_load'] = {
+                        'identical': _same(runs['sync']['outcomes'], loaded['outcomes']),
+                        **{k: loaded[k] for k in SUMMARY_KEYS}}
+                except GraphError as exc:
+                    loaded = {'failed': str(exc)}
+                    entry['sync_under_load'] = dict(loaded)
+                rows.append((seed, boxes, 'sync, 2 CPU burners', loaded, direct))
             results[str(seed)] = entry
-    print('| sequence (boxes) | mode | wall s | RTF | RTF arm moving | placed / reject / arm '
-          'failed | utilization | direct physics min / median / max | graph - median |')
+    print('| sequence (boxes) | mode | wall s | RTF | RTF arm moving | placed / reject / '
+          'toppled / fell / arm failed | utilization | direct physics min / median / max | '
+          'graph - median |')
     print('|---|---|---|---|---|---|---|---|---|')
-    for seed, mode, s, direct in rows:
+    unaccounted = []
+    for seed, boxes, mode, s, direct in rows:
         d = np.asarray(direct)
-        print(f'| {seed} ({s["sequence_boxes"]}) | {mode} | {s["wall_time_s"]:.0f} | '
+        spread = f'{d.min():.3f} / {np.median(d):.3f} / {d.max():.3f}'
+        if 'failed' in s:
+            why = s['failed'].splitlines()[0].replace('|', '/')
+            print(f'| {seed} ({boxes}) | {mode} | failed: {why} | | | | | {spread} | |')
+            continue
+        print(f'| {seed} ({boxes}) | {mode} | {s["wall_time_s"]:.0f} | '
               f'{s["realtime_factor"]:.2f} | {s["realtime_factor_arm_moving"]:.2f} | '
-              f'{s["placed"]} / {s["reject_lane"]} / {s["arm_failed"]} | '
-              f'{s["utilization"]:.3f} | {d.min():.3f} / {np.median(d):.3f} / {d.max():.3f} | '
+              f'{s["placed"]} / {s["reject_lane"]} / {s["toppled"]} / {s["fallen"]} / '
+              f'{s["arm_failed"]} | '
+              f'{s["utilization"]:.3f} | {spread} | '
               f'{s["utilization"] - np.median(d):+.3f} |')
-    first = results[str(seeds[0])]['sync_under_load']
-    print(f'sync run beside two CPU-bound processes: outcome of every parcel identical to the '
-          f'idle run: {"yes" if first["identical"] else "NO"}')
+        if not s['all_accounted']:
+            unaccounted.append(f'{seed} {mode}')
+    # Every parcel that arrived has exactly one outcome, or the run says which did not.
+    print('every parcel that arrived has one outcome: '
+          + ('yes' if not unaccounted else f'NO in {", ".join(unaccounted)}'))
+    if 'load' in modes:
+        first = results[str(seeds[0])].get('sync_under_load', {})
+        verdict = ('not run (the sync run failed)' if not first
+                   else f'failed: {first["failed"]}' if 'failed' in first
+                   else 'yes' if first['identical'] else 'NO')
+        print(f'sync run beside two CPU-bound processes: outcome of every parcel identical to '
+              f'the idle run: {verdict}')
+    summaries = {}
+    for mode in graph_modes:
+        done = [e for e in results.values() if 'failed' not in e[mode]]
+        summaries[mode] = spread_summary([e[mode]['utilization'] for e in done],
+                                         [e['direct_physics'] for e in done])
+        summaries[mode]['failed'] = len(results) - len(done)
+        print(summary_line(mode, summaries[mode], summaries[mode]['failed']))
+    results['summary'] = summaries
     return results

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+from pathlib import Path
 import time
 
 HELP = 'print speed and quality benchmarks (core, physics, arm, dqn, graph)'
@@ -28,6 +29,56 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--quick', action='store_true',
                         help='fewer sequences and repetitions: a smoke run, not the figures')
     parser.add_argument('--json', metavar='FILE', help='also write every figure to FILE')
+    graph = parser.add_argument_group('graph section')
+    seeds = graph.add_mutually_exclusive_group()
+    seeds.add_argument('--seeds', metavar='S,S-S',
+                       help='metric-cut sequence seeds, e.g. 1000101,1000102 or 1000101-1000110 '
+                            '(default: 7,1000001,1000002)')
+    seeds.add_argument('--sequences', type=int, metavar='N',
+                       help='N unseen sequences from seed 1000101 (graph_bench.UNSEEN_SEED0)')
+    graph.add_argument('--physics-seeds', metavar='S,S-S',
+                       help='direct-mode placement-error seeds (default: 0,1,2)')
+    graph.add_argument('--modes', metavar='M,M',
+                       help='graph runs: sync, max, load (sync again beside two CPU-bound '
+                            'processes); default all three. `sync` alone: only the '
+                            'utilization comparison')
+    graph.add_argument('--domain-id', type=int, metavar='ID',
+                       help='ROS_DOMAIN_ID of the graph runs (default: one from the pid)')
+    graph.add_argument('--runs-dir', metavar='DIR',
+                       help='keep every graph run\'s directory (summary, outcomes, node logs) '
+                            'under DIR (default: a temporary directory, removed)')
+
+
+def graph_options(args: argparse.Namespace) -> dict:
+    """The graph section's keyword arguments from the flags given (none: its defaults)."""
+    from bpp_agent.cli import CommandError
+    from bpp_agent import graph_bench
+
+    options: dict = {}
+    try:
+        if args.seeds is not None:
+            options['seeds'] = graph_bench.parse_seeds(args.seeds)
+        if args.physics_seeds is not None:
+            options['physics_seeds'] = graph_bench.parse_seeds(args.physics_seeds)
+        if args.modes is not None:
+            options['modes'] = graph_bench.parse_modes(args.modes)
+    except ValueError as exc:
+        raise CommandError(str(exc)) from None
+    if args.sequences is not None:
+        if args.sequences < 1:
+            raise CommandError('--sequences needs at least 1')
+        start = graph_bench.UNSEEN_SEED0
+        options['seeds'] = tuple(range(start, start + args.sequences))
+    if args.domain_id is not None:
+        from bpp_agent.graph import MAX_DOMAIN_ID
+        # Caught here, not as a failure of every run.
+        if not 0 <= args.domain_id <= MAX_DOMAIN_ID:
+            raise CommandError(f'--domain-id {args.domain_id} is out of range: use 0 to '
+                               f'{MAX_DOMAIN_ID}')
+        options['domain_id'] = args.domain_id
+    if args.runs_dir is not None:
+        options['out_dir'] = Path(args.runs_dir)
+    return options
 
 
 def run(args: argparse.Namespace) -> int:
@@ -38,6 +89,11 @@ def run(args: argparse.Namespace) -> int:
     if unknown:
         raise CommandError(f'unknown section(s) {", ".join(unknown)}; '
                            f'choose from {", ".join(SECTIONS)}')
+    graph = graph_options(args)
+    if graph and 'graph' not in names:
+        # Flags a run would silently ignore are a mistake in the command.
+        raise CommandError('--seeds, --sequences, --physics-seeds, --modes, --domain-id and '
+                           '--runs-dir are options of the graph section: add `graph`')
     results = {}
     for name in names:
         try:
@@ -49,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
             raise CommandError(f'bench section {name!r} is not built yet ({SECTIONS[name]})')
         print(f'== bpp bench {name}' + (' (quick)' if args.quick else ''))
         start = time.perf_counter()
-        results[name] = module.bench(quick=args.quick)
+        results[name] = module.bench(quick=args.quick, **(graph if name == 'graph' else {}))
         print(f'== {name}: {time.perf_counter() - start:.1f} s\n')
     if args.json:
         with open(args.json, 'w', encoding='utf-8') as f:
