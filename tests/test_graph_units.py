@@ -376,3 +376,17 @@ def test_containers_record_counts_closed_and_open_containers_by_their_ids():
     assert rec['closed_utilization_mean'] == pytest.approx(0.7)
     assert rec['used_utilization_mean'] == pytest.approx(1.7 / 3)
     assert rec['closed_per_1000_parcels'] == pytest.approx(1000 * 2 / 50)
+
+
+@pytest.mark.parametrize('args, words', [
+    (['--containers', '3'], "out of the UR10's reach"),
+    (['--containers', '0'], 'must be >= 1'),
+    (['--cuts', '0'], '--cuts must be >= 1'),
+    (['--containers', '2', '--change-fill', '1.5'], '--change-fill in [0, 1]')])
+def test_demo_refuses_a_cell_it_cannot_build_before_any_node_starts(tmp_path, capsys, args,
+                                                                     words):
+    from bpp_agent.cli.main import main
+
+    assert main(['demo', '--out', str(tmp_path / 'run'), *args]) == 2
+    assert words in capsys.readouterr().err
+    assert not (tmp_path / 'run' / 'logs').exists()

@@ -146,8 +146,12 @@ def run(args: argparse.Namespace) -> int:
             raise CommandError(f'--cuts must be >= 1, got {cuts}')
         path = default_sequence(out, cuts)
         container = seqio.load(path).container
-    if not 1 <= args.containers <= 8:
-        raise CommandError(f'--containers must be 1 to 8, got {args.containers}')
+    from bpp_arm.layout import container_origins
+
+    try:   # the cell's layout: as many containers as the arm reaches, before any node starts
+        container_origins(args.containers, tuple(float(c) for c in container))
+    except ValueError as exc:
+        raise CommandError(f'--containers {args.containers}: {exc}') from None
     change = args.change or ('no-fit' if args.containers > 1 else 'none')
     if args.change_idle < 0 or not 0.0 <= args.change_fill <= 1.0:
         raise CommandError(f'--change-idle must be >= 0 and --change-fill in [0, 1], got '
