@@ -383,8 +383,8 @@ def test_containers_record_counts_closed_and_open_containers_by_their_ids():
     (['--containers', '0'], 'must be >= 1'),
     (['--cuts', '0'], '--cuts must be >= 1'),
     (['--containers', '2', '--change-fill', '1.5'], '--change-fill in [0, 1]')])
-def test_demo_refuses_a_cell_it_cannot_build_before_any_node_starts(tmp_path, capsys, args,
-                                                                     words):
+def test_demo_refuses_a_cell_it_cannot_build(tmp_path, capsys, args, words):
+    """Before any node starts."""
     from bpp_agent.cli.main import main
 
     assert main(['demo', '--out', str(tmp_path / 'run'), *args]) == 2
