@@ -25,7 +25,7 @@ from bpp_sim.physics.cell import Cell, CellConfig, RELEASE_SLACK
 from bpp_sim.physics.containers import ContainerGeometry
 from bpp_sim.physics.observer import HEIGHT_ROUNDING, HeightmapObserver, release_reach_cells
 from bpp_sim.physics.parcels import DEFAULT_DENSITY, ParcelSpec
-from bpp_sim.physics.placement import PlacementErrorModel
+from bpp_sim.physics.placement import PlacementErrorModel, release_lean
 from bpp_sim.physics.settling import FALLEN, PLACED, TOPPLED, OutcomeParams, SettleParams
 from bpp_sim.physics.transforms import permutation_rotation, world_extents
 from bpp_sim.physics.world import PhysicsParams
@@ -230,26 +230,15 @@ class PhysicsPacking(StructuredPacking):
         """The error model with the release leaned toward each of -x, -y where the box is
         planned against a wall or against a neighbour standing above its bottom (seen by the
         camera); with `slide_any_side`, toward +x / +y where it touches something only on that
-        side; toward open floor it is released as planned."""
+        side; toward open floor it is released as planned (`release_lean`, which the agent
+        node uses too)."""
         push = self.physics.corner_push
         model = self.physics.placement_error
         if push == 0:
             return model
-        obs = self.observed_m[c]
-        length, width = obs.shape
-        above = bottom + 0.5 * self.cell_size
-        bias = []
-        for lo, hi in (((x == 0) or bool((obs[x - 1, y:y + dy] > above).any()),
-                        (x + dx >= length) or bool((obs[x + dx, y:y + dy] > above).any())),
-                       ((y == 0) or bool((obs[x:x + dx, y - 1] > above).any()),
-                        (y + dy >= width) or bool((obs[x:x + dx, y + dy] > above).any()))):
-            if lo:
-                bias.append(-push)
-            elif hi and self.physics.slide_any_side:
-                bias.append(push)
-            else:
-                bias.append(0.0)
-        return replace(model, bias=tuple(bias))
+        bias = release_lean(self.observed_m[c], x, y, dx, dy, bottom, self.cell_size, push,
+                            self.physics.slide_any_side)
+        return replace(model, bias=bias)
 
     def _settled_footprint(self, index: int) -> tuple[int, int, int, int]:
         """(x, y, dx, dy) cells of a settled box's footprint: the cells it covers more than

@@ -41,3 +41,33 @@ class PlacementErrorModel:
         dyaw = float(rng.normal(0.0, self.yaw_sigma)) if self.yaw_sigma > 0 else 0.0
         return np.array([dxy[0] + self.bias[0], dxy[1] + self.bias[1],
                          self.release_height]), dyaw
+
+
+def release_lean(observed_m: np.ndarray, x: int, y: int, dx: int, dy: int, bottom: float,
+                 cell_size: float, corner_push: float, slide_any_side: bool = True
+                 ) -> tuple[float, float]:
+    """(bx, by) m: how far to lean the release of a box planned on cells [x, x + dx) x
+    [y, y + dy) with its bottom at `bottom` (m), so that the compliant descent leaves it flush
+    against what it is planned against.
+
+    Per axis: -corner_push where the box is planned against a wall or against a neighbour
+    standing more than half a cell above its bottom on the -x (-y) side of `observed_m` (the
+    (L, W) observed heights, m); else, with `slide_any_side`, +corner_push where it touches
+    something on the +x (+y) side only; else 0 (open floor: released as planned).
+    corner_push 0: no lean."""
+    if corner_push == 0:
+        return 0.0, 0.0
+    length, width = observed_m.shape
+    above = bottom + 0.5 * cell_size
+    bias = []
+    for lo, hi in (((x == 0) or bool((observed_m[x - 1, y:y + dy] > above).any()),
+                    (x + dx >= length) or bool((observed_m[x + dx, y:y + dy] > above).any())),
+                   ((y == 0) or bool((observed_m[x:x + dx, y - 1] > above).any()),
+                    (y + dy >= width) or bool((observed_m[x:x + dx, y + dy] > above).any()))):
+        if lo:
+            bias.append(-corner_push)
+        elif hi and slide_any_side:
+            bias.append(corner_push)
+        else:
+            bias.append(0.0)
+    return bias[0], bias[1]
