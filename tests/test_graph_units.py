@@ -270,6 +270,43 @@ def test_agent_reads_both_rep118_encodings_alike():
     assert np.median(maps['32FC1'][70:, 50:]) == pytest.approx(0.0, abs=0.01)
 
 
+@pytest.mark.parametrize('corner_push, gap', [(None, 0.0), (0.0, 0.01)])
+def test_the_agent_leans_the_release_into_the_corner_it_plans_against(corner_push, gap):
+    """With the default lean a box planned in the empty container's -x / -y corner is sent
+    flush against both walls, as the direct-mode env releases it; with corner_push 0 it is
+    sent to the centre of its cells, half the placement margin off each wall."""
+    import os
+
+    import rclpy
+
+    from bpp_msgs.msg import BoxQueue
+    from bpp_sim.ros_conversions import depth_to_image_msg
+
+    os.environ['ROS_DOMAIN_ID'] = str(150 + os.getpid() % 50)
+    args = [] if corner_push is None else ['--ros-args', '-p', f'corner_push:={corner_push}']
+    rclpy.init(args=args)
+    try:
+        from bpp_agent.agent_node import AgentNode
+
+        node = AgentNode()   # DBL: the empty container's (0, 0) corner
+        node.depth = [(0.0, depth_to_image_msg(np.zeros((4, 4), np.float32)))]
+        node.observe = lambda: node.observer.cells   # the empty container, as observed
+        queue = BoxQueue(boxes=[box_msg({'id': 'a', 'mass': 1.0, 'size': [0.3, 0.2, 0.1]})],
+                         at_pick_station=True)
+        node._decide(queue)
+        goal = node.pending_goal[0]
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+    q = goal.place_pose.pose.orientation
+    turned = abs(q.z) > 0.5
+    ext = (0.2, 0.3) if turned else (0.3, 0.2)
+    pos = goal.place_pose.pose.position
+    assert pos.x - ext[0] / 2 == pytest.approx(gap, abs=1e-6)
+    assert pos.y - ext[1] / 2 == pytest.approx(gap, abs=1e-6)
+    assert pos.z == pytest.approx(0.1 + 0.01)   # its top plus the release height
+
+
 def _limits():
     from bpp_arm.timing import MotionLimits
     return MotionLimits.for_robot()

@@ -148,6 +148,14 @@ class AgentNode(Node):
             description='the box is let go this far (m) above where it will rest, so the arm '
                         'never presses it into what is below',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=0.1)]))
+        d('corner_push', 0.01, ParameterDescriptor(
+            description='lean each release this far (m) toward the -x / -y wall or neighbour '
+                        'the box is planned against (as the direct-mode physics env does), so '
+                        'it ends flush there instead of a placement-margin gap away; 0: off',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=0.05)]))
+        d('slide_any_side', True, ParameterDescriptor(
+            description='also lean toward a +x / +y wall or neighbour where the box touches one '
+                        'there and nothing on the opposite side (corner_push > 0)'))
         d('wait_for_outcome', True, ParameterDescriptor(
             description='after the arm is done, wait for the cell\'s PlacementOutcome of the '
                         'box (the simulated cell); false for a lab cell without an outcome '
@@ -262,7 +270,10 @@ class AgentNode(Node):
 
         self.observer = HeightmapObserver(
             self.n_containers, self.spec.shape, self.cell_size, self.spec.height,
-            release_reach_cells(self.cell_size, PhysicsOptions().corner_push, RELEASE_SLACK),
+            # The lean, but never less than the env's default: a touch-down release slides too.
+            release_reach_cells(self.cell_size,
+                                max(float(p('corner_push')), PhysicsOptions().corner_push),
+                                RELEASE_SLACK),
             remember_blind=bool(p('remember_blind')))
         self.observed_stamp = [None] * self.n_containers   # the image each view came from
         self.margin = float(p('placement_margin'))
@@ -270,6 +281,8 @@ class AgentNode(Node):
         self.tolerance_cells = int(np.floor(float(p('level_tolerance')) / self.cell_size + 1e-9))
         self.snap_cells = int(np.floor(float(p('snap')) / self.cell_size + 1e-9))
         self.release_height = float(p('release_height'))
+        self.corner_push = float(p('corner_push'))
+        self.slide_any_side = bool(p('slide_any_side'))
         self.wait_for_outcome = bool(p('wait_for_outcome'))
         from bpp_agent.container_changes import ChangeRule, ContainerLedger
 
@@ -416,6 +429,24 @@ class AgentNode(Node):
                 continue
         return np.array(cells, dtype=np.float32).reshape(-1, 3)
 
+    def release_lean(self, k: int, x: int, y: int, dx: int, dy: int, z: int
+                     ) -> tuple[float, float]:
+        """(bx, by) m added to the planned centre of a box on cells (x, y, dx, dy) at height
+        z (cells) of container k: leaned by corner_push toward the wall or neighbour it is
+        planned against, judged on the observed heightmap as the direct-mode physics env does
+        (bpp_sim.physics.placement.release_lean; the bottom is the highest observed point
+        under the footprint's cells at or below z, snapped edge cells left out)."""
+        from bpp_sim.physics.placement import release_lean
+
+        if self.corner_push == 0:
+            return 0.0, 0.0
+        heights_m = self.observer.observed_m[k]
+        under = self.observer.cells[k, x:x + dx, y:y + dy] <= z
+        bottom = float(heights_m[x:x + dx, y:y + dy][under].max()) if under.any() \
+            else z * self.cell_size
+        return release_lean(heights_m, x, y, dx, dy, bottom, self.cell_size, self.corner_push,
+                            self.slide_any_side)
+
     def _decide(self, q: BoxQueue) -> None:
         from bpp_sim.packing.candidates import heightmap_candidates, heightmaps_after
         from bpp_sim.ros_conversions import heightmap_to_image_msg, pose_msg, yaw_quaternion
@@ -477,10 +508,14 @@ class AgentNode(Node):
         cs = self.cell_size
         dx, dy, dz = c['size']
         yaw = 0.0 if c['orientation'] == 0 else math.pi / 2
-        # The real box (smaller than its rounded-up cells) is centred in its cell rectangle and
-        # rests on the surface: its top is at z + its real height.
+        # The real box (smaller than its rounded-up cells) is centred in its cell rectangle,
+        # leaned by corner_push toward what it is planned against, and rests on the surface:
+        # its top is at z + its real height.
         real_h = size_m[2]
-        centre = ((c['x'] + dx / 2) * cs, (c['y'] + dy / 2) * cs, c['z'] * cs + real_h / 2)
+        lean = self.release_lean(int(c['container']), int(c['x']), int(c['y']), int(dx),
+                                 int(dy), int(c['z']))
+        centre = ((c['x'] + dx / 2) * cs + lean[0], (c['y'] + dy / 2) * cs + lean[1],
+                  c['z'] * cs + real_h / 2)
         frame = f'container_{c["container"]}'
         placement = Placement(box_id=box.id, container_id=c['container'],
                               candidate_index=int(action), score=float(score),
@@ -501,8 +536,8 @@ class AgentNode(Node):
                                          c['z'] * cs + real_h + self.release_height))
         goal.place_pose.pose.orientation = yaw_quaternion(yaw)
         self.get_logger().info(f'{box.id} -> container {c["container"]} cell ({c["x"]}, '
-                               f'{c["y"]}, {c["z"]}) yaw {yaw:.2f} score {score:.3f} '
-                               f'({decision_ms:.1f} ms)')
+                               f'{c["y"]}, {c["z"]}) lean ({lean[0]:+.3f}, {lean[1]:+.3f}) m '
+                               f'yaw {yaw:.2f} score {score:.3f} ({decision_ms:.1f} ms)')
         self.state = EXECUTING
         if not self.arm.server_is_ready():
             self.get_logger().warning('arm action server not ready; waiting for it')
