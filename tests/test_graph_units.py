@@ -270,11 +270,11 @@ def test_agent_reads_both_rep118_encodings_alike():
     assert np.median(maps['32FC1'][70:, 50:]) == pytest.approx(0.0, abs=0.01)
 
 
-@pytest.mark.parametrize('corner_push, gap', [(None, 0.0), (0.0, 0.01)])
+@pytest.mark.parametrize('corner_push, gap', [(0.01, 0.0), (0.0, 0.01), (None, 0.01)])
 def test_the_agent_leans_the_release_into_the_corner_it_plans_against(corner_push, gap):
-    """With the default lean a box planned in the empty container's -x / -y corner is sent
-    flush against both walls, as the direct-mode env releases it; with corner_push 0 it is
-    sent to the centre of its cells, half the placement margin off each wall."""
+    """With a 1 cm lean a box planned in the empty container's -x / -y corner is sent flush
+    against both walls, as the direct-mode env releases it; with corner_push 0 (the default)
+    it is sent to the centre of its cells, half the placement margin off each wall."""
     import os
 
     import rclpy

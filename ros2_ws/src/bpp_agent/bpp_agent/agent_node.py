@@ -148,10 +148,12 @@ class AgentNode(Node):
             description='the box is let go this far (m) above where it will rest, so the arm '
                         'never presses it into what is below',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=0.1)]))
-        d('corner_push', 0.01, ParameterDescriptor(
+        d('corner_push', 0.0, ParameterDescriptor(
             description='lean each release this far (m) toward the -x / -y wall or neighbour '
-                        'the box is planned against (as the direct-mode physics env does), so '
-                        'it ends flush there instead of a placement-margin gap away; 0: off',
+                        'the box is planned against (as the direct-mode physics env does with '
+                        '0.01), so it ends flush there instead of a placement-margin gap away; '
+                        '0 (default): off. With 0.01 the arm touched down on neighbours\' '
+                        'edges far more often and the cell packed less (docs/graph.md)',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=0.05)]))
         d('slide_any_side', True, ParameterDescriptor(
             description='also lean toward a +x / +y wall or neighbour where the box touches one '
