@@ -49,3 +49,6 @@ train:
   snapshots: true
   rolling_window: 500
   torch_threads: 1
+ray:
+  workers: 2
+  envs_per_worker: 8
