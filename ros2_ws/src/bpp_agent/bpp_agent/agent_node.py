@@ -206,7 +206,7 @@ class AgentNode(Node):
         self.arm = ActionClient(self, ExecutePlacement, '/execute_placement')
         self.change_client = self.create_client(ChangeContainer, '/cell/change_container')
         self.change_refused: str | None = None   # the box a change was refused for
-        self.placed_volume: dict[str, tuple[int, float]] = {}   # box -> (slot, m^3) planned
+        self.placed_volume: dict[str, float] = {}   # box -> its volume (m^3), decided
         self.depth: list[tuple[float, Image] | None] = [None] * self.n_containers
         self.info: list[CameraInfo | None] = [None] * self.n_containers
         reliability = self.get_parameter('depth_reliability').value
@@ -327,10 +327,10 @@ class AgentNode(Node):
         self._tick()
 
     def _on_outcome(self, msg: PlacementOutcome) -> None:
-        planned = self.placed_volume.pop(msg.box_id, None)
-        if planned is not None and msg.status in (PlacementOutcome.PLACED,
-                                                  PlacementOutcome.TOPPLED):
-            self.ledger.placed(int(msg.container_id), planned[1])
+        volume = self.placed_volume.pop(msg.box_id, None)
+        if volume is not None and msg.status in (PlacementOutcome.PLACED,
+                                                 PlacementOutcome.TOPPLED):
+            self.ledger.placed(int(msg.container_id), volume)
         if msg.box_id != self.current:
             return
         self.outcome_stamp = to_seconds(msg.header.stamp)
@@ -500,7 +500,7 @@ class AgentNode(Node):
                                                  'container_ids': list(self.ledger.ids)})
         c = cands.at(action)
         self.ledger.arrival(int(c['container']))
-        self.placed_volume[box.id] = (int(c['container']), size_m[0] * size_m[1] * size_m[2])
+        self.placed_volume[box.id] = size_m[0] * size_m[1] * size_m[2]
         believed = heightmaps_after(cells, cands)[action].astype(np.float32) * self.cell_size
         decision_ms = (time.perf_counter() - start) * 1e3
         self.decision_pub.publish(Float64(data=decision_ms))
