@@ -270,6 +270,43 @@ def test_agent_reads_both_rep118_encodings_alike():
     assert np.median(maps['32FC1'][70:, 50:]) == pytest.approx(0.0, abs=0.01)
 
 
+@pytest.mark.parametrize('corner_push, gap', [(0.01, 0.0), (0.0, 0.01), (None, 0.01)])
+def test_the_agent_leans_the_release_into_the_corner_it_plans_against(corner_push, gap):
+    """With a 1 cm lean a box planned in the empty container's -x / -y corner is sent flush
+    against both walls, as the direct-mode env releases it; with corner_push 0 (the default)
+    it is sent to the centre of its cells, half the placement margin off each wall."""
+    import os
+
+    import rclpy
+
+    from bpp_msgs.msg import BoxQueue
+    from bpp_sim.ros_conversions import depth_to_image_msg
+
+    os.environ['ROS_DOMAIN_ID'] = str(150 + os.getpid() % 50)
+    args = [] if corner_push is None else ['--ros-args', '-p', f'corner_push:={corner_push}']
+    rclpy.init(args=args)
+    try:
+        from bpp_agent.agent_node import AgentNode
+
+        node = AgentNode()   # DBL: the empty container's (0, 0) corner
+        node.depth = [(0.0, depth_to_image_msg(np.zeros((4, 4), np.float32)))]
+        node.observe = lambda: node.observer.cells   # the empty container, as observed
+        queue = BoxQueue(boxes=[box_msg({'id': 'a', 'mass': 1.0, 'size': [0.3, 0.2, 0.1]})],
+                         at_pick_station=True)
+        node._decide(queue)
+        goal = node.pending_goal[0]
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+    q = goal.place_pose.pose.orientation
+    turned = abs(q.z) > 0.5
+    ext = (0.2, 0.3) if turned else (0.3, 0.2)
+    pos = goal.place_pose.pose.position
+    assert pos.x - ext[0] / 2 == pytest.approx(gap, abs=1e-6)
+    assert pos.y - ext[1] / 2 == pytest.approx(gap, abs=1e-6)
+    assert pos.z == pytest.approx(0.1 + 0.01)   # its top plus the release height
+
+
 def _limits():
     from bpp_arm.timing import MotionLimits
     return MotionLimits.for_robot()
@@ -353,3 +390,40 @@ def test_a_domain_id_dds_cannot_use_is_a_clear_error_before_any_node_starts(tmp_
     with pytest.raises(GraphError, match=f'ROS_DOMAIN_ID {domain} is out of range: use 0 to 232'):
         run_graph(DemoConfig(out_dir=tmp_path / 'run', sequence_file=seq, domain_id=domain))
     assert not (tmp_path / 'run' / 'logs' / 'cell_node.log').exists()
+
+
+def test_containers_record_counts_closed_and_open_containers_by_their_ids():
+    from bpp_agent.graph import container_id_at, containers_record
+
+    log = EpisodeLog()
+    log.changes = [{'slot': 0, 'closed_id': 0, 'boxes': 30, 'utilization': 0.8, 'new_id': 2,
+                    'sim_time': 100.0, 'ready_at': 110.0},
+                   {'slot': 1, 'closed_id': 1, 'boxes': 20, 'utilization': 0.6, 'new_id': 3,
+                    'sim_time': 200.0, 'ready_at': 210.0}]
+    log.packing_state = {0: {'utilization': 0.3, 'boxes_placed': 9},
+                         1: {'utilization': 0.0, 'boxes_placed': 0}}
+    log.outcomes = [{'id': 'x', 'status': 'placed', 'container': 0, 'sim_time': 250.0}]
+    # An outcome belongs to the container that stood in its slot then.
+    assert [container_id_at(log, 0, t) for t in (50.0, 100.0, 150.0)] == [0, 0, 2]
+    assert container_id_at(log, 1, 250.0) == 3
+    rec = containers_record(log, 2)
+    assert rec['containers_closed'] == 2 and rec['containers_used'] == 3
+    assert rec['open_containers'] == [{'container': 2, 'slot': 0, 'boxes': 9,
+                                       'utilization': 0.3}]
+    assert rec['closed_utilization_mean'] == pytest.approx(0.7)
+    assert rec['used_utilization_mean'] == pytest.approx(1.7 / 3)
+    assert rec['closed_per_1000_parcels'] == pytest.approx(1000 * 2 / 50)
+
+
+@pytest.mark.parametrize('args, words', [
+    (['--containers', '3'], "out of the UR10's reach"),
+    (['--containers', '0'], 'must be >= 1'),
+    (['--cuts', '0'], '--cuts must be >= 1'),
+    (['--containers', '2', '--change-fill', '1.5'], '--change-fill in [0, 1]')])
+def test_demo_refuses_a_cell_it_cannot_build(tmp_path, capsys, args, words):
+    """Before any node starts."""
+    from bpp_agent.cli.main import main
+
+    assert main(['demo', '--out', str(tmp_path / 'run'), *args]) == 2
+    assert words in capsys.readouterr().err
+    assert not (tmp_path / 'run' / 'logs').exists()
