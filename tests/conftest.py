@@ -18,6 +18,8 @@ os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 10))
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+# Every test's domain is this run's plus an offset (domains.py), read before any test changes it.
+import domains  # noqa: E402,F401
 
 
 @pytest.fixture(scope='session')

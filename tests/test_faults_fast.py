@@ -3,7 +3,6 @@ expectations hold. The whole matrix runs in `make faults` (docs/graph.md has its
 
 from __future__ import annotations
 
-import os
 
 import pytest
 
@@ -11,6 +10,7 @@ pytest.importorskip('rclpy')
 pytest.importorskip('pybullet')
 
 from bpp_agent.faults import run_matrix, SCENARIOS  # noqa: E402
+from domains import domain  # noqa: E402
 
 FAST = [name for name, s in SCENARIOS.items() if s.fast]
 
@@ -22,6 +22,6 @@ def test_the_fast_subset_is_small_and_named():
 
 @pytest.mark.parametrize('name', FAST)
 def test_fault_scenario_holds(name, tmp_path):
-    row, = run_matrix([name], tmp_path, domain=60 + os.getpid() % 30 + FAST.index(name),
+    row, = run_matrix([name], tmp_path, domain=domain(9 + FAST.index(name)),
                       progress=lambda line: print(line, flush=True))
     assert row['held'], row['problems']

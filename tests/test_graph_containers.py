@@ -10,7 +10,6 @@ the other one.
 from __future__ import annotations
 
 import json
-import os
 
 import pytest
 
@@ -18,6 +17,7 @@ pytest.importorskip('rclpy')
 pytest.importorskip('pybullet')
 
 from bpp_agent.graph import DemoConfig, run_graph  # noqa: E402
+from domains import domain  # noqa: E402
 
 CONTAINER = (1.2, 0.8, 0.8)
 # 0.4 x 0.3 x 0.25 m: 3.9 % of a container each; two reach the 5 % change level.
@@ -31,7 +31,7 @@ def episode(tmp_path_factory):
     seq.write_text(json.dumps({'container': {'size': list(CONTAINER)}, 'unit': 'm',
                                'boxes': BOXES}))
     cfg = DemoConfig(out_dir=out / 'run', sequence_file=seq, policy='dbl',
-                     domain_id=140 + os.getpid() % 40, timeout_s=600.0,
+                     domain_id=domain(5), timeout_s=600.0,
                      container_size=CONTAINER, record_bag=False, n_containers=2,
                      change_fill_level=0.05)
     summary = run_graph(cfg, progress=lambda line: print(line, flush=True))

@@ -21,6 +21,7 @@ pytest.importorskip('pybullet')
 
 from bpp_agent.graph import DemoConfig, GraphError, run_graph  # noqa: E402
 from bpp_agent.recording import bag_summary  # noqa: E402
+from domains import domain  # noqa: E402
 
 CONTAINER = (1.2, 0.8, 0.8)
 BOXES = [
@@ -33,7 +34,7 @@ BOXES = [
 
 
 def _domain() -> int:
-    return 180 + os.getpid() % 40
+    return domain(2)
 
 
 @pytest.fixture(scope='module')

@@ -10,7 +10,6 @@ against the joint states, independently of the cell's own rule).
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 
@@ -20,6 +19,7 @@ pytest.importorskip('rclpy')
 pytest.importorskip('pybullet')
 
 from bpp_agent.graph import arm_in_view_at_images, DemoConfig, run_graph  # noqa: E402
+from domains import domain as graph_domain  # noqa: E402
 
 CONTAINER = (1.2, 0.8, 0.8)
 BOXES = [
@@ -47,7 +47,7 @@ def _run(tmp, name: str, domain: int, observer_log: list | None = None) -> dict:
 @pytest.fixture(scope='module')
 def runs(tmp_path_factory):
     tmp = tmp_path_factory.mktemp('simtime')
-    domain = 60 + os.getpid() % 40
+    domain = graph_domain(6)
     idle = _run(tmp, 'idle', domain)
     # Two CPU-bound processes beside the graph on a 2-core machine (they end by themselves
     # after 10 minutes at the latest, and are stopped as soon as the run is done).
@@ -119,7 +119,7 @@ def test_no_depth_image_shows_the_arm_over_the_container(tmp_path):
         return original(self)
 
     cfg = DemoConfig(out_dir=tmp_path / 'run', sequence_file=seq, policy='first-fit',
-                     domain_id=40 + os.getpid() % 20, timeout_s=300.0, record_bag=False,
+                     domain_id=graph_domain(8), timeout_s=300.0, record_bag=False,
                      container_size=CONTAINER, time_scale='max', depth_rate=2.0)
     try:
         graph.Observer.close = keep_log

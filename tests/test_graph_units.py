@@ -17,6 +17,7 @@ from bpp_agent.graph import EpisodeLog, height_errors_mm, placements_record, Dem
 from bpp_sim.cell_runtime import check_box, TrajectoryTracker
 from bpp_sim.ros_conversions import joint_path
 from bpp_sim.conveyor_node import box_msg, load_feed
+from domains import domain
 
 CONTAINER = (1.2, 0.8, 0.8)
 NAMES = ['a', 'b']
@@ -181,7 +182,7 @@ def cell_node():
 
     import rclpy
 
-    os.environ['ROS_DOMAIN_ID'] = str(150 + os.getpid() % 50)
+    os.environ['ROS_DOMAIN_ID'] = str(domain(1))
     rclpy.init()
     from bpp_sim.cell_node import CellNode
 
@@ -246,7 +247,7 @@ def test_agent_reads_both_rep118_encodings_alike():
     cell.settle()
     depth, _ = cell.render_depth(0)
     info = cell.camera_info(0)
-    os.environ['ROS_DOMAIN_ID'] = str(150 + os.getpid() % 50)
+    os.environ['ROS_DOMAIN_ID'] = str(domain(1))
     rclpy.init()
     try:
         from bpp_agent.agent_node import AgentNode
@@ -282,7 +283,7 @@ def test_the_agent_leans_the_release_into_the_corner_it_plans_against(corner_pus
     from bpp_msgs.msg import BoxQueue
     from bpp_sim.ros_conversions import depth_to_image_msg
 
-    os.environ['ROS_DOMAIN_ID'] = str(150 + os.getpid() % 50)
+    os.environ['ROS_DOMAIN_ID'] = str(domain(1))
     args = [] if corner_push is None else ['--ros-args', '-p', f'corner_push:={corner_push}']
     rclpy.init(args=args)
     try:

@@ -12,7 +12,7 @@ import random
 import time
 
 # A domain of our own, before rclpy creates any context; DDS discovery on loopback only.
-os.environ['ROS_DOMAIN_ID'] = str(20 + os.getpid() % 90)
+os.environ.setdefault('ROS_DOMAIN_ID', str(20 + os.getpid() % 90))
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
 import numpy as np  # noqa: E402
