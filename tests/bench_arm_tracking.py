@@ -1,5 +1,5 @@
 """How well the simulated UR10 follows its pick-and-place plan for one tall parcel placed at
-four spots of container 0 (the far and near corners along the arm-side wall, the far wall,
+four spots of container 0 (both corners along the arm-side wall, a corner of the far wall,
 the middle), the arm's links colliding as the cell runs them, planned without and with the
 planner's collision checks (bpp_arm.collision). Prints the largest joint tracking error, the
 outcome and the arm's contacts, or why the planner refused (then nothing moves).
@@ -22,10 +22,12 @@ from bpp_sim.physics.cell import Cell, CellConfig
 from bpp_sim.physics.parcels import ParcelSpec
 
 SIZE, MASS = (0.17, 0.16, 0.32), 1.427           # a tall parcel of the demo's cut
-SPOTS = {                                          # box centre in container_0 (m), yaw
-    'far x, arm-side wall': ((1.10, 0.095, 0.16), np.pi / 2),
-    'near x, arm-side wall': ((0.10, 0.095, 0.16), np.pi / 2),
-    'far x, far wall': ((1.10, 0.70, 0.16), np.pi / 2),
+# Box centre in container_0 (m; its frame's origin is the far corner at the conveyor's end, y
+# toward the arm), yaw.
+SPOTS = {
+    'conveyor end, arm-side wall': ((0.10, 0.705, 0.16), np.pi / 2),
+    'other end, arm-side wall': ((1.10, 0.705, 0.16), np.pi / 2),
+    'conveyor end, far wall': ((0.10, 0.10, 0.16), np.pi / 2),
     'middle': ((0.60, 0.40, 0.16), np.pi / 2),
 }
 

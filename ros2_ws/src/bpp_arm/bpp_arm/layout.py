@@ -12,11 +12,22 @@ the same origins into the planner's poses in `base`.
 Default cell (1.2 x 0.8 x 0.8 m inner containers): the robot stands on a pedestal, its `base`
 at world (0.0, 0.2, 0.87), yaw 0 (so `base_link` at yaw pi), 0.85 m above the containers'
 floors (just above the 0.8 m walls). Container 0 is beside the arm on its +y side, the middle
-of its long side 0.25 m from the base axis (inner floor corner at world (-0.6, 0.45, 0.02));
-container 1, in a cell of two, is its mirror on the -y side (inner floor corner at world
-(-0.6, -0.85, 0.02)). Both keep yaw 0 (x along their length), so their top-down cameras and
-heightmaps stay axis-aligned with the world. The pick station is 0.95 m along base +x, the
-conveyor belt 0.1 m below the base; it runs along +x, clear of both containers.
+of its long side 0.25 m from the base axis; container 1, in a cell of two, stands on the -y
+side, its mirror image.
+
+**Every container's frame starts in the corner far from the arm.** Its origin is the inner
+floor corner on the long side away from the arm, x along the length, y across toward the
+arm, z up. The packing core fills a container from its frame's origin (the deepest, then
+bottom-left, first), so every container is filled from its far side toward the arm: the
+UR10's links clear the arm-side wall only from high above it in the container's corners,
+and it reaches the far side low down (docs/arm.md has the measured reachability map).
+Container 1 on -y has yaw 0 (origin at world (-0.6, -0.85, 0.02)); container 0 on +y is the
+same container turned by pi about the base axis: yaw pi, origin at world (0.6, 1.25, 0.02),
+x along world -x, y along world -y. A frame with its origin by the arm (yaw 0 on +y) would
+start every episode in a corner the arm cannot reach low down with its links modelled.
+
+The pick station is 0.95 m along base +x, the conveyor belt 0.1 m below the base; it runs
+along +x, clear of both containers.
 
 A third container stands behind the arm (on its -x side, centred on the base's y), where the
 UR10 reaches only small containers: `container_origins` refuses one it cannot reach.
@@ -93,24 +104,30 @@ def _in_base(x: float, y: float, z: float, yaw: float = 0.0
     return (c * dx + s * dy, c * dy - s * dx, z - bz, yaw - byaw)
 
 
-def _slot_origin(slot: int, size: tuple[float, float, float], wall_thickness: float
-                 ) -> tuple[float, float, float]:
-    """World position of the inner floor corner of a container in slot `slot`, its floor slab
-    on the ground (z = the wall thickness), yaw 0 (the base's axes are the world's)."""
+def _slot_frame(slot: int, size: tuple[float, float, float], wall_thickness: float
+                ) -> tuple[float, float, float, float]:
+    """World pose (x, y, z, yaw) of the frame of a container in slot `slot`: its origin the
+    inner floor corner on the side away from the arm (the floor slab on the ground, z = the
+    wall thickness), x along its length, y toward the arm."""
     length, width, _ = size
     bx, by, _, _ = BASE_IN_WORLD
     if slot == 0:      # beside the arm on +y, its long side's middle facing the base
-        return (bx - length / 2, by + ARM_TO_CONTAINER, wall_thickness)
+        return (bx + length / 2, by + ARM_TO_CONTAINER + width, wall_thickness, math.pi)
     if slot == 1:      # the mirror of slot 0 on -y
-        return (bx - length / 2, by - ARM_TO_CONTAINER - width, wall_thickness)
-    # behind the arm on -x, its short side's middle facing the base
-    return (bx - ARM_TO_CONTAINER - length, by - width / 2, wall_thickness)
+        return (bx - length / 2, by - ARM_TO_CONTAINER - width, wall_thickness, 0.0)
+    # behind the arm on -x, its short side's middle facing the base, x toward the arm
+    return (bx - ARM_TO_CONTAINER - length, by - width / 2, wall_thickness, 0.0)
 
 
-def _outer_footprint(origin: tuple[float, float, float], size: tuple[float, float, float],
-                     wall_thickness: float) -> tuple[np.ndarray, np.ndarray]:
-    lo = np.asarray(origin[:2], float) - wall_thickness
-    return lo, lo + np.asarray(size[:2], float) + 2 * wall_thickness
+def _outer_footprint(frame: tuple[float, float, float, float],
+                     size: tuple[float, float, float], wall_thickness: float
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) world xy of the box around a container's outer walls."""
+    t = wall_thickness
+    corners = np.array([[-t, -t, 0.0, 1.0], [size[0] + t, -t, 0.0, 1.0],
+                        [size[0] + t, size[1] + t, 0.0, 1.0], [-t, size[1] + t, 0.0, 1.0]])
+    xy = (corners @ pose_matrix(*frame).T)[:, :2]
+    return xy.min(axis=0), xy.max(axis=0)
 
 
 def _fmt_size(size: Sequence[float]) -> str:
@@ -118,8 +135,8 @@ def _fmt_size(size: Sequence[float]) -> str:
 
 
 @lru_cache(maxsize=64)
-def _origins(n: int, size: tuple[float, float, float], wall_thickness: float
-             ) -> tuple[tuple[float, float, float], ...]:
+def _frames(n: int, size: tuple[float, float, float], wall_thickness: float
+            ) -> tuple[tuple[float, float, float, float], ...]:
     if n < 1:
         raise ValueError(f'n_containers must be >= 1, got {n}')
     if n > MAX_CONTAINERS:
@@ -130,7 +147,7 @@ def _origins(n: int, size: tuple[float, float, float], wall_thickness: float
     if not all(math.isfinite(v) and v > 0 for v in size) or not wall_thickness > 0:
         raise ValueError(f'container size {list(size)} and wall thickness {wall_thickness} '
                          f'must be > 0 m')
-    origins = tuple(_slot_origin(k, size, wall_thickness) for k in range(n))
+    origins = tuple(_slot_frame(k, size, wall_thickness) for k in range(n))
     for k in range(2, n):
         # Beside the arm any size is offered (as container 0 always was); behind it only
         # what the UR10 reaches.
@@ -157,12 +174,13 @@ def _origins(n: int, size: tuple[float, float, float], wall_thickness: float
     return origins
 
 
-def container_origins(n_containers: int = 1,
-                      container_size: Sequence[float] = DEFAULT_CONTAINER_SIZE,
-                      wall_thickness: float = DEFAULT_WALL_THICKNESS
-                      ) -> tuple[tuple[float, float, float], ...]:
-    """The cell's layout: world position (m) of each container's inner floor corner (the
-    container frame's origin; yaw 0, x along its length), container 0 first.
+def container_frames_world(n_containers: int = 1,
+                           container_size: Sequence[float] = DEFAULT_CONTAINER_SIZE,
+                           wall_thickness: float = DEFAULT_WALL_THICKNESS
+                           ) -> tuple[tuple[float, float, float, float], ...]:
+    """The cell's layout: each container's frame in bpp_sim's world, (x, y, z, yaw), container
+    0 first. The origin is the inner floor corner on the side away from the arm, x along the
+    container's length, y toward the arm (module docstring: why).
 
     One and two containers stand beside the arm whatever their size; a third stands behind it
     and must be in the UR10's reach (MIN_REACH). Raises ValueError, saying why and what to do,
@@ -172,16 +190,26 @@ def container_origins(n_containers: int = 1,
     if len(size) != 3:
         raise ValueError(f'container_size needs 3 numbers (length, width, height in m), got '
                          f'{list(container_size)}')
-    return _origins(int(n_containers), size, float(wall_thickness))
+    return _frames(int(n_containers), size, float(wall_thickness))
+
+
+def container_origins(n_containers: int = 1,
+                      container_size: Sequence[float] = DEFAULT_CONTAINER_SIZE,
+                      wall_thickness: float = DEFAULT_WALL_THICKNESS
+                      ) -> tuple[tuple[float, float, float], ...]:
+    """World position (m) of each container frame's origin (`container_frames_world` without
+    the yaw)."""
+    return tuple(f[:3] for f in container_frames_world(n_containers, container_size,
+                                                       wall_thickness))
 
 
 def container_poses_in_base(n_containers: int = 1,
                             container_size: Sequence[float] = DEFAULT_CONTAINER_SIZE,
                             wall_thickness: float = DEFAULT_WALL_THICKNESS
                             ) -> tuple[tuple[float, float, float, float], ...]:
-    """`container_origins` as container frame poses (x, y, z, yaw) in `base`."""
-    return tuple(_in_base(*o) for o in container_origins(n_containers, container_size,
-                                                         wall_thickness))
+    """`container_frames_world` as container frame poses (x, y, z, yaw) in `base`."""
+    return tuple(_in_base(*o) for o in container_frames_world(n_containers, container_size,
+                                                              wall_thickness))
 
 
 def world_pose_in_base() -> tuple[float, float, float, float]:

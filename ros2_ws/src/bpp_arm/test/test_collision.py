@@ -49,7 +49,8 @@ def test_the_scene_holds_every_container_the_conveyor_and_the_pedestal(scene):
                 f'container_{k} wall y+'} <= names
     assert {'conveyor', 'pedestal', 'floor'} <= names
     # The wall of each container next to the arm is the one facing the base.
-    assert scene._arm_side == {'container_0 wall y-', 'container_1 wall y+'}
+    # Every frame's y points toward the arm (bpp_arm.layout): its y+ wall.
+    assert scene._arm_side == {'container_0 wall y+', 'container_1 wall y+'}
 
 
 @pytest.mark.parametrize('k', [0, 1])
@@ -58,11 +59,10 @@ def test_a_plan_found_clears_the_arm_side_wall_the_first_plan_sweeps_through(sce
     # wall's top; another IK branch with a higher transfer clears every sample.
     scene.set_stacks(None)
     size = (0.2, 0.2, 0.2)
-    centre = (0.60, 0.11 if k == 0 else 0.69, 0.1)
+    centre = (0.60, 0.69, 0.1)
     first = _plan(centre, size, k)
     hit = scene.check(first.trajectory.positions, size, parcel_modes(first))
-    assert hit is not None and hit.obstacle == f'container_{k} wall {"y-" if k == 0 else "y+"}' \
-        ' (arm side)'
+    assert hit is not None and hit.obstacle == f'container_{k} wall y+ (arm side)'
     plan = _plan(centre, size, k, scene=scene)
     assert plan.alternatives_tried >= 1
     assert _clear(scene, plan, size)
@@ -70,10 +70,10 @@ def test_a_plan_found_clears_the_arm_side_wall_the_first_plan_sweeps_through(sce
 
 def test_the_plan_clears_a_stack_beside_the_place(scene):
     heights = np.zeros((120, 80))
-    heights[:, :30] = 0.3        # the arm's side of container 0
+    heights[:, 50:] = 0.3        # the arm's side of container 0
     scene.set_stack(heights, 0.01, 0)
     size = (0.2, 0.2, 0.2)
-    plan = _plan((0.6, 0.6, 0.1), size, stacks=[heights, None], scene=scene)
+    plan = _plan((0.6, 0.2, 0.1), size, stacks=[heights, None], scene=scene)
     assert _clear(scene, plan, size)
     scene.set_stacks(None)
 
@@ -82,14 +82,14 @@ def test_no_plan_is_a_collision_error_naming_link_and_obstacle(scene):
     # A tall parcel low in the corner by the arm: the forearm cannot get past the wall.
     scene.set_stacks(None)
     with pytest.raises(CollisionError) as err:
-        _plan((0.10, 0.095, 0.16), (0.17, 0.16, 0.32), scene=scene, yaw=np.pi / 2)
+        _plan((1.10, 0.705, 0.16), (0.17, 0.16, 0.32), scene=scene, yaw=np.pi / 2)
     assert isinstance(err.value, PlanningError)
     assert err.value.link in MOVING_LINKS + (TOOL, PARCEL)
     assert err.value.obstacle and err.value.phase in PHASES
     assert err.value.link in str(err.value) and err.value.obstacle in str(err.value)
     # Every alternative was tried; those that come past the wall's top put a link on it.
     assert len(err.value.tried) >= 10
-    assert any('container_0 wall y- (arm side)' in why for _, why in err.value.tried)
+    assert any('container_0 wall y+ (arm side)' in why for _, why in err.value.tried)
 
 
 def test_no_plan_over_a_tall_stack_names_the_stack(scene):
@@ -107,7 +107,7 @@ def test_the_held_parcel_is_checked_against_the_arm_s_own_links(scene):
     # transfer: the tall parcel hanging under the cup meets the upper arm.
     scene.set_stacks(None)
     size = (0.17, 0.16, 0.32)
-    first = _plan((0.10, 0.095, 0.16), size, yaw=np.pi / 2)
+    first = _plan((1.10, 0.705, 0.16), size, yaw=np.pi / 2)
     hit = scene.check(first.trajectory.positions, size, parcel_modes(first))
     assert hit is not None
     assert (hit.body, hit.obstacle) == (PARCEL, "arm's upper_arm_link")

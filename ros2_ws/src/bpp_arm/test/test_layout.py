@@ -1,5 +1,6 @@
-"""The cell's layout (bpp_arm.layout): one container exactly where it always was, a second one
-mirrored on the arm's -y side, both in reach; more than the UR10 reaches is a clear error."""
+"""The cell's layout (bpp_arm.layout): one container beside the arm, a second one mirrored on
+the arm's -y side, every frame's origin in the corner far from the arm, both in reach; more
+than the UR10 reaches is a clear error."""
 
 import math
 
@@ -7,34 +8,52 @@ import numpy as np
 import pytest
 
 from bpp_arm.layout import (ARM_TO_CONTAINER, BASE_IN_WORLD, CellLayout, container_frame_index,
-                            container_frames, container_origins, container_poses_in_base,
-                            MIN_REACH, world_pose_in_base)
+                            container_frames, container_frames_world, container_origins,
+                            container_poses_in_base, MIN_REACH, world_pose_in_base)
 
 
-def test_one_container_is_exactly_the_cell_of_before():
-    # Bit for bit: bpp_sim builds its world from these numbers.
-    assert container_origins(1) == ((-0.6, 0.45, 0.02),)
-    assert CellLayout().container_poses == ((-0.6, 0.25, -0.85, 0.0),)
-    assert CellLayout().container_pose == (-0.6, 0.25, -0.85, 0.0)
+def test_one_container_beside_the_arm_its_origin_in_the_far_corner():
+    # bpp_sim builds its world from these numbers: the frame's origin is the inner floor
+    # corner away from the arm at the conveyor's end, the frame turned by pi (x along world
+    # -x, y toward the arm).
+    assert container_frames_world(1) == ((0.6, 1.25, 0.02, math.pi),)
+    assert container_origins(1) == ((0.6, 1.25, 0.02),)
+    assert CellLayout().container_poses == (pytest.approx((0.6, 1.05, -0.85, math.pi)),)
     assert CellLayout.for_cell(1) == CellLayout()
     assert world_pose_in_base() == pytest.approx((0.0, -0.2, -0.87, 0.0), abs=1e-15)
-    # Any size: centred on the base in x, the near wall 0.25 m from it, the floor on the ground
-    # (what the physics env always used for other container sizes).
+    # Any size: centred on the base in x, the near wall 0.25 m from it, the floor on the ground.
     for size in [(0.8, 0.8, 0.8), (0.6, 0.4, 0.5), (2.0, 1.5, 1.0)]:
-        assert container_origins(1, size, 0.03) == ((-size[0] / 2, 0.45, 0.03),)
+        origin, = container_origins(1, size, 0.03)
+        assert origin == pytest.approx((size[0] / 2, 0.45 + size[1], 0.03))
+    # The same inner footprint as a yaw-0 frame at the near corner would have.
+    lo, hi = CellLayout().footprint(0)
+    np.testing.assert_allclose(lo, [-0.62, 0.23], atol=1e-12)
+    np.testing.assert_allclose(hi, [0.62, 1.07], atol=1e-12)
+
+
+def test_every_frame_starts_far_from_the_arm_and_points_toward_it():
+    layout = CellLayout.for_cell(2)
+    length, width, _ = layout.container_size
+    for k in range(2):
+        # The origin's side of the container is the far one: y = 0 is further from the
+        # base axis than y = width, at every x.
+        for x in (0.0, length / 2, length):
+            far, near = layout.container_to_base(np.array([[x, 0.0, 0.0], [x, width, 0.0]]), k)
+            assert abs(far[1]) == pytest.approx(ARM_TO_CONTAINER + width)
+            assert abs(near[1]) == pytest.approx(ARM_TO_CONTAINER)
 
 
 def test_two_containers_mirror_each_other_across_the_arm():
     (x0, y0, z0), (x1, y1, z1) = container_origins(2)
-    assert (x0, y0, z0) == (-0.6, 0.45, 0.02)
+    assert (x0, y0, z0) == pytest.approx((0.6, 1.25, 0.02))
     assert (x1, y1, z1) == pytest.approx((-0.6, -0.85, 0.02))
     base_y = BASE_IN_WORLD[1]
     width = 0.8
-    # Each 0.25 m from the base axis, on either side; yaw 0 (axis-aligned with the world).
-    assert y0 - base_y == pytest.approx(ARM_TO_CONTAINER)
+    # Each 0.25 m from the base axis, on either side; container 0 turned by pi.
+    assert y0 - width - base_y == pytest.approx(ARM_TO_CONTAINER)
     assert base_y - (y1 + width) == pytest.approx(ARM_TO_CONTAINER)
     poses = container_poses_in_base(2)
-    assert poses[0] == (-0.6, 0.25, -0.85, 0.0)
+    assert poses[0] == pytest.approx((0.6, 1.05, -0.85, math.pi))
     assert poses[1] == pytest.approx((-0.6, -1.05, -0.85, 0.0))
     layout = CellLayout.for_cell(2)
     assert layout.n_containers == 2 and layout.container_poses == poses
@@ -73,6 +92,7 @@ def test_three_small_containers_fit_as_the_error_says():
     assert [layout.reach(k) for k in range(3)] == [1.0, 1.0, 1.0]
     assert layout.reach(2) >= MIN_REACH
     x2, y2, _ = container_origins(3, size)[2]
+    assert container_frames_world(3, size)[2][3] == 0.0   # x toward the arm
     assert x2 + size[0] == pytest.approx(BASE_IN_WORLD[0] - ARM_TO_CONTAINER)
     assert y2 + size[1] / 2 == pytest.approx(BASE_IN_WORLD[1])
 

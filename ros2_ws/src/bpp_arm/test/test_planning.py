@@ -145,7 +145,7 @@ def test_ur10e_and_home_start():
 
 
 @settings(max_examples=25, deadline=None)
-@given(st.floats(0.05, 1.15), st.floats(0.05, 0.65), st.floats(0.1, 0.4),
+@given(st.floats(0.05, 1.15), st.floats(0.15, 0.75), st.floats(0.1, 0.4),
        st.sampled_from([0.0, math.pi / 2]))
 def test_plans_across_the_container_respect_limits(x, y, h, yaw):
     # Away from the far wall's floor corners (out of reach: bench.ik_coverage counts them).

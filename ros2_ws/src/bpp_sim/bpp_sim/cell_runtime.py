@@ -838,14 +838,15 @@ class CellRuntime:
         else:
             container = self._container_under(pos[0])
             centre = self.cell.containers[container].to_container(pos[0])
-            planned_quat = quat[0]
+            planned_quat = self.cell.containers[container].quat_to_container(quat[0])
         if box_id in self.cell.on_conveyor:
             self.cell.file_parcel(box_id, container, centre, planned_quat)
         else:  # picked again from where it lay: it belongs where it is let go now
             rec = self.cell.parcels[box_id]
             rec.container, rec.planned_centre, rec.planned_quat = container, centre, planned_quat
-            rec.released_centre = self.cell.containers[container].to_container(pos[0])
-            rec.released_quat = quat[0]
+            geom = self.cell.containers[container]
+            rec.released_centre = geom.to_container(pos[0])
+            rec.released_quat = geom.quat_to_container(quat[0])
         self.settling[box_id] = self.sim_time
         push = self.faults['release_push']
         if push:

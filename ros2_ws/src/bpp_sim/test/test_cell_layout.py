@@ -1,6 +1,7 @@
-"""The cell's containers where bpp_arm.layout puts them: one exactly as before, two mirrored
-across the arm, each with its camera, clear of the conveyor and the pedestal, reached by plans
-the arm follows in PyBullet; more than the UR10 reaches is refused."""
+"""The cell's containers where bpp_arm.layout puts them (each frame's origin in the corner far
+from the arm), two mirrored across the arm, each with its camera, clear of the conveyor and
+the pedestal, reached by plans the arm follows in PyBullet; more than the UR10 reaches is
+refused."""
 
 from dataclasses import replace
 
@@ -11,6 +12,7 @@ import pytest
 from bpp_sim.physics.cell import Cell, CellConfig
 from bpp_sim.physics.containers import ContainerGeometry
 from bpp_sim.physics.parcels import ParcelSpec
+from bpp_sim.physics.placement import PlacementErrorModel
 
 layout_mod = pytest.importorskip('bpp_arm.layout')
 planning = pytest.importorskip('bpp_arm.planning')
@@ -24,14 +26,40 @@ def cell():
     c.close()
 
 
-def test_one_container_stands_exactly_where_it_did():
+def test_one_container_stands_beside_the_arm_its_frame_from_the_far_corner():
     geom = CellConfig().container_geometry(0)
-    assert geom.origin == (-0.6, 0.45, 0.02)
-    assert geom == replace(ContainerGeometry(), origin=(-0.6, 0.45, 0.02))
-    # The physics env's other sizes: what it placed by hand before, to the bit.
+    assert geom.origin == (0.6, 1.25, 0.02) and geom.yaw == pytest.approx(np.pi)
+    assert geom == replace(ContainerGeometry(), origin=(0.6, 1.25, 0.02), yaw=np.pi)
+    # Its walls stand where a yaw-0 container with its origin by the arm had them.
+    np.testing.assert_allclose(geom.to_world([[0.0, 0.0, 0.0], [1.2, 0.8, 0.0]]),
+                               [[0.6, 1.25, 0.02], [-0.6, 0.45, 0.02]], atol=1e-12)
     for inner, t in [((0.8, 0.8, 0.8), 0.02), ((1.0, 0.6, 0.5), 0.03)]:
         cfg = CellConfig(container=ContainerGeometry(*inner, wall_thickness=t))
-        assert cfg.container_geometry(0).origin == (-inner[0] / 2, 0.45, t)
+        assert cfg.container_geometry(0).origin == pytest.approx((inner[0] / 2, 0.45 + inner[1],
+                                                                  t))
+
+
+def test_a_parcel_in_the_turned_frame_is_where_the_frame_and_the_camera_say():
+    # Container 0 (yaw pi): a parcel planned at its frame's (0.2, 0.15) stands by the far
+    # wall at the conveyor's end in the world, and its camera's heightmap shows it there.
+    c = Cell(CellConfig())
+    try:
+        spec = ParcelSpec('a', (0.3, 0.2, 0.25), 2.0)
+        rec = c.place_direct(spec, 0, np.array([0.2, 0.15, 0.125]), 0.0,
+                             np.random.default_rng(0),
+                             PlacementErrorModel.exact())
+        c.settle()
+        _, pos, _ = c.box_poses(['a'])
+        np.testing.assert_allclose(pos[0][:2], [0.6 - 0.2, 1.25 - 0.15], atol=0.01)
+        out = c.outcomes()['a']
+        assert out['status'] == 'placed' and out['tilt'] < 0.02
+        np.testing.assert_allclose(out['centre'][:2], [0.2, 0.15], atol=0.01)
+        assert rec.container == 0
+        hm = c.observe(0, (120, 80), 0.01).heights
+        assert hm[6:34, 6:24].min() > 0.22          # the box: x 0.05-0.35, y 0.05-0.25 m
+        assert hm[40:110, 5:75].max() < 0.02 and hm[5:110, 30:75].max() < 0.02
+    finally:
+        c.close()
 
 
 def test_the_cell_and_the_planner_share_the_container_poses(cell):

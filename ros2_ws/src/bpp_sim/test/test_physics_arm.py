@@ -205,7 +205,7 @@ def _place_by_the_arm_side_wall(cell, box_id, scene):
     size = (0.2, 0.2, 0.2)
     cell.spawn_at_pick(ParcelSpec.from_size(box_id, size))
     cell.step(0.1)
-    centre = np.array([0.60, 0.11, 0.10])
+    centre = np.array([0.60, 0.69, 0.10])   # y toward the arm: the wall at y = 0.8 m
     top, obstacles = layout.transfer_obstacles(0)
     plan = planning.plan_pick_and_place(
         layout.pick_tcp(size[2]), layout.place_tcp(centre, size[2] + 0.01),

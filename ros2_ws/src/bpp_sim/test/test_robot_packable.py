@@ -37,15 +37,15 @@ def test_candidate_tcp_is_the_top_face_centre():
 
 
 def test_the_near_arm_side_corner_under_a_tall_stack_is_masked(checker):
-    # A tall parcel (top 0.4 m) in the corner by the arm of each container (y = 0 in container
-    # 0, y = 0.8 m in its mirror, container 1), and the same parcel in the middle.
+    # A tall parcel (top 0.4 m) in a corner by the arm of each container (y = 0.8 m: every
+    # frame's y points toward the arm), and the same parcel in the middle.
     box = (17, 16, 32)
-    rows = [(0, 0, 0, 8, 1, *box), (1, 0, 80 - box[1], 8, 1, *box),
+    rows = [(0, 0, 80 - box[1], 8, 1, *box), (1, 0, 80 - box[1], 8, 1, *box),
             (0, 52, 32, 8, 1, *box), (1, 52, 32, 8, 1, *box)]
     mask = reach_mask(checker, _cands(rows), np.ones(4, dtype=bool), 0.01, 0.32, 0.01, 'yaw')
     assert mask.tolist() == [False, False, True, True]
     # High enough, the corner is reached: the forearm passes over the wall.
-    high = [(0, 0, 0, 44, 1, *box)]   # top 0.77 m
+    high = [(0, 0, 80 - box[1], 44, 1, *box)]   # top 0.77 m
     assert reach_mask(checker, _cands(high), np.ones(1, dtype=bool), 0.01, 0.32, 0.01,
                       'yaw').tolist() == [True]
 

@@ -73,15 +73,19 @@ def fit_fov_deg(params: CameraParams, length: float, width: float, wall_height: 
 
 
 class DepthCamera:
-    """A camera looking straight down at `target` (world), image columns along world +x."""
+    """A camera looking straight down at `target` (world), image columns along world +x
+    turned by `yaw` about z (the container's x, mounted over a container of that yaw)."""
 
-    def __init__(self, params: CameraParams, target: np.ndarray, fov_deg: float) -> None:
+    def __init__(self, params: CameraParams, target: np.ndarray, fov_deg: float,
+                 yaw: float = 0.0) -> None:
         self.params = params
         self.fov_deg = float(fov_deg)
         self.target = np.asarray(target, dtype=float)
         self.position = self.target + np.array([0.0, 0.0, params.mount_height])
-        # Optical z down (-world z), optical x along +world x, so optical y is -world y.
-        self.rotation = look_at_rotation(forward=[0, 0, -1], down=[0, -1, 0])
+        # Optical z down (-world z), optical x along +world x (turned by yaw), so optical y is
+        # -world y (turned by yaw).
+        c, s = np.cos(yaw), np.sin(yaw)
+        self.rotation = look_at_rotation(forward=[0, 0, -1], down=[s, -c, 0])
         fy = (params.height / 2) / np.tan(np.deg2rad(self.fov_deg) / 2)
         self.fx = self.fy = float(fy)
         # TinyRenderer samples pixel u at NDC x = 2u / W - 1, and (its rows are flipped) row v at

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import pybullet as pb
 
-from bpp_arm.layout import container_origins
+from bpp_arm.layout import container_frames_world
 from bpp_sim.physics.camera import CameraParams, DepthCamera, fit_fov_deg
 from bpp_sim.physics.containers import ContainerGeometry, spawn_container
 from bpp_sim.physics.conveyor import ConveyorParams
@@ -34,12 +34,13 @@ RELEASE_SLACK = 0.04
 @dataclass(frozen=True)
 class CellConfig:
     """Everything that shapes the cell. Where its containers stand is bpp_arm.layout's cell
-    (`container_origins`), the definition the arm's planner takes its container poses from:
-    container 0 beside the arm on +y, container 1 its mirror on -y, a third (small ones only)
-    behind the arm."""
+    (`container_frames_world`), the definition the arm's planner takes its container poses
+    from: container 0 beside the arm on +y, container 1 its mirror on -y, a third (small ones
+    only) behind the arm; each frame's origin in the corner far from the arm."""
 
     n_containers: int = 1
-    # Size and look of every container (its `origin` is ignored: the layout places each).
+    # Size and look of every container (its `origin` and `yaw` are ignored: the layout places
+    # each).
     container: ContainerGeometry = field(default_factory=ContainerGeometry)
     camera: CameraParams = field(default_factory=CameraParams)
     physics: PhysicsParams = field(default_factory=PhysicsParams)
@@ -62,16 +63,21 @@ class CellConfig:
             raise ValueError(f'n_containers must be >= 1, got {self.n_containers}')
         if not self.suction_reach > 0:
             raise ValueError(f'suction_reach must be > 0 m, got {self.suction_reach}')
-        self.container_origins()   # too many containers, out of reach: say so now
+        self.container_frames()   # too many containers, out of reach: say so now
+
+    def container_frames(self) -> tuple[tuple[float, float, float, float], ...]:
+        """World pose (x, y, z, yaw) of every container's frame (bpp_arm.layout's cell)."""
+        g = self.container
+        return container_frames_world(self.n_containers, (g.length, g.width, g.height),
+                                      g.wall_thickness)
 
     def container_origins(self) -> tuple[tuple[float, float, float], ...]:
-        """World position of every container's inner floor corner (bpp_arm.layout's cell)."""
-        g = self.container
-        return container_origins(self.n_containers, (g.length, g.width, g.height),
-                                 g.wall_thickness)
+        """World position of every container frame's origin."""
+        return tuple(f[:3] for f in self.container_frames())
 
     def container_geometry(self, index: int) -> ContainerGeometry:
-        return replace(self.container, origin=self.container_origins()[index])
+        x, y, z, yaw = self.container_frames()[index]
+        return replace(self.container, origin=(x, y, z), yaw=yaw)
 
 
 # An arm link and an obstacle closer than this (m; negative: penetrating) touch.
@@ -100,7 +106,7 @@ class Cell:
         g0 = self.containers[0]
         fov = self.config.camera.fov_deg or fit_fov_deg(self.config.camera, g0.length,
                                                         g0.width, g0.height)
-        self.cameras = [DepthCamera(self.config.camera, g.centre_world, fov)
+        self.cameras = [DepthCamera(self.config.camera, g.centre_world, fov, yaw=g.yaw)
                         for g in self.containers]
         self.parcels: dict[str, ParcelRecord] = {}
         self.on_conveyor: dict[str, tuple[ParcelSpec, int]] = {}
@@ -172,7 +178,8 @@ class Cell:
         offset, dyaw = error.sample(rng)
         quat = quat_from_matrix(rotation_matrices(quat_from_yaw(dyaw))[0] @ planned)
         release = self._clear_release(spec, container, centre + offset, quat)
-        body = spawn_parcel(self.world, spec, self.containers[container].to_world(release), quat)
+        geom = self.containers[container]
+        body = spawn_parcel(self.world, spec, geom.to_world(release), geom.quat_to_world(quat))
         rec = ParcelRecord(spec, body, container, centre.copy(), quat_from_matrix(planned),
                            release, quat)
         self.parcels[spec.id] = rec
@@ -198,7 +205,8 @@ class Cell:
         if not others:
             return centre
         pos, quats = self.world.poses([r.body for r in others])
-        other_half = world_extents(np.array([r.spec.size for r in others]), quats) / 2
+        other_half = world_extents(np.array([r.spec.size for r in others]),
+                                   geom.quat_to_container(quats)) / 2
         other_c = geom.to_container(pos)
         other_lo, other_hi = other_c - other_half, other_c + other_half
         squeezed = np.zeros(len(others), dtype=bool)
@@ -293,14 +301,15 @@ class Cell:
             if not sel:
                 continue
             centres = geom.to_container(pos[sel])
+            quats = geom.quat_to_container(quat[sel])
             planned = np.array([self.parcels[ids[n]].planned_centre for n in sel])
             planned_q = np.array([self.parcels[ids[n]].planned_quat for n in sel])
-            status, displaced, tilt, disp = classify(geom, centres, quat[sel], planned,
+            status, displaced, tilt, disp = classify(geom, centres, quats, planned,
                                                      planned_q, self.config.outcome)
             for m, n in enumerate(sel):
                 out[ids[n]] = {'status': str(status[m]), 'displaced': bool(displaced[m]),
                                'tilt': float(tilt[m]), 'displacement': float(disp[m]),
-                               'container': k, 'centre': centres[m], 'quat': quat[n]}
+                               'container': k, 'centre': centres[m], 'quat': quats[m]}
         return out
 
     def settled_extents(self, box_id: str, quat: np.ndarray) -> np.ndarray:
@@ -369,9 +378,9 @@ class Cell:
         if container not in self._view_bodies:
             geom, apex = self.containers[container], np.asarray(
                 self.cameras[container].position, dtype=float)
-            o = geom.origin_array
-            corners = [o, o + [geom.length, 0, 0], o + [geom.length, geom.width, 0],
-                       o + [0, geom.width, 0]]
+            corners = list(geom.to_world(np.array(
+                [[0.0, 0.0, 0.0], [geom.length, 0.0, 0.0], [geom.length, geom.width, 0.0],
+                 [0.0, geom.width, 0.0]])))
             # A convex hull of its vertices; it collides with nothing (mask 0) and is queried
             # with getClosestPoints only.
             shape = pb.createCollisionShape(
@@ -462,9 +471,10 @@ class Cell:
         del self.on_conveyor[box_id]
         self.conveyor.take(body)
         pos, quat = self.world.poses([body])
+        geom = self.containers[container]
         rec = ParcelRecord(spec, body, container, np.asarray(planned_centre, dtype=float),
-                           np.asarray(planned_quat, dtype=float),
-                           self.containers[container].to_container(pos[0]), quat[0])
+                           np.asarray(planned_quat, dtype=float), geom.to_container(pos[0]),
+                           geom.quat_to_container(quat[0]))
         self.parcels[box_id] = rec
         return rec
 
@@ -529,9 +539,8 @@ class Cell:
 
     def container_from_optical(self, container: int) -> np.ndarray:
         """4x4 pose of container `container`'s camera optical frame in the container frame."""
-        t = self.cameras[container].pose_world()
-        t[:3, 3] = self.containers[container].to_container(t[:3, 3])
-        return t
+        return np.linalg.inv(self.containers[container].world_from_container()) \
+            @ self.cameras[container].pose_world()
 
     def camera_info(self, container: int) -> dict:
         return self.cameras[container].camera_info(frame_id=f'container_{container}_camera_'
@@ -556,8 +565,9 @@ class Cell:
     def render_view(self, width: int = 640, height: int = 480,
                     distance: float | None = None) -> np.ndarray:
         """An RGB picture of the whole cell from an oblique viewpoint (H, W, 3) uint8."""
-        lo = np.min([g.origin_array for g in self.containers], axis=0)
-        hi = np.max([g.origin_array + [g.length, g.width, 0.0] for g in self.containers], axis=0)
+        corners = np.concatenate([g.to_world(np.array([[0.0, 0.0, 0.0], [g.length, g.width, 0.0]]))
+                                  for g in self.containers])
+        lo, hi = corners.min(axis=0), corners.max(axis=0)
         target = (lo + hi) / 2 + [0.0, 0.0, self.containers[0].height / 2]
         if self.arm is not None:
             target = (target + self.arm.base_position) / 2

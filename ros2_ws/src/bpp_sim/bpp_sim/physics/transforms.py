@@ -94,3 +94,15 @@ def relative_tilts(quats_xyzw: np.ndarray, planned_xyzw: np.ndarray) -> np.ndarr
     # The box axis that was planned vertical is p^T e_z; where it points now is r p^T e_z.
     up_now = np.einsum('nij,nj->ni', r, p[:, 2, :])
     return np.arccos(np.clip(up_now[:, 2], -1.0, 1.0))
+
+
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a * b of quaternions xyzw (broadcast over leading axes): the rotation
+    b, then a."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    ax, ay, az, aw = np.moveaxis(a, -1, 0)
+    bx, by, bz, bw = np.moveaxis(b, -1, 0)
+    return np.stack([aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw,
+                     aw * bw - ax * bx - ay * by - az * bz], axis=-1)
