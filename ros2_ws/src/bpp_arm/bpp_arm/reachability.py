@@ -2,8 +2,9 @@
 each container, refined by the planner's full, swept check for the few placements a policy
 wants.
 
-`ReachabilityMap` holds, per container, per node of a 5 cm grid over its floor (from one node
-inside the walls to one node inside) and per yaw (0 and pi/2 in the container frame), the
+`ReachabilityMap` holds, per container, per node of a grid over its floor (every 5 cm from one
+node inside the walls to one node inside, and every 1 cm between a wall's first two nodes,
+where a wrist's few centimetres decide) and per yaw (0 and pi/2 in the container frame), the
 lowest TCP height (the parcel's top above the container's floor, m) from which the straight
 descend from above the walls is free of collisions of the arm's links and the tool with the
 cell (every container, the conveyor, the pedestal; no stack), on some IK branch and either
@@ -42,51 +43,67 @@ CHECK_ALTERNATIVES = 8
 CHECK_MARGIN = 0.005
 
 
+def map_nodes(length: float, cell: float = 0.05, band_step: float = 0.01) -> np.ndarray:
+    """Node coordinates (m) along a container side of this length: every `cell` from one cell
+    inside each wall, and every `band_step` between each wall's first two nodes."""
+    grid = cell * np.arange(1, int(round(length / cell)))
+    band = np.arange(cell + band_step, 2 * cell - 1e-9, band_step) if band_step > 0 else []
+    nodes = np.concatenate([grid, band, length - np.asarray(band)])
+    return np.unique(np.round(nodes, 9))
+
+
 @dataclass
 class ReachabilityMap:
     """Lowest reachable TCP height per container, map node and container yaw (inf: none)."""
 
-    cell: float                 # node spacing (m)
+    xs: np.ndarray              # (nx,) node x (m, container frame), increasing
+    ys: np.ndarray              # (ny,) node y
     min_top: np.ndarray         # (n_containers, nx, ny, 2) m above each container's floor
     height_step: float          # m between the heights checked
+    cell: float = 0.05          # the regular grid's spacing (m)
 
     def nodes(self) -> tuple[np.ndarray, np.ndarray]:
-        """x and y (m, container frame) of the map's nodes: every `cell` from one cell inside
-        the walls to one cell inside the opposite wall."""
-        _, nx, ny, _ = self.min_top.shape
-        return self.cell * np.arange(1, nx + 1), self.cell * np.arange(1, ny + 1)
+        """x and y (m, container frame) of the map's nodes."""
+        return self.xs, self.ys
 
     def lookup(self, container: np.ndarray, x: np.ndarray, y: np.ndarray, top: np.ndarray,
                yaw_index: np.ndarray) -> np.ndarray:
         """Whether TCP positions (x, y container frame, top above its floor, m) at yaw index
         0 / 1 are reachable: at or above the map's height at each of the (up to four) nodes
         around the position (a position between nodes is as hard as the harder; the swept
-        check of the chosen placement refines it)."""
-        _, nx, ny, _ = self.min_top.shape
-        fx = np.asarray(x, float) / self.cell - 1.0     # node index as a real number
-        fy = np.asarray(y, float) / self.cell - 1.0
+        check of the chosen placement refines it). Vectorised: a few array look-ups for any
+        number of positions."""
+        x = np.asarray(x, float)
+        y = np.asarray(y, float)
         k = np.asarray(container, int)
         w = np.asarray(yaw_index, int)
-        need = np.full(np.shape(fx), -np.inf)
-        for i in (np.floor(fx + 1e-9), np.ceil(fx - 1e-9)):
-            for j in (np.floor(fy + 1e-9), np.ceil(fy - 1e-9)):
-                ii = np.clip(i.astype(int), 0, nx - 1)
-                jj = np.clip(j.astype(int), 0, ny - 1)
-                need = np.maximum(need, self.min_top[k, ii, jj, w])
+        nx, ny = len(self.xs), len(self.ys)
+        # The nodes at or just below and at or just above each position (one node when it is
+        # on one), clipped to the outermost nodes.
+        xl = np.clip(np.searchsorted(self.xs, x + 1e-9, 'right') - 1, 0, nx - 1)
+        xh = np.clip(np.searchsorted(self.xs, x - 1e-9, 'left'), 0, nx - 1)
+        yl = np.clip(np.searchsorted(self.ys, y + 1e-9, 'right') - 1, 0, ny - 1)
+        yh = np.clip(np.searchsorted(self.ys, y - 1e-9, 'left'), 0, ny - 1)
+        m = self.min_top
+        need = np.maximum(np.maximum(m[k, xl, yl, w], m[k, xl, yh, w]),
+                          np.maximum(m[k, xh, yl, w], m[k, xh, yh, w]))
         return np.asarray(top, float) >= need - 1e-9
 
     def coverage(self, container: int, heights: np.ndarray) -> np.ndarray:
-        """(len(heights), 2) share of a container's nodes reachable at each TCP height, per
-        yaw."""
+        """(len(heights), 2) share of a container's regular-grid nodes reachable at each TCP
+        height, per yaw."""
         h = np.asarray(heights, float)
-        return (h[:, None, None, None] >= self.min_top[container][None]).mean(axis=(1, 2))
+        on_x = np.isclose(np.mod(self.xs / self.cell + 0.5, 1.0), 0.5)
+        on_y = np.isclose(np.mod(self.ys / self.cell + 0.5, 1.0), 0.5)
+        grid = self.min_top[container][np.ix_(on_x, on_y)]
+        return (h[:, None, None, None] >= grid[None]).mean(axis=(1, 2))
 
 
 def _key(layout: CellLayout, robot: str, config: CollisionConfig, cell: float,
-         height_step: float) -> str:
+         height_step: float, band_step: float) -> str:
     # The map has no stack: only what the links and the tool clear matters.
     scene = {k: v for k, v in asdict(config).items() if not k.startswith('stack')}
-    text = json.dumps([asdict(layout), robot, scene, cell, height_step, 3],
+    text = json.dumps([asdict(layout), robot, scene, cell, height_step, band_step, 4],
                       sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -98,18 +115,18 @@ def _cache_path(key: str) -> Path:
 
 
 def build_map(scene: PlanningScene, cell: float = 0.05, height_step: float = 0.05,
-              cache: bool = True) -> ReachabilityMap:
+              cache: bool = True, band_step: float = 0.01) -> ReachabilityMap:
     """The reachability map of every container of the scene's layout (walls, no stack)."""
     lay = scene.layout
-    key = _key(lay, scene.robot, scene.config, cell, height_step)
+    key = _key(lay, scene.robot, scene.config, cell, height_step, band_step)
     path = _cache_path(key)
     if cache and path.is_file():
         data = np.load(path)
-        return ReachabilityMap(float(data['cell']), data['min_top'],
-                               float(data['height_step']))
+        return ReachabilityMap(data['xs'], data['ys'], data['min_top'],
+                               float(data['height_step']), float(data['cell']))
     length, width, height = lay.container_size
-    xs = cell * np.arange(1, int(round(length / cell)))
-    ys = cell * np.arange(1, int(round(width / cell)))
+    xs = map_nodes(length, cell, band_step)
+    ys = map_nodes(width, cell, band_step)
     # From above the walls down to the floor, top first.
     tops = np.arange(height + height_step, -1e-9, -height_step)
     min_top = np.full((lay.n_containers, len(xs), len(ys), len(YAWS)), np.inf)
@@ -126,9 +143,9 @@ def build_map(scene: PlanningScene, cell: float = 0.05, height_step: float = 0.0
     if cache:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(f'.{os.getpid()}.tmp.npz')
-        np.savez(tmp, cell=cell, min_top=min_top, height_step=height_step)
+        np.savez(tmp, xs=xs, ys=ys, cell=cell, min_top=min_top, height_step=height_step)
         os.replace(tmp, path)
-    return ReachabilityMap(cell, min_top, height_step)
+    return ReachabilityMap(xs, ys, min_top, height_step, cell)
 
 
 def _lowest_clear(scene: PlanningScene, points: np.ndarray, tops: np.ndarray,
