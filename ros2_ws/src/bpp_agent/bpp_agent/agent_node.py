@@ -453,7 +453,10 @@ class AgentNode(Node):
         c = cands.at(index)
         cs = self.cell_size
         dx, dy, _ = c['size']
-        centre = np.array([(c['x'] + dx / 2) * cs, (c['y'] + dy / 2) * cs,
+        # Where the goal will send it: leaned as _decide leans it.
+        lean = self.release_lean(int(c['container']), int(c['x']), int(c['y']), int(dx),
+                                 int(dy), int(c['z']))
+        centre = np.array([(c['x'] + dx / 2) * cs + lean[0], (c['y'] + dy / 2) * cs + lean[1],
                            c['z'] * cs + size_m[2] / 2])
         try:
             self.checker.plan(int(c['container']), centre, tuple(size_m),
@@ -539,7 +542,7 @@ class AgentNode(Node):
         check = None
         if self.checker is not None:
             mask = reach_mask(self.checker, cands, mask, self.cell_size, size_m[2],
-                              self.release_height, self.orientations)
+                              self.release_height, self.orientations, list(heights_m))
             pick = self._pick_in_base(q.pick_pose)
             check = lambda i: self._plannable(cands, i, size_m, heights_m, pick)  # noqa: E731
             if not mask.any():

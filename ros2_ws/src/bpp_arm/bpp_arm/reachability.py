@@ -7,14 +7,17 @@ node inside the walls to one node inside, and every 1 cm between a wall's first 
 where a wrist's few centimetres decide) and per yaw (0 and pi/2 in the container frame), the
 lowest TCP height (the parcel's top above the container's floor, m) from which the straight
 descend from above the walls is free of collisions of the arm's links and the tool with the
-cell (every container, the conveyor, the pedestal; no stack), on some IK branch and either
-way round (the suction cup is symmetric). Below that height, or at a node never reached, the
+cell (every container, the conveyor, the pedestal; no stack), on the ready pose's IK branch
+(MAP_BRANCHES: the one the planner's first plans use) and either way round (the suction cup
+is symmetric). Below that height, or at a node never reached, the
 place is masked. Built once per layout and collision settings with the planning scene's
 queries, and cached on disk (BPP_CACHE_DIR, else ~/.cache/bpp_cell).
 
 `PlaceChecker` is what the agent uses: `mask(...)` (a vectorised map look-up for every
-candidate) and `plan(...)` (the full pick-and-place against the scene with the observed
-stacks, bpp_arm.planning). bpp_sim.robot_packable's `select` is the refine loop.
+candidate), `tool_clear(...)` (the suction tool's straight descend against the observed
+stacks, grown as the planning scene grows them, for every candidate at once) and `plan(...)`
+(the full pick-and-place against the scene with the observed stacks, bpp_arm.planning).
+bpp_sim.robot_packable's `select` is the refine loop.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bpp_arm.collision import CollisionConfig, PlanningScene
+from bpp_arm.collision import CollisionConfig, dilate, NOISE_FLOOR, PlanningScene
 from bpp_arm.kinematics import inverse_batch
 from bpp_arm.layout import CellLayout, READY_BRANCH
 from bpp_arm.planning import _tool0_pose, PickPlaceConfig, PickPlacePlan, plan_pick_and_place
@@ -37,6 +40,12 @@ YAWS = (0.0, math.pi / 2)
 # How many of the planner's alternatives the refine check tries (the arm node tries them
 # all, so what the check accepts, the arm node plans too).
 CHECK_ALTERNATIVES = 8
+# IK branches the map counts: the ready pose's. The planner plans on the branch nearest the
+# joints it comes from (the ready pose's) and tries another branch only as a late alternative,
+# after a joint move between branches that often sweeps the parcel down; a map over every
+# branch offered places (by the arm-side wall near the container's ends, elbow or shoulder
+# flipped) that the refine check then refused after all its alternatives.
+MAP_BRANCHES = (READY_BRANCH,)
 # The agent's checks keep this much more clearance (m) than the arm node's 1 cm: the arm node
 # plans the same goal again from the measured joints (a few mrad from the ready pose), and a
 # plan the check passed by a hair must still pass there.
@@ -99,11 +108,29 @@ class ReachabilityMap:
         return (h[:, None, None, None] >= grid[None]).mean(axis=(1, 2))
 
 
+def disc_max(grid: np.ndarray, radius: int) -> np.ndarray:
+    """Each cell the highest of the cells within `radius` cells of it (a disc; edges
+    clamped), vectorised."""
+    g = np.asarray(grid, dtype=float)
+    if radius <= 0:
+        return g.copy()
+    p = np.pad(g, radius, mode='edge')
+    n, m = g.shape
+    out = g.copy()
+    for dx in range(-radius, radius + 1):
+        for dy in range(-radius, radius + 1):
+            if dx * dx + dy * dy <= radius * radius:
+                np.maximum(out, p[radius + dx:radius + dx + n, radius + dy:radius + dy + m],
+                           out=out)
+    return out
+
+
 def _key(layout: CellLayout, robot: str, config: CollisionConfig, cell: float,
          height_step: float, band_step: float) -> str:
     # The map has no stack: only what the links and the tool clear matters.
     scene = {k: v for k, v in asdict(config).items() if not k.startswith('stack')}
-    text = json.dumps([asdict(layout), robot, scene, cell, height_step, band_step, 4],
+    text = json.dumps([asdict(layout), robot, scene, cell, height_step, band_step,
+                       list(MAP_BRANCHES), 5],
                       sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -151,15 +178,14 @@ def build_map(scene: PlanningScene, cell: float = 0.05, height_step: float = 0.0
 def _lowest_clear(scene: PlanningScene, points: np.ndarray, tops: np.ndarray,
                   place_yaw: float) -> float:
     """Lowest top reached along the vertical line (points from the top down) without a
-    collision of the links or the tool, over IK branches (the ready one first) and both
-    ways round; inf when not even the top is clear."""
+    collision of the links or the tool, over MAP_BRANCHES and both ways round; inf when not
+    even the top is clear."""
     best = math.inf
     tcp = scene.layout.tcp_offset
     for yaw in (place_yaw, place_yaw + math.pi):
         poses = np.stack([_tool0_pose(p, yaw, tcp) for p in points])
         sols, valid = inverse_batch(poses, scene.robot)
-        order = [READY_BRANCH] + [b for b in range(8) if b != READY_BRANCH]
-        for b in order:
+        for b in MAP_BRANCHES:
             lowest = math.inf
             for n in range(len(points)):
                 if not valid[n, b] or scene.check(sols[n, b][None], every=True) is not None:
@@ -207,6 +233,45 @@ class PlaceChecker:
         """Reachable per candidate: TCP (the parcel's top-face centre) at x, y, top (m, its
         container's frame), yaw index 0 (along the container) or 1 (turned by pi/2)."""
         return self.map.lookup(container, x_m, y_m, top_m, yaw_index)
+
+    def tool_columns(self, heightmaps_m) -> list[np.ndarray | None]:
+        """Per container, the highest grown stack (m) within the suction tool's radius plus
+        the clearance of each cell: the stack as the planning scene builds it (edge cells
+        left out, grown by stack_dilation cells, raised by stack_margin), its maximum over a
+        disc. None for an empty container. Once per decision: `tool_clear` looks it up."""
+        cfg = self.scene.config
+        out: list[np.ndarray | None] = []
+        for hm in (heightmaps_m or []):
+            if hm is None or np.size(hm) == 0:
+                out.append(None)
+                continue
+            h = np.array(hm, dtype=float)
+            cell = self.layout.container_size[0] / h.shape[0]
+            h[:1, :] = h[-1:, :] = 0.0
+            h[:, :1] = h[:, -1:] = 0.0
+            grown = dilate(h, cfg.stack_dilation)
+            grown = np.where(grown > NOISE_FLOOR, grown + cfg.stack_margin, 0.0)
+            r = int(math.floor((cfg.tool_radius + cfg.clearance) / cell + 0.5))
+            out.append(disc_max(grown, r))
+        return out
+
+    def tool_clear(self, columns, container: np.ndarray, x_m: np.ndarray, y_m: np.ndarray,
+                   top_m: np.ndarray) -> np.ndarray:
+        """Per candidate: the suction tool comes straight down to its TCP (x, y, top, m, its
+        container's frame) clear of the grown stack (columns: `tool_columns`)."""
+        k = np.asarray(container, int)
+        ok = np.ones(np.shape(k), dtype=bool)
+        clearance = self.scene.config.clearance
+        for c, col in enumerate(columns):
+            sel = k == c
+            if col is None or not sel.any():
+                continue
+            cell = self.layout.container_size[0] / col.shape[0]
+            i = np.clip((np.asarray(x_m, float)[sel] / cell).astype(int), 0, col.shape[0] - 1)
+            j = np.clip((np.asarray(y_m, float)[sel] / cell).astype(int), 0, col.shape[1] - 1)
+            # The cup face keeps the clearance above what is under the tool's disc too.
+            ok[sel] = col[i, j] <= np.asarray(top_m, float)[sel] - clearance + 1e-9
+        return ok
 
     def plan(self, container: int, centre: np.ndarray, size: tuple[float, float, float],
              yaw_index: int, heightmaps_m, release: float = 0.01,

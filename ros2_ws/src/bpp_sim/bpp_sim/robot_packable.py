@@ -3,9 +3,10 @@
 Two layers, both from bpp_arm.reachability:
 
 1. `reach_mask`: the precomputed reachability map, looked up for every candidate at once (the
-   TCP at the candidate's top-face centre, its yaw, in its container): candidates the arm
-   cannot reach without a link or tool collision with the cell are masked before the policy
-   sees them.
+   TCP at the candidate's top-face centre, its yaw, in its container), and the suction tool's
+   straight descend against the observed stacks as the planning scene grows them: candidates
+   the arm cannot reach without a link or tool collision with the cell, or whose tool would
+   meet a neighbour, are masked before the policy sees them.
 2. `select`: the policy picks among the rest; its choice is planned in full against the
    observed stacks (`check(index)`: None when the plan clears, else the reason); a choice that
    fails is masked and the policy asked again, at most `tries` times.
@@ -40,14 +41,22 @@ def candidate_tcp(cands: Candidates, cell: float, box_height: float, release: fl
 
 
 def reach_mask(checker, cands: Candidates, mask: np.ndarray, cell: float,
-               box_height: float, release: float, orientations: str) -> np.ndarray:
-    """mask AND the reachability map (checker: bpp_arm.reachability.PlaceChecker)."""
+               box_height: float, release: float, orientations: str,
+               heightmaps_m=None) -> np.ndarray:
+    """mask AND the reachability map AND (heightmaps_m given: every container's observed
+    heights, m) the suction tool's descend clear of the grown stacks (checker:
+    bpp_arm.reachability.PlaceChecker). A few array look-ups for all candidates."""
     out = np.asarray(mask, dtype=bool).copy()
     idx = np.flatnonzero(out)
     if idx.size == 0:
         return out
     x, y, top, yaw = candidate_tcp(cands, cell, box_height, release, orientations)
-    out[idx] = checker.mask(cands.container[idx], x[idx], y[idx], top[idx], yaw[idx])
+    k = cands.container[idx]
+    ok = checker.mask(k, x[idx], y[idx], top[idx], yaw[idx])
+    if heightmaps_m is not None:
+        ok &= checker.tool_clear(checker.tool_columns(heightmaps_m), k, x[idx], y[idx],
+                                 top[idx])
+    out[idx] = ok
     return out
 
 

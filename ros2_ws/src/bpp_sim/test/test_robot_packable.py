@@ -50,6 +50,47 @@ def test_the_near_arm_side_corner_under_a_tall_stack_is_masked(checker):
                       'yaw').tolist() == [True]
 
 
+def test_a_parcel_by_a_wall_is_looked_up_on_the_wall_band(checker):
+    # A 0.34 x 0.12 m parcel flush against the far wall (y = 0) of an empty container: its TCP
+    # 7 cm from the wall is between the 5 cm grid's first two nodes, where the band's 1 cm
+    # nodes say the wrist clears the wall (on the 5 cm grid alone it was masked).
+    rows = [(0, 40, 0, 0, 0, 36, 14, 29)]
+    assert reach_mask(checker, _cands(rows), np.ones(1, dtype=bool), 0.01, 0.29, 0.01,
+                      'yaw').tolist() == [True]
+    assert 0.07 in np.round(checker.map.ys, 9) and 0.06 in np.round(checker.map.ys, 9)
+
+
+def test_the_tool_column_masks_a_place_under_a_taller_neighbour(checker):
+    # A 0.1 m box in the middle of container 0 beside a 0.5 m tall neighbour: the suction
+    # tool's descend would meet the neighbour (grown as the planning scene grows it); with a
+    # neighbour no taller than the box, or further away, it clears.
+    box = (12, 12, 10)
+    rows = [(0, 50, 30, 0, 0, *box)]
+    heights = np.zeros((120, 80))
+    heights[62:90, 30:60] = 0.5
+    mask = reach_mask(checker, _cands(rows), np.ones(1, dtype=bool), 0.01, 0.1, 0.01, 'yaw',
+                      [heights, None])
+    assert mask.tolist() == [False]
+    low = np.where(heights > 0, 0.05, 0.0)
+    assert reach_mask(checker, _cands(rows), np.ones(1, dtype=bool), 0.01, 0.1, 0.01, 'yaw',
+                      [low, None]).tolist() == [True]
+    far = np.zeros((120, 80))
+    far[80:110, 30:60] = 0.5
+    assert reach_mask(checker, _cands(rows), np.ones(1, dtype=bool), 0.01, 0.1, 0.01, 'yaw',
+                      [far, None]).tolist() == [True]
+    # The swept check agrees where the column refuses.
+    with pytest.raises(planning.PlanningError):
+        checker.plan(0, np.array([0.56, 0.36, 0.05]), (0.1, 0.1, 0.1), 0, [heights, None])
+
+
+def test_disc_max_is_the_highest_within_the_radius():
+    g = np.zeros((9, 9))
+    g[4, 4] = 1.0
+    d = reachability.disc_max(g, 2)
+    assert d[4, 2] == d[2, 4] == d[3, 3] == 1.0     # within 2 cells
+    assert d[2, 2] == 0.0 and d[4, 1] == 0.0        # diagonal 2.8, straight 3: outside
+
+
 def test_the_swept_check_refuses_what_the_map_lets_through(checker):
     # Over a tall stack on the arm's side of container 1, the far side's floor: the forearm
     # meets the stack (the map knows only the walls).
