@@ -3,8 +3,8 @@ each container, refined by the planner's full, swept check for the few placement
 wants.
 
 `ReachabilityMap` holds, per container, per node of a grid over its floor (every 5 cm from one
-node inside the walls to one node inside, and every 1 cm between a wall's first two nodes,
-where a wrist's few centimetres decide) and per yaw (0 and pi/2 in the container frame), the
+node inside the walls to one node inside, and every 5 mm between a wall's first two nodes,
+where a wrist's few millimetres decide) and per yaw (0 and pi/2 in the container frame), the
 lowest TCP height (the parcel's top above the container's floor, m) from which the straight
 descend from above the walls is free of collisions of the arm's links and the tool with the
 cell (every container, the conveyor, the pedestal; no stack), on the ready pose's IK branch
@@ -52,7 +52,7 @@ MAP_BRANCHES = (READY_BRANCH,)
 CHECK_MARGIN = 0.005
 
 
-def map_nodes(length: float, cell: float = 0.05, band_step: float = 0.01) -> np.ndarray:
+def map_nodes(length: float, cell: float = 0.05, band_step: float = 0.005) -> np.ndarray:
     """Node coordinates (m) along a container side of this length: every `cell` from one cell
     inside each wall, and every `band_step` between each wall's first two nodes."""
     grid = cell * np.arange(1, int(round(length / cell)))
@@ -125,6 +125,13 @@ def disc_max(grid: np.ndarray, radius: int) -> np.ndarray:
     return out
 
 
+def _stacks_key(heightmaps_m) -> tuple:
+    """What set_stacks built from: every heightmap's shape and bytes (None for none)."""
+    return tuple(None if hm is None else (np.shape(hm), hashlib.sha1(
+        np.ascontiguousarray(hm, dtype=float).tobytes()).hexdigest())
+        for hm in (heightmaps_m or []))
+
+
 def _key(layout: CellLayout, robot: str, config: CollisionConfig, cell: float,
          height_step: float, band_step: float) -> str:
     # The map has no stack: only what the links and the tool clear matters.
@@ -142,7 +149,7 @@ def _cache_path(key: str) -> Path:
 
 
 def build_map(scene: PlanningScene, cell: float = 0.05, height_step: float = 0.05,
-              cache: bool = True, band_step: float = 0.01) -> ReachabilityMap:
+              cache: bool = True, band_step: float = 0.005) -> ReachabilityMap:
     """The reachability map of every container of the scene's layout (walls, no stack)."""
     lay = scene.layout
     key = _key(lay, scene.robot, scene.config, cell, height_step, band_step)
@@ -211,6 +218,7 @@ class PlaceChecker:
         self.config = config or PickPlaceConfig(robot=robot, tcp_offset=self.layout.tcp_offset)
         self.map = build_map(self.scene, cell=map_cell)
         self.ready = self.layout.ready_q(robot)
+        self._stacks_key: tuple | None = None
 
     def close(self) -> None:
         self.scene.close()
@@ -286,7 +294,12 @@ class PlaceChecker:
         lay = self.layout
         h = float(size[2])
         pick_tcp, pick_yaw = (lay.pick_tcp(h), lay.pick_yaw) if pick is None else pick
-        self.scene.set_stacks(heightmaps_m)
+        # The refine loop checks several choices against the same heightmaps: the stacks are
+        # built once for them.
+        key = _stacks_key(heightmaps_m)
+        if key != self._stacks_key:
+            self.scene.set_stacks(heightmaps_m)
+            self._stacks_key = key
         top_z, obstacles = lay.transfer_obstacles(container, heightmaps_m)
         top = np.asarray(centre, float) + np.array([0.0, 0.0, h / 2 + release])
         return plan_pick_and_place(
