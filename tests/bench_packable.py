@@ -1,0 +1,137 @@
+"""What robot-packability costs the agent, in time and in utilization: the same policy on the
+same unseen metric cuts in the structured environment of the cell's container (1.2 x 0.8 x
+0.8 m at 1 cm, the agent node's settings: `com`, `yaw`, extreme points, 2 cm placement margin),
+decided as the agent node decides, with the robot-packable mask and refine loop
+(bpp_sim.robot_packable with bpp_arm.reachability, as `robot_packable` true) and without.
+Every parcel is decided in turn; one that fits nowhere goes to the reject lane (the demo's
+protocol). Prints per sequence and min / median / max over them: utilization with and
+without, the difference, the decision time (candidates, mask, policy and every swept check,
+process CPU and wall) and the swept checks per decision.
+
+    source env.sh && python3 tests/bench_packable.py [--policy dqn|dbl|...] [--seeds A-B]
+
+Not a test (no assertions): a measurement. No rclpy, no DDS. The structured env has no
+physics: the figures are the mask's cost in placements, not the cell's (toppling, placement
+error and the camera come on top in the demo).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from bpp_agent.policy import make_policy, resolve_checkpoint, LEARNT
+from bpp_arm.layout import CellLayout
+from bpp_arm.planning import PlanningError
+from bpp_arm.reachability import PlaceChecker
+from bpp_sim.packing.candidates import heightmap_candidates, heightmaps_after
+from bpp_sim.packing.container import ContainerSpec
+from bpp_sim.packing.datasets import metric_cut
+from bpp_sim.robot_packable import REFINE_TRIES, reach_mask, select
+
+SIZE, CELL, MARGIN, RELEASE = (1.2, 0.8, 0.8), 0.01, 0.02, 0.01
+SETTING = dict(orientations='yaw', rule='com', generator='extreme', support_ratio=0.8,
+               tolerance=1, snap=1)
+LOOKAHEAD = 5
+
+
+def run(seed: int, policy, checker: PlaceChecker | None) -> dict:
+    spec = ContainerSpec.from_metres(SIZE, CELL)
+    seq = metric_cut(seed)
+    cells = np.zeros((1,) + spec.shape, dtype=np.int32)
+    policy.reset()
+    volume, cpu, wall, checks = 0.0, [], [], []
+    sizes = [spec.box_cells(b.size, MARGIN) for b in seq.boxes]
+    for n, b in enumerate(seq.boxes):
+        t0, c0 = time.perf_counter(), time.process_time()
+        box = sizes[n]
+        cands, mask = heightmap_candidates(cells, box, spec.height, **SETTING)
+        heights = [cells[0].astype(float) * CELL]
+        tried = [0]
+
+        def check(i: int) -> str | None:
+            tried[0] += 1
+            c = cands.at(i)
+            dx, dy, _ = c['size']
+            centre = np.array([(c['x'] + dx / 2) * CELL, (c['y'] + dy / 2) * CELL,
+                               c['z'] * CELL + b.size[2] / 2])
+            try:
+                checker.plan(int(c['container']), centre, tuple(b.size),
+                             int(c['orientation'] != 0), heights, RELEASE)
+            except PlanningError as exc:
+                return str(exc)
+            return None
+
+        action = None
+        if mask.any():
+            if checker is not None:
+                mask = reach_mask(checker, cands, mask, CELL, b.size[2], RELEASE,
+                                  SETTING['orientations'], heights)
+            if mask.any():
+                nxt = np.array(sizes[n + 1:n + 1 + LOOKAHEAD], dtype=np.float32).reshape(-1, 3)
+                obs = {'heightmaps': cells.astype(np.float32),
+                       'box': np.asarray(box, dtype=np.float32), 'next_boxes': nxt}
+                info = {'action_mask': mask, 'candidates': cands, 'container_ids': [0]}
+                action, _, _ = select(policy, obs, info, check if checker else None,
+                                      REFINE_TRIES)
+        cpu.append(time.process_time() - c0)
+        wall.append(time.perf_counter() - t0)
+        checks.append(tried[0])
+        if action is not None:
+            cells = heightmaps_after(cells, cands)[action].astype(np.int32).reshape(cells.shape)
+            volume += float(np.prod(b.size))
+    return {'utilization': volume / float(np.prod(SIZE)), 'cpu_ms': 1e3 * np.array(cpu),
+            'wall_ms': 1e3 * np.array(wall), 'checks': np.array(checks)}
+
+
+def mmm(values) -> str:
+    v = np.asarray(values, dtype=float)
+    return f'min {v.min():.3f} / median {np.median(v):.3f} / max {v.max():.3f}'
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument('--policy', default='dqn')
+    ap.add_argument('--seeds', default='1000000-1000019')
+    args = ap.parse_args()
+    a, _, b = args.seeds.partition('-')
+    seeds = list(range(int(a), int(b or a) + 1))
+    kwargs = {}
+    if args.policy in LEARNT:
+        kwargs['checkpoint'] = resolve_checkpoint(args.policy, None, (120, 80), rule='com',
+                                                  orientations='yaw', candidates='extreme')
+    policy = make_policy(args.policy, **kwargs)
+    checker = PlaceChecker(CellLayout.for_cell(1, SIZE))
+    rows, cpu, wall, checks = [], [], [], []
+    try:
+        for s in seeds:
+            free = run(s, policy, None)
+            packable = run(s, policy, checker)
+            rows.append((s, free['utilization'], packable['utilization']))
+            cpu.append(packable['cpu_ms'])
+            wall.append(packable['wall_ms'])
+            checks.append(packable['checks'])
+            print(f'{s}: utilization {free["utilization"]:.3f} without the mask, '
+                  f'{packable["utilization"]:.3f} with it; decision median '
+                  f'{np.median(packable["cpu_ms"]):.1f} ms CPU', flush=True)
+    finally:
+        checker.close()
+    u = np.array([(r[1], r[2]) for r in rows])
+    print(f'policy {args.policy}, {len(seeds)} sequences (seeds {seeds[0]}-{seeds[-1]})')
+    print(f'utilization without the mask: {mmm(u[:, 0])}')
+    print(f'utilization with the mask:    {mmm(u[:, 1])}')
+    print(f'with - without (points):      {mmm(100 * (u[:, 1] - u[:, 0]))}; mean '
+          f'{100 * (u[:, 1] - u[:, 0]).mean():+.2f}')
+    cpu, wall, checks = np.concatenate(cpu), np.concatenate(wall), np.concatenate(checks)
+    print(f'decision with the mask, {len(cpu)} decisions: process CPU median {np.median(cpu):.1f}'
+          f' ms (p90 {np.percentile(cpu, 90):.1f}, max {cpu.max():.1f}); wall median '
+          f'{np.median(wall):.1f} ms (p90 {np.percentile(wall, 90):.1f}, max {wall.max():.1f})')
+    print(f'swept checks per decision: median {np.median(checks):.0f}, mean {checks.mean():.2f}'
+          f', max {checks.max()}; decisions with none (nothing feasible): '
+          f'{int((checks == 0).sum())}')
+
+
+if __name__ == '__main__':
+    main()
