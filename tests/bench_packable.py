@@ -113,9 +113,11 @@ def main() -> None:
             cpu.append(packable['cpu_ms'])
             wall.append(packable['wall_ms'])
             checks.append(packable['checks'])
+            chose = packable['checks'] > 0
             print(f'{s}: utilization {free["utilization"]:.3f} without the mask, '
-                  f'{packable["utilization"]:.3f} with it; decision median '
-                  f'{np.median(packable["cpu_ms"]):.1f} ms CPU', flush=True)
+                  f'{packable["utilization"]:.3f} with it; {int(chose.sum())} of '
+                  f'{len(chose)} parcels offered a choice, their decision median '
+                  f'{np.median(packable["cpu_ms"][chose]):.1f} ms CPU', flush=True)
     finally:
         checker.close()
     u = np.array([(r[1], r[2]) for r in rows])
@@ -131,6 +133,10 @@ def main() -> None:
     print(f'swept checks per decision: median {np.median(checks):.0f}, mean {checks.mean():.2f}'
           f', max {checks.max()}; decisions with none (nothing feasible): '
           f'{int((checks == 0).sum())}')
+    chosen = checks > 0
+    print(f'decisions the policy made ({int(chosen.sum())}): process CPU median '
+          f'{np.median(cpu[chosen]):.1f} ms (p90 {np.percentile(cpu[chosen], 90):.1f}), wall '
+          f'median {np.median(wall[chosen]):.1f} ms (p90 {np.percentile(wall[chosen], 90):.1f})')
 
 
 if __name__ == '__main__':
