@@ -501,7 +501,7 @@ class AgentNode(Node):
         from bpp_sim.robot_packable import reach_mask, select
         from bpp_sim.ros_conversions import heightmap_to_image_msg, pose_msg, yaw_quaternion
 
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         box = q.boxes[0]
         size_m = (box.size.x, box.size.y, box.size.z)
         self.current = box.id
@@ -515,6 +515,7 @@ class AgentNode(Node):
         if due is not None and self._request_change(box.id, *due):
             return
         cells = self.observe()
+        split = {'observe': time.perf_counter()}
         heights_m = self.observer.observed_m
         cands, mask = heightmap_candidates(
             cells, box_cells, self.spec.height, orientations=self.orientations, rule=self.rule,
@@ -541,6 +542,7 @@ class AgentNode(Node):
             return
         check = None
         if self.checker is not None:
+            split['candidates'] = time.perf_counter()
             mask = reach_mask(self.checker, cands, mask, self.cell_size, size_m[2],
                               self.release_height, self.orientations, list(heights_m))
             pick = self._pick_in_base(q.pick_pose)
@@ -557,6 +559,7 @@ class AgentNode(Node):
                'box': np.asarray(box_cells, dtype=np.float32), 'next_boxes': next_boxes}
         # The containers' ages (ids grow with each change): the multi-container heuristics
         # fill the oldest first.
+        split['mask'] = time.perf_counter()
         action, score, failed = select(self.policy, obs,
                                        {'action_mask': mask, 'candidates': cands,
                                         'container_ids': list(self.ledger.ids)},
@@ -573,6 +576,14 @@ class AgentNode(Node):
         self.placed_volume[box.id] = size_m[0] * size_m[1] * size_m[2]
         believed = heightmaps_after(cells, cands)[action].astype(np.float32) * self.cell_size
         decision_ms = (time.perf_counter() - start) * 1e3
+        # Where the time went: observe, candidates, mask (with robot_packable), the policy with
+        # its swept checks (ms).
+        marks, last, parts = sorted(split.items(), key=lambda kv: kv[1]), start, []
+        for name, t in marks + [('policy', time.perf_counter())]:
+            parts.append(f'{name} {(t - last) * 1e3:.0f}')
+            last = t
+        checks = len(failed) + (1 if self.checker is not None else 0)
+        cpu_ms = (time.process_time() - cpu_start) * 1e3   # the process's, every thread
         self.decision_pub.publish(Float64(data=decision_ms))
         self.believed_pub.publish(heightmap_to_image_msg(believed, stamp,
                                                          f'container_{c["container"]}'))
@@ -609,7 +620,9 @@ class AgentNode(Node):
         goal.place_pose.pose.orientation = yaw_quaternion(yaw)
         self.get_logger().info(f'{box.id} -> container {c["container"]} cell ({c["x"]}, '
                                f'{c["y"]}, {c["z"]}) lean ({lean[0]:+.3f}, {lean[1]:+.3f}) m '
-                               f'yaw {yaw:.2f} score {score:.3f} ({decision_ms:.1f} ms)')
+                               f'yaw {yaw:.2f} score {score:.3f} ({decision_ms:.1f} ms: '
+                               f'{", ".join(parts)}; {checks} swept checks; process CPU '
+                               f'{cpu_ms:.1f} ms)')
         self.state = EXECUTING
         if not self.arm.server_is_ready():
             self.get_logger().warning('arm action server not ready; waiting for it')
