@@ -284,7 +284,11 @@ def test_the_agent_leans_the_release_into_the_corner_it_plans_against(corner_pus
     from bpp_sim.ros_conversions import depth_to_image_msg
 
     os.environ['ROS_DOMAIN_ID'] = str(domain(1))
-    args = [] if corner_push is None else ['--ros-args', '-p', f'corner_push:={corner_push}']
+    # The lean alone: without the arm's mask (a 0.1 m box in the far floor corner is below
+    # what the arm reaches there, 0.15 m, and would go to the reject lane).
+    args = ['--ros-args', '-p', 'robot_packable:=false']
+    if corner_push is not None:
+        args += ['-p', f'corner_push:={corner_push}']
     rclpy.init(args=args)
     try:
         from bpp_agent.agent_node import AgentNode
