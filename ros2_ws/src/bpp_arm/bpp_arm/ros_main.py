@@ -30,6 +30,12 @@ def spin_node(make_node: Callable[[], Node], args: list[str] | None = None,
             rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        # A stop signal that lands while the executor takes a message surfaces from the
+        # bindings as a RuntimeError ("Unable to convert call argument"): once the context
+        # is shut down (rclpy's signal handler does that first) it is the stop, not a fault.
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()
