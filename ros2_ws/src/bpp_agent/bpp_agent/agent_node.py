@@ -270,17 +270,17 @@ class AgentNode(Node):
         from bpp_sim.physics.env import PhysicsOptions
         from bpp_sim.physics.observer import HeightmapObserver, release_reach_cells
 
+        # As the physics env reads its observed heightmap (PackingConfig.level_tolerance, snap).
+        self.tolerance_cells = int(np.floor(float(p('level_tolerance')) / self.cell_size + 1e-9))
         self.observer = HeightmapObserver(
             self.n_containers, self.spec.shape, self.cell_size, self.spec.height,
             # The lean, but never less than the env's default: a touch-down release slides too.
             release_reach_cells(self.cell_size,
                                 max(float(p('corner_push')), PhysicsOptions().corner_push),
                                 RELEASE_SLACK),
-            remember_blind=bool(p('remember_blind')))
+            remember_blind=bool(p('remember_blind')), top_slack_cells=self.tolerance_cells)
         self.observed_stamp = [None] * self.n_containers   # the image each view came from
         self.margin = float(p('placement_margin'))
-        # As the physics env reads its observed heightmap (PackingConfig.level_tolerance, snap).
-        self.tolerance_cells = int(np.floor(float(p('level_tolerance')) / self.cell_size + 1e-9))
         self.snap_cells = int(np.floor(float(p('snap')) / self.cell_size + 1e-9))
         self.release_height = float(p('release_height'))
         self.corner_push = float(p('corner_push'))
@@ -472,7 +472,7 @@ class AgentNode(Node):
             cells, box_cells, self.spec.height, orientations=self.orientations, rule=self.rule,
             generator=self.generator, support_ratio=self.support_ratio,
             max_candidates=self.max_candidates, tolerance=self.tolerance_cells,
-            snap=self.snap_cells)
+            snap=self.snap_cells, snap_onto=self.observer.partial)
         # Everything decided is stamped with the time of the images it was decided from (the
         # newest): the arm node plans from a joint state at least that recent.
         stamp = time_msg(max(self.depth[k][0] for k in range(self.n_containers)))

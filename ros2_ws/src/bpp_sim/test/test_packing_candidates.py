@@ -210,6 +210,17 @@ def test_snap_reaches_onto_a_neighbours_edge_cell():
     hm[:4, :] = 4                      # a neighbour up to x = 4; its last column x = 3
     xs, ys, zs = snap_positions(hm, np.array([4, 6]), np.array([0, 2]), 3, 2, 1)
     assert list(zip(xs, ys, zs)) == [(3, 0, 0)]   # onto the edge cell; x = 6 touches nothing
+    # Only onto cells the camera saw partly free: a neighbour filling its edge cell is no
+    # place to slide into.
+    partly = np.zeros_like(hm, dtype=bool)
+    assert len(snap_positions(hm, np.array([4]), np.array([0]), 3, 2, 1, partly)[0]) == 0
+    partly[3, 0] = True                # one of the two rows is full
+    assert len(snap_positions(hm, np.array([4]), np.array([0]), 3, 2, 1, partly)[0]) == 0
+    partly[3, :] = True
+    assert len(snap_positions(hm, np.array([4]), np.array([0]), 3, 2, 1, partly)[0]) == 1
+    cands, mask = heightmap_candidates(hm, (3, 2, 1), 10, rule='flat', generator='extreme',
+                                       orientations='none', snap=1, snap_onto=~partly)
+    assert not any((cands.x[i], cands.z[i]) == (3, 0) for i in range(cands.count))
     hm[:3, :] = 0                      # a one-cell spike is no edge
     assert len(snap_positions(hm, np.array([4]), np.array([0]), 3, 2, 1)[0]) == 0
     hm[:4, :] = 4

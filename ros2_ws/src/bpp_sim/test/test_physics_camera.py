@@ -173,6 +173,64 @@ def test_blind_cells_near_an_unexpected_change_or_an_unseen_box_take_the_ray_bou
     assert np.allclose(out[0:2, 26:30], 0.0)
 
 
+def test_partly_free_cells_are_the_edges_a_box_covers_in_part():
+    cell = Cell(CellConfig(placement_error=PlacementErrorModel.exact()))
+    rng = np.random.default_rng(0)
+    # One box flush with the grid (x 0.10..0.40, y 0.10..0.30), one 6 mm past its grid lines
+    # in +x (x 0.60..0.906) and +y (y 0.10..0.306), both 0.3 m tall.
+    for n, (size, lo) in enumerate((((0.30, 0.20, 0.30), (0.10, 0.10)),
+                                    ((0.306, 0.206, 0.30), (0.60, 0.10)))):
+        centre = np.array([lo[0] + size[0] / 2, lo[1] + size[1] / 2, size[2] / 2])
+        cell.place_direct(ParcelSpec.from_size(f'p{n}', size), 0, centre, 0.0, rng)
+        cell.settle()
+    obs = cell.observe(0, GRID, CELL, min_coverage=0.3)
+    cell.close()
+    assert obs.partial is not None
+    # Flush: no cell around the first box is partly free (its side faces lie on grid lines).
+    assert not obs.partial[8:42, 8:32].any()
+    # 6 mm over: the row it reaches into reads its height and is partly free. The camera looks
+    # down from over the middle (x 0.6, y 0.4), so the free part of that row is in view; the
+    # free part of the column x = 90 lies behind the box's +x side and is not.
+    assert np.rint(obs.heights[62:90, 30] / CELL).min() == 30
+    assert obs.partial[62:90, 30].mean() > 0.8
+    assert not obs.partial[62:90, 29].any()
+    assert not obs.partial[90, 10:29].any()
+
+
+def test_hidden_planned_cells_of_a_box_seen_as_planned_take_its_top():
+    memory = np.zeros((20, 20), dtype=np.float32)
+    seen_before = np.ones((20, 20), dtype=bool)
+    now = memory.copy()
+    now[8:13, 8:12] = 0.1           # the new box's top, as expected ...
+    blind = np.zeros((20, 20), dtype=bool)
+    blind[8, 8:12] = True           # ... but one of its columns hidden behind a tall box
+    obs = _hidden_behind(now, blind, 0.3)
+    expected = np.zeros((20, 20), dtype=bool)
+    expected[7:14, 7:13] = True
+    footprint = np.zeros((20, 20), dtype=bool)
+    footprint[8:13, 8:12] = True
+    out = remembered_blind(obs, memory, seen_before, expected, 0.1, 20, 0.01, 1,
+                           footprint=footprint)
+    assert np.allclose(out[8, 8:12], 0.1)   # the box's top, not the floor seen before it came
+    out = remembered_blind(obs, memory, seen_before, expected, 0.1, 20, 0.01, 1)
+    assert np.allclose(out[8, 8:12], 0.0)   # without the footprint: the remembered floor
+    # Seen a cell lower on part of it (it tilted onto a step within the level tolerance):
+    # where it was planned, given that slack; moved, without it.
+    tilted = now.copy()
+    tilted[10:13, 8:12] = 0.09
+    obs = _hidden_behind(tilted, blind, 0.3)
+    out = remembered_blind(obs, memory, seen_before, expected, 0.1, 20, 0.01, 1,
+                           footprint=footprint, top_slack=0.01)
+    assert np.allclose(out[8, 8:12], 0.1)
+    out = remembered_blind(obs, memory, seen_before, expected, 0.1, 20, 0.01, 1,
+                           footprint=footprint)
+    assert np.allclose(out[8, 8:12], 0.3)
+    # Its top not seen on enough cells: the ray bound, footprint or not.
+    out = remembered_blind(_hidden_behind(memory, footprint, 0.3), memory, seen_before,
+                           expected, 0.1, 20, 0.01, 1, footprint=footprint)
+    assert np.allclose(out[8:13, 8:12], 0.3)
+
+
 def test_placement_bias_leans_the_release_and_is_validated():
     model = PlacementErrorModel(position_sigma=0.0, yaw_sigma=0.0, bias=(-0.01, 0.0))
     offset, dyaw = model.sample(np.random.default_rng(0))

@@ -113,8 +113,12 @@ def test_the_release_slides_against_the_side_the_plan_touches():
     env.observed_m[0] = 0.0
     # Against the -x and -y walls: leaned into the corner, as before.
     assert env._leaning_error(0, 0, 0, 3, 3, 0.0).bias == (-push, -push)
-    # Open floor all round: released as planned.
+    # Pushed into a face, the box squares against it: no yaw error then.
+    assert env._leaning_error(0, 0, 0, 3, 3, 0.0).yaw_sigma == 0.0
+    # Open floor all round: released as planned, with the error model's yaw.
     assert env._leaning_error(0, 3, 3, 3, 3, 0.0).bias == (0.0, 0.0)
+    yaw = env.physics.placement_error.yaw_sigma
+    assert yaw > 0 and env._leaning_error(0, 3, 3, 3, 3, 0.0).yaw_sigma == yaw
     # Touching only the +x wall and a +y neighbour: slides toward them.
     env.observed_m[0, 7:10, 8] = 0.3
     assert env._leaning_error(0, 7, 5, 3, 3, 0.0).bias == (push, push)

@@ -133,17 +133,22 @@ def corner_positions(heightmap: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def snap_positions(heightmap: np.ndarray, xs: np.ndarray, ys: np.ndarray, dx: int, dy: int,
-                   snap: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                   snap: int, onto: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Footprints snapped onto the observed edge of a higher neighbour toward -x or -y: for
     each position (x, y) and k <= snap, the position k cells further toward -x (or -y) whose
     first k columns (rows) hold a higher neighbour's last cells, resting at the height of the
     rest of the footprint. A camera claims a cell a box covers only in part (a few millimetres
     of placement or yaw error); a compliant release slides the box against the neighbour, so
     the box fits where the observed map says it is a cell short. The neighbour must go on
-    beyond those cells (a thin spike is no edge). Returns (x, y, z) of the snapped positions,
-    which the caller adds to its own (z as candidates' z: the bottom of the box)."""
+    beyond those cells (a thin spike is no edge). `onto` (L, W) bool: the cells the camera saw
+    partly free (part of the cell lower than its height); every strip cell above the rest must
+    be one of them, since a neighbour that fills its edge cell leaves nothing to slide into
+    (None: every cell). Returns (x, y, z) of the snapped positions, which the caller adds to
+    its own (z as candidates' z: the bottom of the box)."""
     out_x, out_y, out_z = [], [], []
-    length, width = heightmap.shape
+    # Heights of the cells a footprint may not snap onto (partly free ones read as -1).
+    solid = np.full_like(heightmap, -1) if onto is None else np.where(onto, -1, heightmap)
     for along in (0, 1):
         size = dx if along == 0 else dy
         for k in range(1, min(snap, size - 1) + 1):
@@ -152,14 +157,16 @@ def snap_positions(heightmap: np.ndarray, xs: np.ndarray, ys: np.ndarray, dx: in
             if along == 0:
                 rest = window_reduce(heightmap, dx - k, dy)[px, py]
                 strip = window_reduce(heightmap, k, dy)[px - k, py]
+                solid_strip = window_reduce(solid, k, dy)[px - k, py]
                 beyond = window_reduce(heightmap, 1, dy)[px - k - 1, py]
                 qx, qy = px - k, py
             else:
                 rest = window_reduce(heightmap, dx, dy - k)[px, py]
                 strip = window_reduce(heightmap, dx, k)[px, py - k]
+                solid_strip = window_reduce(solid, dx, k)[px, py - k]
                 beyond = window_reduce(heightmap, dx, 1)[px, py - k - 1]
                 qx, qy = px, py - k
-            ok = (strip > rest) & (beyond >= strip)
+            ok = (strip > rest) & (beyond >= strip) & (solid_strip <= rest)
             out_x.append(qx[ok])
             out_y.append(qy[ok])
             out_z.append(rest[ok])
@@ -195,6 +202,7 @@ def candidates_for_box(heightmaps: np.ndarray, box: Seq[int], container_height: 
                        corner_points: Seq[np.ndarray] | None = None,
                        stack_check: StackCheck | None = None,
                        tolerance: int = 0, snap: int = 0,
+                       snap_onto: np.ndarray | None = None,
                        ) -> tuple[Candidates, np.ndarray]:
     """Candidates for one box (l, w, h cells) over the given containers, and their mask.
 
@@ -202,8 +210,9 @@ def candidates_for_box(heightmaps: np.ndarray, box: Seq[int], container_height: 
     array (generator `corners-remembered`). rule `stack` needs stack_check (which applies its
     own tolerance). tolerance: height steps of up to this many cells under a footprint count
     as level (flat, support-ratio, com). snap: also offer footprints moved up to this many
-    cells onto a higher neighbour's observed edge (`snap_positions`). With more candidates than
-    max_candidates the feasible ones are kept first, in generation order."""
+    cells onto a higher neighbour's observed edge (`snap_positions`), onto the cells of
+    `snap_onto` ((n, L, W) or (L, W) bool, the camera's partly free cells) only. With more
+    candidates than max_candidates the feasible ones are kept first, in generation order."""
     hms = np.asarray(heightmaps)
     if hms.ndim == 2:
         hms = hms[None]
@@ -218,6 +227,8 @@ def candidates_for_box(heightmaps: np.ndarray, box: Seq[int], container_height: 
     if containers is None:
         containers = range(hms.shape[0])
     length, width = hms.shape[1:]
+    if snap_onto is not None:
+        snap_onto = np.asarray(snap_onto, dtype=bool).reshape(hms.shape)
     parts = []
     for c in containers:
         hm = hms[c]
@@ -229,7 +240,8 @@ def candidates_for_box(heightmaps: np.ndarray, box: Seq[int], container_height: 
                                 None if corner_points is None else corner_points[c], hm)
             zs = zmap[xs, ys]
             if snap:
-                sx, sy, sz = snap_positions(hm, xs, ys, dx, dy, snap)
+                sx, sy, sz = snap_positions(hm, xs, ys, dx, dy, snap,
+                                            None if snap_onto is None else snap_onto[c])
                 xs, ys, zs = (np.concatenate(v) for v in ((xs, sx), (ys, sy), (zs, sz)))
             if len(xs) == 0:
                 continue
@@ -280,10 +292,11 @@ def heightmap_candidates(heightmaps: np.ndarray, box: Seq[int], container_height
                          generator: str = 'extreme', support_ratio: float = 0.8,
                          max_candidates: int | None = None,
                          tolerance: int = 0, snap: int = 0,
+                         snap_onto: np.ndarray | None = None,
                          ) -> tuple[Candidates, np.ndarray]:
     """Stateless candidates + mask from an observed heightmap and a box alone (for the ROS
     agent node): heightmap-only rules (flat, com, support-ratio, cdrl, none), generators
-    extreme, corners (read off the heightmap) or grid; tolerance and snap in cells as for
+    extreme, corners (read off the heightmap) or grid; tolerance, snap and snap_onto as for
     candidates_for_box."""
     if rule not in HEIGHTMAP_RULES:
         raise ValueError(f'rule {rule!r} cannot be judged from a heightmap alone; '
@@ -294,7 +307,8 @@ def heightmap_candidates(heightmaps: np.ndarray, box: Seq[int], container_height
     return candidates_for_box(np.asarray(heightmaps).astype(np.int32, copy=False), box,
                               container_height, orientations=orientations, rule=rule,
                               generator=generator, support_ratio=support_ratio,
-                              max_candidates=max_candidates, tolerance=tolerance, snap=snap)
+                              max_candidates=max_candidates, tolerance=tolerance, snap=snap,
+                              snap_onto=snap_onto)
 
 
 def heightmaps_after(heightmap: np.ndarray, candidates: Candidates) -> np.ndarray:

@@ -356,12 +356,17 @@ class StructuredPacking(gym.Env):
             orientations=cfg.orientations, rule=cfg.stability, generator=cfg.candidates,
             support_ratio=cfg.support_ratio, max_candidates=self.n_actions,
             containers=self._open_containers(), corner_points=points,
-            stack_check=stack_check, tolerance=self.tolerance, snap=self._snap_cells())
+            stack_check=stack_check, tolerance=self.tolerance, snap=self._snap_cells(),
+            snap_onto=self._snap_onto())
 
     def _snap_cells(self) -> int:
         """Cells a footprint may snap onto a neighbour's edge: none on an exact heightmap
         (the edge is really there); the physics env's observed map overrides this."""
         return 0
+
+    def _snap_onto(self) -> np.ndarray | None:
+        """(n, L, W) cells a footprint may snap onto (None: any); see _snap_cells."""
+        return None
 
     # ------------------------------------------------------------------ hooks
 

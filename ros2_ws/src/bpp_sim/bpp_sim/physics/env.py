@@ -172,7 +172,7 @@ class PhysicsPacking(StructuredPacking):
             n, self.spec_grid.shape, self.cell_size, self.config.container_size[2],
             self._reach_cells, int(self.cells.min()) if len(self.cells) else 1,
             remember_blind=self.physics.remember_blind,
-            height_rounding=self.physics.height_rounding)
+            height_rounding=self.physics.height_rounding, top_slack_cells=self.tolerance)
         for c in range(n):
             self._observe_container(c)
 
@@ -225,20 +225,28 @@ class PhysicsPacking(StructuredPacking):
         """The observed map's edge cells may be partly free: snap within the tolerance."""
         return self.config.tolerance_cells(self.sequence.metric, self.config.snap)
 
+    def _snap_onto(self) -> np.ndarray:
+        """Only onto cells the camera saw partly free: a neighbour that fills its edge cell
+        (it stands where it was planned) leaves nothing to slide into."""
+        return self.observer.partial
+
     def _leaning_error(self, c: int, x: int, y: int, dx: int, dy: int,
                        bottom: float) -> PlacementErrorModel:
         """The error model with the release leaned toward each of -x, -y where the box is
         planned against a wall or against a neighbour standing above its bottom (seen by the
         camera); with `slide_any_side`, toward +x / +y where it touches something only on that
         side; toward open floor it is released as planned (`release_lean`, which the agent
-        node uses too)."""
+        node uses too). A box leaned into a face squares against it (a corner touching first
+        turns the pushed box until its face meets the face): no yaw error then."""
         push = self.physics.corner_push
         model = self.physics.placement_error
         if push == 0:
             return model
         bias = release_lean(self.observed_m[c], x, y, dx, dy, bottom, self.cell_size, push,
                             self.physics.slide_any_side)
-        return replace(model, bias=bias)
+        if bias == (0.0, 0.0):
+            return model
+        return replace(model, bias=bias, yaw_sigma=0.0)
 
     def _settled_footprint(self, index: int) -> tuple[int, int, int, int]:
         """(x, y, dx, dy) cells of a settled box's footprint: the cells it covers more than

@@ -22,6 +22,11 @@ OCCLUSION_MODES = ('ray-bound', 'neighbour-max', 'full')
 # box.
 _RIM_TOLERANCE = 0.05
 _ON_WALL = 2e-4
+# How much an edge pixel counts in a cell's coverage beside the pixels inside a surface.
+_EDGE_WEIGHT = 1e-3
+# Points this close (m) to a cell's boundary lines are on them: the rendering's and the
+# settled poses' precision (a face flush with the grid stands within 0.1 mm of its line).
+_ON_BOUNDARY = 2.5e-4
 
 
 @dataclass(frozen=True)
@@ -30,6 +35,9 @@ class ObservedHeightmap:
     seen: np.ndarray         # (L, W) bool: at least one valid pixel landed in the cell
     occluded_cells: int      # cells not seen (filled conservatively)
     valid_pixels: int        # pixels that landed inside the container footprint
+    # (L, W) bool: seen cells part of which lies half a cell or more below the cell's height
+    # (the edge of a box that covers the cell only in part). None: not measured.
+    partial: np.ndarray | None = None
 
 
 @lru_cache(maxsize=8)
@@ -85,13 +93,15 @@ def heightmap_from_depth(depth: np.ndarray, k: list[float] | np.ndarray,
         rim_pixel = max(float(t[2, 3]) - max_height, 0.0) / float(np.asarray(k).ravel()[0])
         wall_inset = min(0.9 * cell_size, max(1e-3, 2.0 * rim_pixel))
     pts = deproject(depth, k) @ t[:3, :3].T + t[:3, 3]
+    edge = None
     if max_slope_deg is not None:
         if abs(t[2, 2]) > 0.999:  # looking straight down: slopes from depth differences
-            steep = _steep_pixels_top_down(depth, float(np.asarray(k).ravel()[0]),
-                                           max_slope_deg)
+            steep, edge = _steep_pixels_top_down(depth, float(np.asarray(k).ravel()[0]),
+                                                 max_slope_deg)
         else:
-            steep = _steep_pixels(pts.reshape(depth.shape + (3,)), max_slope_deg)
+            steep, edge = _steep_pixels(pts.reshape(depth.shape + (3,)), max_slope_deg)
         pts[steep.reshape(-1)] = np.nan
+        edge = edge.reshape(-1)
     x, y = pts[:, 0], pts[:, 1]
     ext_x, ext_y = n_x * cell_size, n_y * cell_size
     # NaN compares False: invalid pixels are dropped here too.
@@ -102,15 +112,29 @@ def heightmap_from_depth(depth: np.ndarray, k: list[float] | np.ndarray,
     # Points on the walls' inner planes are wall (the slope test misses the corners).
     on_wall = (x < _ON_WALL) | (x > ext_x - _ON_WALL) | (y < _ON_WALL) | (y > ext_y - _ON_WALL)
     ok &= ~on_wall
-    i = np.minimum(np.floor(x[ok] / cell_size), n_x - 1)
-    j = np.minimum(np.floor(y[ok] / cell_size), n_y - 1)
+    # Points on a cell's boundary lines (a face flush with the grid, or a top edge settled a
+    # hundredth of a millimetre over it) belong to neither cell for sure: left out.
+    fx, fy = x / cell_size, y / cell_size
+    with np.errstate(invalid='ignore'):
+        near_x = np.abs(fx - np.rint(fx)) * cell_size < _ON_BOUNDARY
+        near_y = np.abs(fy - np.rint(fy)) * cell_size < _ON_BOUNDARY
+    ok &= ~(near_x | near_y)
+    i = np.minimum(np.floor(fx[ok]), n_x - 1)
+    j = np.minimum(np.floor(fy[ok]), n_y - 1)
     flat = (i * n_y + j).astype(np.intp)
     z = pts[ok, 2]
     heights = np.full(n_x * n_y, -np.inf, dtype=np.float32)
     if min_coverage > 0.0 and len(z):
-        _coverage_heights(heights, flat, z, min_coverage)
+        # Pixels at an edge (steep toward one side: a top's last pixel, a side face's first
+        # under the top) straddle it and stand for little of either surface: they count in a
+        # cell's share only where it has no other pixels.
+        weight = None if edge is None else np.where(edge[ok], _EDGE_WEIGHT, 1.0)
+        _coverage_heights(heights, flat, z, min_coverage, weight)
     else:
         np.maximum.at(heights, flat, z)
+    # Partly free: some point half a cell below the cell's height.
+    lower = z <= heights[flat] - 0.5 * cell_size
+    partial = (np.bincount(flat[lower], minlength=n_x * n_y) > 0).reshape(n_x, n_y)
     heights = heights.reshape(n_x, n_y)
     seen = np.isfinite(heights)
     heights = np.clip(np.where(seen, heights, np.nan), 0.0, max_height)
@@ -118,25 +142,31 @@ def heightmap_from_depth(depth: np.ndarray, k: list[float] | np.ndarray,
         filled = _ray_bound(heights, seen, cell_size, t[:3, 3].astype(float), max_height)
     else:
         filled = _fill_blind(heights, seen, max_height, occlusion)
-    return ObservedHeightmap(filled.astype(np.float32), seen, int((~seen).sum()), int(ok.sum()))
+    return ObservedHeightmap(filled.astype(np.float32), seen, int((~seen).sum()), int(ok.sum()),
+                             partial & seen)
 
 
 def _coverage_heights(out: np.ndarray, flat: np.ndarray, z: np.ndarray, min_coverage: float,
-                      surface_tolerance: float = 0.005, passes: int = 4) -> None:
+                      weight: np.ndarray | None = None, surface_tolerance: float = 0.005,
+                      passes: int = 4) -> None:
     """out[c] = the highest surface (heights within surface_tolerance) that more than
-    min_coverage of cell c's points lie on. Peels thin top layers off, a few passes (a cell
-    still thin after them keeps its maximum: conservative)."""
-    counts = np.bincount(flat, minlength=len(out))
+    min_coverage of cell c's points lie on (each point counted with its `weight`; None: 1).
+    Peels thin top layers off, a few passes (a cell still thin after them keeps its maximum:
+    conservative)."""
+    if weight is None:
+        weight = np.ones(len(z))
+    counts = np.bincount(flat, weight, minlength=len(out))
     np.maximum.at(out, flat, z)
     for _ in range(passes):
         on_top = z >= out[flat] - surface_tolerance
-        share = np.bincount(flat[on_top], minlength=len(out)) / np.maximum(counts, 1)
+        share = np.bincount(flat[on_top], weight[on_top], minlength=len(out)) \
+            / np.maximum(counts, 1e-12)
         thin = (share <= min_coverage) & (counts > 0)
         drop = on_top & thin[flat]
         if not drop.any():
             return
         keep = ~drop
-        flat, z = flat[keep], z[keep]
+        flat, z, weight = flat[keep], z[keep], weight[keep]
         rest = np.full_like(out, -np.inf)
         np.maximum.at(rest, flat, z)
         # A cell whose every point was on the thin top layer keeps it.
@@ -144,7 +174,7 @@ def _coverage_heights(out: np.ndarray, flat: np.ndarray, z: np.ndarray, min_cove
 
 
 def _steep_pixels_top_down(depth: np.ndarray, focal: float, max_slope_deg: float
-                           ) -> np.ndarray:
+                           ) -> tuple[np.ndarray, np.ndarray]:
     """_steep_pixels for a camera looking straight down: a horizontal surface has constant
     depth, so the slope to a neighbour is the depth step over the pixel's footprint."""
     d = np.pad(depth.astype(np.float32), 1, constant_values=np.nan)
@@ -155,12 +185,13 @@ def _steep_pixels_top_down(depth: np.ndarray, focal: float, max_slope_deg: float
                     & (np.abs(d[2:, 1:-1] - centre) <= limit))
         backward = ~((np.abs(d[1:-1, :-2] - centre) <= limit)
                      & (np.abs(d[:-2, 1:-1] - centre) <= limit))
-    return forward & backward
+    return forward & backward, forward ^ backward
 
 
-def _steep_pixels(points: np.ndarray, max_slope_deg: float) -> np.ndarray:
-    """(H, W) bool: pixels whose surface, from both their forward and their backward image
-    neighbours, is steeper than max_slope_deg (a top face's own rim pixel keeps one flat side)."""
+def _steep_pixels(points: np.ndarray, max_slope_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W) bool masks: pixels whose surface, from both their forward and their backward
+    image neighbours, is steeper than max_slope_deg (a top face's own rim pixel keeps one flat
+    side), and edge pixels, steep from one side only."""
     p = np.pad(points, ((1, 1), (1, 1), (0, 0)), constant_values=np.nan)
     centre = p[1:-1, 1:-1]
     cos_max = np.cos(np.deg2rad(max_slope_deg))
@@ -175,7 +206,7 @@ def _steep_pixels(points: np.ndarray, max_slope_deg: float) -> np.ndarray:
 
     forward = steep(p[1:-1, 2:] - centre, p[2:, 1:-1] - centre)
     backward = steep(p[1:-1, :-2] - centre, p[:-2, 1:-1] - centre)
-    return forward & backward
+    return forward & backward, forward ^ backward
 
 
 def _ray_bound(heights: np.ndarray, seen: np.ndarray, cell_size: float, camera: np.ndarray,
@@ -244,7 +275,9 @@ def remembered_blind(observed: ObservedHeightmap, memory: np.ndarray,
                      memory_seen: np.ndarray, expected: np.ndarray | None,
                      expected_top: float, expected_cells: int, cell_size: float,
                      reach_cells: int, edge_cells: int = 1,
-                     min_top_share: float = 0.8) -> np.ndarray:
+                     min_top_share: float = 0.8,
+                     footprint: np.ndarray | None = None,
+                     top_slack: float = 0.0) -> np.ndarray:
     """Blind cells filled from the camera's own earlier view of them, where nothing can have
     changed there since (temporal fusion, not the planner's belief). Returns heights (m).
 
@@ -258,21 +291,34 @@ def remembered_blind(observed: ObservedHeightmap, memory: np.ndarray,
     itself is the unexpected change (tilted or partly hidden, it may reach the hidden cells).
     A box that moved changes at least a side's worth of cells: changes fewer than `edge_cells`
     (the smallest box side) within an edge_cells-wide square are a cell's coverage flickering
-    at a box edge, not a box moving."""
+    at a box edge, not a box moving.
+
+    `footprint` (bool, the new box's planned cells, inside `expected`): where its top is seen
+    on enough of them, the box stands as planned, and its hidden planned cells are its top
+    (capped by the ray bound), not the floor the camera saw there before it came.
+    `top_slack` (m): the top may be seen this much lower than `expected_top` and still be
+    where it was planned (a box on a step within the level tolerance tilts onto it)."""
     heights, seen = observed.heights, observed.seen
     if seen.all():
         return heights
     tol = 0.5 * cell_size
     changed = seen & memory_seen & (np.abs(heights - memory) >= tol)
+    top_seen = False
     if expected is not None:
-        top = seen & expected & (np.abs(heights - expected_top) < tol)
-        if top.sum() < min_top_share * expected_cells:
+        top = seen & expected & (heights > expected_top - tol - top_slack) \
+            & (heights < expected_top + tol)
+        top_seen = top.sum() >= min_top_share * expected_cells
+        if not top_seen:
             changed |= expected
         changed &= ~top
     if edge_cells > 1:
         changed &= _window_count(changed, edge_cells) >= edge_cells
     trusted = ~seen & ~_dilate(changed, reach_cells)
-    return np.where(trusted, np.minimum(heights, memory), heights).astype(np.float32)
+    out = np.where(trusted, np.minimum(heights, memory), heights)
+    if top_seen and footprint is not None:
+        under_top = ~seen & footprint
+        out = np.where(under_top, np.minimum(heights, np.maximum(memory, expected_top)), out)
+    return out.astype(np.float32)
 
 
 def _window_count(mask: np.ndarray, size: int) -> np.ndarray:
