@@ -31,3 +31,7 @@ def test_compare_runs_both_envs_and_counts_every_box(sequences, policy, packing)
     # At most 8 boxes per sequence enter the physics env; every one is classified.
     assert 0 < row['boxes'] <= 16
     assert 0 <= row['toppled_or_fallen'] + row['displaced'] <= row['boxes']
+    ratios = [r['ratio'] for r in row['per_sequence']]
+    assert row['below_target'] == sum(r < bench.PER_SEQUENCE_TARGET for r in ratios)
+    assert row['same'] == sum(math.isclose(r['physics'], r['structured'], rel_tol=1e-9)
+                              for r in row['per_sequence'])

@@ -166,6 +166,10 @@ def compare(dataset: str, rule: str, sequences: list, policy_name: str = 'dbl',
             'ratio': p_mean / s_mean if s_mean > 0 else float('nan'),
             'ratio_min': float(np.min(ratios)), 'ratio_median': float(np.median(ratios)),
             'ratio_max': float(np.max(ratios)),
+            # Sequences below the per-sequence target, and those packed exactly as structured.
+            'below_target': int(sum(r < PER_SEQUENCE_TARGET for r in ratios)),
+            'same': int(sum(bool(np.isclose(p['physics'], p['structured'], rtol=1e-9, atol=0.0))
+                            for p in per_seq)),
             'boxes': boxes, 'toppled_or_fallen': bad, 'displaced': moved,
             'bad_share': bad / max(boxes, 1),
             'false_accept_share': (bad + moved) / max(accepted, 1),
@@ -221,6 +225,7 @@ def _early_end(env: PhysicsPacking) -> dict:
 def _print_compare(rows: list[dict]) -> None:
     print(f'{"data":10} {"rule":13} {"policy":6} {"cands":8} {"margin":>6} {"seq":>3} '
           f'{"struct":>7} {"phys":>7} {"ratio":>6} {"min":>6} {"median":>6} {"max":>6} '
+          f'{"<0.92":>5} {"same":>4} '
           f'{"boxes":>5} {"top+fall":>8} {"moved":>5} {"false-acc":>9} {"gap":>6} '
           f'{"pl/s":>5} {"/cpu-s":>6}')
     for r in rows:
@@ -230,6 +235,7 @@ def _print_compare(rows: list[dict]) -> None:
               f'{r.get("ratio_min", float("nan")):6.3f} '
               f'{r.get("ratio_median", float("nan")):6.3f} '
               f'{r.get("ratio_max", float("nan")):6.3f} '
+              f'{r.get("below_target", -1):5d} {r.get("same", -1):4d} '
               f'{r["boxes"]:5d} {100 * r["bad_share"]:7.1f}% {r["displaced"]:5d} '
               f'{100 * r["false_accept_share"]:8.1f}% {r["gap_cells"]:6.3f} '
               f'{r["placements_per_s"]:5.1f} {r["placements_per_cpu_s"]:6.1f}')
@@ -256,6 +262,7 @@ def _print_early_ends(rows: list[dict]) -> None:
 # candidate generator and rule on the metric parcels and on RS-125, then the shipped DQN of each
 # dataset's container on the problem it was trained for.
 EVAL_SEED0 = 1_000_000
+PER_SEQUENCE_TARGET = 0.92   # physics / structured utilization, every sequence
 FIDELITY_PROBLEMS = (('metric-cut', 'corners'), ('metric-cut', 'extreme'),
                      ('metric-cut', 'grid'), ('rs125', 'corners'))
 FIDELITY_RULES = ('com', 'stack')
@@ -313,8 +320,8 @@ def bench(quick: bool = False) -> dict:
     print(f'\nstructured vs physics (default placement error), the same unseen sequences and '
           f'seeds (from {EVAL_SEED0}); DBL per candidate generator and rule, then each shipped '
           'DQN as trained; ratio = physics / structured mean, then its min / median / max '
-          'over the sequences; false-acc = toppled + fallen + displaced > 2 cm, per placement '
-          'accepted:')
+          'over the sequences, <0.92 the sequences below 0.92 and same those packed exactly as '
+          'structured; false-acc = toppled + fallen + displaced > 2 cm, per placement accepted:')
     _print_compare(rows)
     print('\nwhy physics episodes ended before their structured twins (the gap report):')
     _print_early_ends(rows)
