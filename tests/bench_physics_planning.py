@@ -5,12 +5,13 @@ in both envs (default placement error: 5 mm, 1 degree yaw, 1 cm release; camera 
 physics episode ended before its structured twin).
 
     source env.sh && python3 tests/bench_physics_planning.py [SEQUENCES] [SEED0]
-        [--rows main|ablation|rs125|all] [--json OUT]
+        [--rows main|ablation|rs125|no-error|all] [--json OUT]
 
 Rows: `main` = DBL with corners / extreme / grid under com and stack, and the shipped metric
 DQN as trained (com, extreme, 2 cm margin); `ablation` = each part taken away on its own from
 the defaults (level tolerance, edge snap, sliding release against any side, observed vs
-remembered corners) and all of them (the previous behaviour); `rs125` = DBL on RS-125.
+remembered corners) and all of them (the previous behaviour); `rs125` = DBL on RS-125;
+`no-error` = DBL with corners / extreme under com and stack without the placement error.
 Not a test (no assertions): a measurement for docs/physics.md. No rclpy, no DDS. Sequences
 from SEED0 on (default 1,000,000: the evaluation seeds, unseen in training and tuning; the
 defaults were chosen on seeds 4,000,000+).
@@ -24,6 +25,7 @@ import time
 
 from bpp_sim.physics import bench
 from bpp_sim.physics.env import PhysicsOptions
+from bpp_sim.physics.placement import PlacementErrorModel
 
 OFF = {'level_tolerance': 0.0, 'snap': 0.0}
 NO_SLIDE = PhysicsOptions(slide_any_side=False)
@@ -49,7 +51,13 @@ ABLATION += (
 )
 RS125 = tuple((f'rs125 {rule}', 'rs125', 'dbl', rule, {'candidates': 'corners'}, None)
               for rule in ('com', 'stack'))
-ROWS = {'main': MAIN, 'ablation': ABLATION, 'rs125': RS125}
+# The same placements without the pick chain's error (no offset, no yaw error, the 1 cm
+# release kept): what is left between the two envs is the camera and the settling.
+EXACT = PhysicsOptions(placement_error=PlacementErrorModel(position_sigma=0.0, yaw_sigma=0.0))
+NO_ERROR = tuple((f'{gen} {rule}, no placement error', 'metric-cut', 'dbl', rule,
+                  {'candidates': gen}, EXACT)
+                 for gen in ('corners', 'extreme') for rule in ('com', 'stack'))
+ROWS = {'main': MAIN, 'ablation': ABLATION, 'rs125': RS125, 'no-error': NO_ERROR}
 
 
 def main() -> None:
