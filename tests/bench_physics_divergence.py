@@ -1,7 +1,7 @@
 """Where the physics and the structured episode of one sequence first part, and why.
 
     source env.sh && python3 tests/bench_physics_divergence.py [SEQUENCES] [SEED0]
-        [--rule com] [--candidates extreme] [--policy dbl]
+        [--rule com] [--candidates extreme] [--policy dbl] [--no-error]
 
 Runs the same policy on the same metric-cut sequence in both envs side by side (reset seed =
 the sequence's index, as `bpp bench physics` does) and prints, per sequence: the ratio, the
@@ -21,7 +21,8 @@ import numpy as np
 from bpp_agent.policy import make_policy
 from bpp_sim.packing.env import PackingConfig, StructuredPacking
 from bpp_sim.physics import bench
-from bpp_sim.physics.env import PhysicsPacking
+from bpp_sim.physics.env import PhysicsOptions, PhysicsPacking
+from bpp_sim.physics.placement import PlacementErrorModel
 
 
 def first_parting(seq, cfg: PackingConfig, policy: str, seed: int,
@@ -71,10 +72,14 @@ def main() -> None:
     parser.add_argument('--rule', default='com')
     parser.add_argument('--candidates', default='extreme')
     parser.add_argument('--policy', default='dbl')
+    parser.add_argument('--no-error', action='store_true',
+                        help='release without the pick chain error (no offset, no yaw error)')
     args = parser.parse_args()
     seqs = bench._sequences('metric-cut', args.sequences, seed0=args.seed0)
     cfg = PackingConfig(stability=args.rule, candidates=args.candidates).for_sequence(seqs[0])
-    structured, physics = StructuredPacking(cfg), PhysicsPacking(cfg)
+    options = PhysicsOptions(placement_error=PlacementErrorModel(
+        position_sigma=0.0, yaw_sigma=0.0)) if args.no_error else None
+    structured, physics = StructuredPacking(cfg), PhysicsPacking(cfg, physics=options)
     maps, choices = [], []
     for s, seq in enumerate(seqs):
         r = first_parting(seq, cfg, args.policy, s, structured, physics)
