@@ -5,13 +5,14 @@ in both envs (default placement error: 5 mm, 1 degree yaw, 1 cm release; camera 
 physics episode ended before its structured twin).
 
     source env.sh && python3 tests/bench_physics_planning.py [SEQUENCES] [SEED0]
-        [--rows main|ablation|rs125|no-error|all] [--json OUT]
+        [--rows main|ablation|rs125|no-error|ppo|all] [--json OUT]
 
 Rows: `main` = DBL with corners / extreme / grid under com and stack, and the shipped metric
 DQN as trained (com, extreme, 2 cm margin); `ablation` = each part taken away on its own from
 the defaults (level tolerance, edge snap, sliding release against any side, observed vs
 remembered corners) and all of them (the previous behaviour); `rs125` = DBL on RS-125;
-`no-error` = DBL with corners / extreme under com and stack without the placement error.
+`no-error` = DBL with corners / extreme under com and stack without the placement error;
+`ppo` = the shipped RS-125 PPO policy (hole prior and bare actor) and DBL, every grid position.
 Not a test (no assertions): a measurement for docs/physics.md. No rclpy, no DDS. Sequences
 from SEED0 on (default 1,000,000: the evaluation seeds, unseen in training and tuning; the
 defaults were chosen on seeds 4,000,000+).
@@ -57,7 +58,14 @@ EXACT = PhysicsOptions(placement_error=PlacementErrorModel(position_sigma=0.0, y
 NO_ERROR = tuple((f'{gen} {rule}, no placement error', 'metric-cut', 'dbl', rule,
                   {'candidates': gen}, EXACT)
                  for gen in ('corners', 'extreme') for rule in ('com', 'stack'))
-ROWS = {'main': MAIN, 'ablation': ABLATION, 'rs125': RS125, 'no-error': NO_ERROR}
+# The shipped RS-125 PPO policy (with its hole prior, and the bare actor), every grid position
+# offered, beside DBL with the same candidates; a row's 7th field is the policy's keywords.
+GRID_RS125 = {'candidates': 'grid', 'orientations': 'yaw', 'lookahead': 1}
+PPO = (('ppo rs125 stack (hole prior 0.5)', 'rs125', 'ppo', 'stack', GRID_RS125, None),
+       ('ppo rs125 stack, bare actor', 'rs125', 'ppo', 'stack', GRID_RS125, None,
+        {'hole_weight': 0.0}),
+       ('dbl rs125 stack, grid', 'rs125', 'dbl', 'stack', GRID_RS125, None))
+ROWS = {'main': MAIN, 'ablation': ABLATION, 'rs125': RS125, 'no-error': NO_ERROR, 'ppo': PPO}
 
 
 def main() -> None:
@@ -71,12 +79,12 @@ def main() -> None:
     seeds = list(range(args.seed0, args.seed0 + args.sequences))
     cache: dict[str, list] = {}
     rows = []
-    for label, dataset, policy, rule, packing, opts in chosen:
+    for label, dataset, policy, rule, packing, opts, *kw in chosen:
         if dataset not in cache:
             cache[dataset] = bench._sequences(dataset, args.sequences, seed0=args.seed0)
         start = time.perf_counter()
         row = bench.compare(dataset, rule, cache[dataset], policy, options=opts,
-                            packing=packing, seeds=seeds)
+                            packing=packing, seeds=seeds, **(kw[0] if kw else {}))
         row['label'] = label
         row['wall_s'] = time.perf_counter() - start
         rows.append(row)
