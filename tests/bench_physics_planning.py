@@ -5,14 +5,15 @@ in both envs (default placement error: 5 mm, 1 degree yaw, 1 cm release; camera 
 physics episode ended before its structured twin).
 
     source env.sh && python3 tests/bench_physics_planning.py [SEQUENCES] [SEED0]
-        [--rows main|ablation|rs125|no-error|ppo|all] [--json OUT]
+        [--rows main|ablation|rs125|no-error|ppo|margin|all] [--json OUT]
 
 Rows: `main` = DBL with corners / extreme / grid under com and stack, and the shipped metric
 DQN as trained (com, extreme, 2 cm margin); `ablation` = each part taken away on its own from
 the defaults (level tolerance, edge snap, sliding release against any side, observed vs
 remembered corners) and all of them (the previous behaviour); `rs125` = DBL on RS-125;
 `no-error` = DBL with corners / extreme under com and stack without the placement error;
-`ppo` = the shipped RS-125 PPO policy (hole prior and bare actor) and DBL, every grid position.
+`ppo` = the shipped RS-125 PPO policy (hole prior and bare actor) and DBL, every grid position;
+`margin` = PPO, DBL, the metric DQN and DBL over the grid with a 1 cm support margin.
 Not a test (no assertions): a measurement for docs/physics.md. No rclpy, no DDS. Sequences
 from SEED0 on (default 1,000,000: the evaluation seeds, unseen in training and tuning; the
 defaults were chosen on seeds 4,000,000+).
@@ -65,7 +66,18 @@ PPO = (('ppo rs125 stack (hole prior 0.5)', 'rs125', 'ppo', 'stack', GRID_RS125,
        ('ppo rs125 stack, bare actor', 'rs125', 'ppo', 'stack', GRID_RS125, None,
         {'hole_weight': 0.0}),
        ('dbl rs125 stack, grid', 'rs125', 'dbl', 'stack', GRID_RS125, None))
-ROWS = {'main': MAIN, 'ablation': ABLATION, 'rs125': RS125, 'no-error': NO_ERROR, 'ppo': PPO}
+# The rules with a support margin: every centre of mass 1 cm inside its support (RS-125's
+# cells are 8 cm: 0.125 cells), for the placements the learnt policies and the grid take.
+MARGIN = (('ppo rs125 stack (hole prior 0.5), support margin 1 cm', 'rs125', 'ppo', 'stack',
+           {**GRID_RS125, 'support_margin': 0.125}, None),
+          ('dbl rs125 stack, grid, support margin 1 cm', 'rs125', 'dbl', 'stack',
+           {**GRID_RS125, 'support_margin': 0.125}, None),
+          ('dqn as trained, support margin 1 cm', 'metric-cut', 'dqn', 'com',
+           {'candidates': 'extreme', 'placement_margin': 0.02, 'support_margin': 1.0}, None),
+          ('grid com, support margin 1 cm', 'metric-cut', 'dbl', 'com',
+           {'candidates': 'grid', 'support_margin': 1.0}, None))
+ROWS = {'main': MAIN, 'ablation': ABLATION, 'rs125': RS125, 'no-error': NO_ERROR, 'ppo': PPO,
+        'margin': MARGIN}
 
 
 def main() -> None:

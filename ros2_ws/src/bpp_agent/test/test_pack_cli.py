@@ -88,3 +88,22 @@ def test_pack_ppo_with_and_without_its_hole_prior(tmp_path, capsys):
                  '--out', str(tmp_path / 'o.json')]) == 2
     assert 'hole_weight must be >= 0' in capsys.readouterr().err
     assert not (tmp_path / 'o.json').exists()
+
+
+def test_pack_support_margin_refuses_a_placement_the_plain_rule_accepts(tmp_path, capsys):
+    # A 4-cell slab on a 3-cell box: the plain com rule lets it overhang by one cell, its
+    # centre (2) 0.85 cells inside the support's shrunk edge (2.85); a 1-cell margin does not.
+    src = tmp_path / 'steps.json'
+    src.write_text(json.dumps({'container': {'size': [4, 4, 4]}, 'boxes': [
+        {'id': 'a', 'size': [3, 4, 1]}, {'id': 'b', 'size': [4, 4, 1]}]}))
+    placed = {}
+    for margin in ('0', '1'):
+        out = tmp_path / f'm{margin}.json'
+        assert main(['pack', '--sequence', str(src), '--policy', 'first-fit', '--stability',
+                     'com', '--orientations', 'none', '--candidates', 'grid',
+                     '--support-margin', margin, '--out', str(out)]) == 0
+        placed[margin] = [p['id'] for p in json.loads(out.read_text())['placements']]
+    assert placed == {'0': ['a', 'b'], '1': ['a']}
+    assert main(['pack', '--sequence', str(src), '--policy', 'dbl', '--support-margin', '-1',
+                 '--out', str(tmp_path / 'bad.json')]) == 2
+    assert 'support_margin must be in [0, 100) cells' in capsys.readouterr().err

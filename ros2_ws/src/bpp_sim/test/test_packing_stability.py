@@ -7,7 +7,8 @@ from bpp_sim.packing.candidates import heightmap_candidates
 from bpp_sim.packing.env import PackingConfig, StructuredPacking
 from bpp_sim.packing.sequence import Box, Sequence
 from bpp_sim.packing.stability import (StackStructure, convex_hull, heightmap_stable,
-                                       strictly_inside, support_polygon)
+                                       _inside_shrunk_box, strictly_inside,
+                                       support_polygon)
 
 
 def _index(info, x, y, orientation=0):
@@ -49,6 +50,35 @@ def test_centre_on_the_shrunk_edge_counts_as_outside():
     assert strictly_inside((3.5, 2.0), square)
     assert not strictly_inside((3.8, 2.0), square)  # exactly on the 10%-shrunk edge
     assert not strictly_inside((3.9, 2.0), square)
+
+
+def test_support_margin_keeps_the_centre_away_from_the_support_edge():
+    square = support_polygon(np.array([[0, 0], [4, 0], [0, 4], [4, 4]]))
+    assert strictly_inside((3.5, 2.0), square, margin=0.2)   # 0.3 from the shrunk edge
+    assert not strictly_inside((3.5, 2.0), square, margin=0.35)
+    hm = np.zeros((6, 6), dtype=np.int32)
+    hm[:3, :] = 2
+    xs, ys, zs = np.array([0, 1, 2]), np.array([0, 0, 0]), np.array([2, 2, 2])
+    # At x = 0 the centre (2) is 0.85 inside the shrunk contact [0.15, 2.85].
+    assert heightmap_stable('com', hm, xs, ys, zs, 4, 4, margin=0.8).tolist() == \
+        [True, False, False]
+    assert not heightmap_stable('com', hm, xs, ys, zs, 4, 4, margin=0.9).any()
+    # The vectorised test of a filled contact box agrees with the polygon test.
+    rng = np.random.default_rng(0)
+    x1, y1 = rng.integers(0, 5, 200), rng.integers(0, 5, 200)
+    x2, y2 = x1 + rng.integers(1, 6, 200), y1 + rng.integers(1, 6, 200)
+    px, py = rng.uniform(0, 10, 200), rng.uniform(0, 10, 200)
+    for margin in (0.0, 0.3, 1.0):
+        got = _inside_shrunk_box(px, py, x1, y1, x2, y2, margin)
+        want = [strictly_inside((px[i], py[i]), support_polygon(
+            np.array([[x1[i], y1[i]], [x2[i], y1[i]], [x1[i], y2[i]], [x2[i], y2[i]]])), margin)
+            for i in range(200)]
+        assert got.tolist() == want
+    # The stack rule keeps it for every box a load reaches.
+    for margin, ok in ((0.8, True), (0.9, False)):
+        s = StackStructure((10, 10), margin=margin)
+        s.add(0, 0, 0, 4, 4, 2, 16)
+        assert s.check(1, 0, 2, 4, 4, 2, 16) == ok   # centre x 3, contact x [1, 4]
 
 
 def test_hull_drops_collinear_points():

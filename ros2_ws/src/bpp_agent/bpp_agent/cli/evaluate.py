@@ -98,6 +98,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--placement-margin', type=float, metavar='M',
                         help='metres added to a metric box\'s length and width before rounding '
                              'up to cells (the agent node\'s placement_margin; default 0)')
+    parser.add_argument('--support-margin', type=float, default=0.0, metavar='CELLS',
+                        help='com and stack: every centre of mass at least this far (cells) '
+                             'inside its support (default 0: the rules as published)')
     parser.add_argument('--containers', type=int, metavar='N',
                         help='open containers in the stream protocol (with --multi-container)')
     parser.add_argument('--multi-container', metavar='MODE',
@@ -386,7 +389,7 @@ def run(args: argparse.Namespace) -> int:
     sources = _sources(args, bench)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    env_kwargs = dict(values)
+    env_kwargs = dict(values, support_margin=args.support_margin)
     generate_kwargs = {}
     if stream is not None:
         env_kwargs.update(n_containers=stream['containers'], multi_container=stream['mode'],
@@ -454,6 +457,7 @@ def run(args: argparse.Namespace) -> int:
                                                                for r in rows])),
                         'policy_ms_median': float(np.median([r['policy_ms'] for r in rows])),
                         'stability': values['stability'],
+                        'support_margin': args.support_margin,
                         'orientations': values['orientations'],
                         'candidates': values['candidates'],
                         'checkpoint': kwargs.get('checkpoint'), 'mismatch': mismatch,
@@ -477,6 +481,7 @@ def run(args: argparse.Namespace) -> int:
                     'decision_ms_median': float(np.median([r['decision_ms'] for r in rows])),
                     'policy_ms_median': float(np.median([r['policy_ms'] for r in rows])),
                     'stability': values['stability'],
+                    'support_margin': args.support_margin,
                     'orientations': values['orientations'],
                     'candidates': values['candidates'],
                     'checkpoint': kwargs.get('checkpoint'), 'mismatch': mismatch,
@@ -565,6 +570,8 @@ def _command(args: argparse.Namespace, values: dict, sources: list, baseline: in
               f'--candidates {values["candidates"]}', f'--lookahead {values["lookahead"]}']
     if values['placement_margin']:
         parts.append(f'--placement-margin {values["placement_margin"]:g}')
+    if args.support_margin:
+        parts.append(f'--support-margin {args.support_margin:g}')
     if stream is not None:
         parts += [f'--containers {stream["containers"]}',
                   f'--multi-container {stream["mode"]}']

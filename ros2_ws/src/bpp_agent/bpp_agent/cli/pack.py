@@ -57,6 +57,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--support-ratio', type=float, default=0.8,
                         help='fraction of the base that must rest on something '
                              '(--stability support-ratio)')
+    parser.add_argument('--support-margin', type=float, default=0.0, metavar='CELLS',
+                        help='com and stack: every centre of mass at least this far (cells) '
+                             'inside its support (default 0: the rules as published)')
     parser.add_argument('--lookahead', type=int, metavar='K',
                         help=f'boxes visible after the current one (default {d["lookahead"]})')
     parser.add_argument('--candidates', choices=list(GENERATORS),
@@ -152,6 +155,7 @@ def run(args: argparse.Namespace) -> int:
                                           else 'sequential')
     try:
         config = PackingConfig(stability=values['stability'], support_ratio=args.support_ratio,
+                               support_margin=args.support_margin,
                                orientations=values['orientations'],
                                lookahead=values['lookahead'],
                                candidates=values['candidates'],

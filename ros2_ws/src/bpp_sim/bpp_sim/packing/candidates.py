@@ -202,7 +202,7 @@ def candidates_for_box(heightmaps: np.ndarray, box: Seq[int], container_height: 
                        corner_points: Seq[np.ndarray] | None = None,
                        stack_check: StackCheck | None = None,
                        tolerance: int = 0, snap: int = 0,
-                       snap_onto: np.ndarray | None = None,
+                       snap_onto: np.ndarray | None = None, support_margin: float = 0.0,
                        ) -> tuple[Candidates, np.ndarray]:
     """Candidates for one box (l, w, h cells) over the given containers, and their mask.
 
@@ -211,7 +211,9 @@ def candidates_for_box(heightmaps: np.ndarray, box: Seq[int], container_height: 
     own tolerance). tolerance: height steps of up to this many cells under a footprint count
     as level (flat, support-ratio, com). snap: also offer footprints moved up to this many
     cells onto a higher neighbour's observed edge (`snap_positions`), onto the cells of
-    `snap_onto` ((n, L, W) or (L, W) bool, the camera's partly free cells) only. With more
+    `snap_onto` ((n, L, W) or (L, W) bool, the camera's partly free cells) only.
+    support_margin (cells): com's centre at least this far inside its support (stack_check
+    applies its own). With more
     candidates than max_candidates the feasible ones are kept first, in generation order."""
     hms = np.asarray(heightmaps)
     if hms.ndim == 2:
@@ -224,6 +226,8 @@ def candidates_for_box(heightmaps: np.ndarray, box: Seq[int], container_height: 
         raise ValueError("generator 'corners-remembered' needs the environment's point list")
     if tolerance < 0 or snap < 0:
         raise ValueError(f'tolerance and snap must be >= 0 cells, got {tolerance}, {snap}')
+    if not support_margin >= 0:
+        raise ValueError(f'support_margin must be >= 0 cells, got {support_margin}')
     if containers is None:
         containers = range(hms.shape[0])
     length, width = hms.shape[1:]
@@ -249,7 +253,7 @@ def candidates_for_box(heightmaps: np.ndarray, box: Seq[int], container_height: 
             idx = np.flatnonzero(ok)
             base_rule = 'com' if rule == 'stack' else rule
             ok[idx] = heightmap_stable(base_rule, hm, xs[idx], ys[idx], zs[idx], dx, dy,
-                                       support_ratio, tolerance)
+                                       support_ratio, tolerance, support_margin)
             if rule == 'stack':
                 for i in np.flatnonzero(ok & (zs > 0)):
                     ok[i] = stack_check(c, int(xs[i]), int(ys[i]), int(zs[i]), dx, dy, dz)
@@ -292,12 +296,12 @@ def heightmap_candidates(heightmaps: np.ndarray, box: Seq[int], container_height
                          generator: str = 'extreme', support_ratio: float = 0.8,
                          max_candidates: int | None = None,
                          tolerance: int = 0, snap: int = 0,
-                         snap_onto: np.ndarray | None = None,
+                         snap_onto: np.ndarray | None = None, support_margin: float = 0.0,
                          ) -> tuple[Candidates, np.ndarray]:
     """Stateless candidates + mask from an observed heightmap and a box alone (for the ROS
     agent node): heightmap-only rules (flat, com, support-ratio, cdrl, none), generators
-    extreme, corners (read off the heightmap) or grid; tolerance, snap and snap_onto as for
-    candidates_for_box."""
+    extreme, corners (read off the heightmap) or grid; tolerance, snap, snap_onto and
+    support_margin as for candidates_for_box."""
     if rule not in HEIGHTMAP_RULES:
         raise ValueError(f'rule {rule!r} cannot be judged from a heightmap alone; '
                          f'use one of {", ".join(HEIGHTMAP_RULES)}')
@@ -308,7 +312,7 @@ def heightmap_candidates(heightmaps: np.ndarray, box: Seq[int], container_height
                               container_height, orientations=orientations, rule=rule,
                               generator=generator, support_ratio=support_ratio,
                               max_candidates=max_candidates, tolerance=tolerance, snap=snap,
-                              snap_onto=snap_onto)
+                              snap_onto=snap_onto, support_margin=support_margin)
 
 
 def heightmaps_after(heightmap: np.ndarray, candidates: Candidates) -> np.ndarray:

@@ -51,6 +51,9 @@ class PackingConfig:
     level_tolerance: metres; height steps up to this under a footprint count as level for
     flat, support-ratio, com and stack (the box rests on the highest cell). It applies to metric
     sequences, as whole cells (0.01 m at 1 cm: one cell); sequences in cells use none.
+    support_margin: cells; for com and stack, every centre of mass must lie at least this far
+    inside its support polygon (0: the rules as published; 0.5 at 1 cm cells keeps 5 mm, the
+    default placement error of the physics env, for a box released off its plan).
     snap: metres; on an observed heightmap (the physics env), footprints may also reach this
     far (whole cells) onto a higher neighbour's edge toward -x / -y (the camera claims a cell a
     box covers in part); metric sequences only, 0 = off.
@@ -76,6 +79,7 @@ class PackingConfig:
     stability: str = 'flat'
     support_ratio: float = 0.8
     level_tolerance: float = 0.01
+    support_margin: float = 0.0
     snap: float = 0.01
     orientations: str = 'yaw'
     lookahead: int = 1
@@ -122,6 +126,9 @@ class PackingConfig:
         for name in ('level_tolerance', 'snap'):
             if not 0.0 <= getattr(self, name) < 1.0:
                 raise ValueError(f'{name} must be in [0, 1) m, got {getattr(self, name)}')
+        if not 0.0 <= self.support_margin < 100.0:
+            raise ValueError(f'support_margin must be in [0, 100) cells, got '
+                             f'{self.support_margin}')
         if not 0.0 <= self.placement_margin < 1.0:
             raise ValueError(f'placement_margin must be in [0, 1) m, got '
                              f'{self.placement_margin}')
@@ -227,8 +234,8 @@ class StructuredPacking(gym.Env):
         cfg = self.config
         n = cfg.n_containers
         self.heightmaps = np.zeros((n, *self.spec_grid.shape), dtype=np.int32)
-        self.structures = [StackStructure(self.spec_grid.shape, self.tolerance)
-                           for _ in range(n)]
+        self.structures = [StackStructure(self.spec_grid.shape, self.tolerance,
+                                          cfg.support_margin) for _ in range(n)]
         self.corner_points: list[list[tuple[int, int]]] = [[(0, 0)] for _ in range(n)]
         self.n_open = n if cfg.multi_container == 'parallel' else 1
         # Slot -> container id: a closed container's slot gets the next id (ids grow with age).
@@ -317,7 +324,8 @@ class StructuredPacking(gym.Env):
     def _clear_slot(self, slot: int) -> None:
         """An empty container in `slot` (hook: the physics env would also clear its world)."""
         self.heightmaps[slot] = 0
-        self.structures[slot] = StackStructure(self.spec_grid.shape, self.tolerance)
+        self.structures[slot] = StackStructure(self.spec_grid.shape, self.tolerance,
+                                               self.config.support_margin)
         self.corner_points[slot] = [(0, 0)]
         self.slot_volume[slot] = 0.0
         self.slot_boxes[slot] = 0
@@ -357,7 +365,7 @@ class StructuredPacking(gym.Env):
             support_ratio=cfg.support_ratio, max_candidates=self.n_actions,
             containers=self._open_containers(), corner_points=points,
             stack_check=stack_check, tolerance=self.tolerance, snap=self._snap_cells(),
-            snap_onto=self._snap_onto())
+            snap_onto=self._snap_onto(), support_margin=cfg.support_margin)
 
     def _snap_cells(self) -> int:
         """Cells a footprint may snap onto a neighbour's edge: none on an exact heightmap

@@ -22,6 +22,8 @@ for a batch of positions at once (`heightmap_stable`); `stack` one candidate at 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
@@ -108,15 +110,17 @@ def support_polygon(points) -> list:
     return _shrunk(hull) if hull else hull
 
 
-def strictly_inside(point, polygon) -> bool:
-    """True when point is inside the CCW convex polygon and on none of its edges."""
+def strictly_inside(point, polygon, margin: float = 0.0) -> bool:
+    """True when point is inside the CCW convex polygon and on none of its edges; with a
+    margin (cells), at least that far from every edge."""
     n = len(polygon)
     if n < 3:
         return False
     px, py = float(point[0]), float(point[1])
     ax, ay = polygon[-1]
     for bx, by in polygon:
-        if not (bx - ax) * (py - ay) - (by - ay) * (px - ax) > _EPS:  # NaN is outside too
+        limit = _EPS if margin <= 0 else max(_EPS, margin * math.hypot(bx - ax, by - ay))
+        if not (bx - ax) * (py - ay) - (by - ay) * (px - ax) > limit:  # NaN is outside too
             return False
         ax, ay = bx, by
     return True
@@ -156,12 +160,15 @@ def contact_hull_points(contact: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> 
 
 def heightmap_stable(rule: str, heightmap: np.ndarray, xs: np.ndarray, ys: np.ndarray,
                      zs: np.ndarray, dx: int, dy: int,
-                     support_ratio: float = 0.8, tolerance: int = 0) -> np.ndarray:
+                     support_ratio: float = 0.8, tolerance: int = 0,
+                     margin: float = 0.0) -> np.ndarray:
     """Stability of a (dx, dy) footprint dropped at each (xs[i], ys[i]) to zs[i], judged from
     the heightmap alone (rules flat, com, support-ratio, cdrl, none). Returns bool (N,).
 
     tolerance (cells): a cell up to this much below the drop height counts as contact, so a
-    step that small is level for flat, support-ratio and com (cdrl stays CDRL's exact rule)."""
+    step that small is level for flat, support-ratio and com (cdrl stays CDRL's exact rule).
+    margin (cells): com's centre must lie at least this far inside the support polygon, as a
+    placement that many cells off its plan would still stand (0: the rule as published)."""
     n = len(xs)
     if rule == 'none' or n == 0:
         return np.ones(n, dtype=bool)
@@ -228,7 +235,8 @@ def heightmap_stable(rule: str, heightmap: np.ndarray, xs: np.ndarray, ys: np.nd
     if filled.sum() > _VECTOR_MIN:
         f = np.flatnonzero(filled)
         out[raised[f]] = _inside_shrunk_box(rx[f] + dx / 2, ry[f] + dy / 2, rx[f] + lo_x[f],
-                                            ry[f] + lo_y[f], rx[f] + hi_x[f], ry[f] + hi_y[f])
+                                            ry[f] + lo_y[f], rx[f] + hi_x[f], ry[f] + hi_y[f],
+                                            margin)
     else:
         filled[:] = False
     inside = np.flatnonzero(inside & ~filled)
@@ -236,12 +244,12 @@ def heightmap_stable(rule: str, heightmap: np.ndarray, xs: np.ndarray, ys: np.nd
         tx, ty = rx[inside], ry[inside]
         for i, x0, y0, pts in zip(raised[inside].tolist(), tx.tolist(), ty.tolist(),
                                   contact_hull_points(contact[inside], tx, ty)):
-            out[i] = strictly_inside((x0 + dx / 2, y0 + dy / 2), support_polygon(pts))
+            out[i] = strictly_inside((x0 + dx / 2, y0 + dy / 2), support_polygon(pts), margin)
     return out
 
 
 def _inside_shrunk_box(px: np.ndarray, py: np.ndarray, x1: np.ndarray, y1: np.ndarray,
-                       x2: np.ndarray, y2: np.ndarray) -> np.ndarray:
+                       x2: np.ndarray, y2: np.ndarray, margin: float = 0.0) -> np.ndarray:
     """strictly_inside((px, py), support_polygon(corners of [x1, x2] x [y1, y2])) for arrays
     of integer boxes, with the same float operations in the same order as the scalar path
     (so the same answer for a point on an edge)."""
@@ -253,7 +261,8 @@ def _inside_shrunk_box(px: np.ndarray, py: np.ndarray, x1: np.ndarray, y1: np.nd
     # _hull_list's order, CCW from the lowest corner; edge a -> b from the last vertex on.
     ring = ((sx1, sy1), (sx2, sy1), (sx2, sy2), (sx1, sy2))
     for (ax, ay), (bx, by) in zip(ring[-1:] + ring[:-1], ring):
-        ok &= (bx - ax) * (py - ay) - (by - ay) * (px - ax) > _EPS
+        limit = _EPS if margin <= 0 else np.maximum(_EPS, margin * np.hypot(bx - ax, by - ay))
+        ok &= (bx - ax) * (py - ay) - (by - ay) * (px - ax) > limit
     return ok
 
 
@@ -262,8 +271,9 @@ class StackStructure:
     load each passes down. `check` tests a candidate without changing anything, `add`
     commits a placed box (its loads stay on its supports)."""
 
-    def __init__(self, shape: tuple[int, int], tolerance: int = 0) -> None:
+    def __init__(self, shape: tuple[int, int], tolerance: int = 0, margin: float = 0.0) -> None:
         self.tolerance = int(tolerance)  # cells: a top this far below z still supports
+        self.margin = float(margin)  # cells: how far inside its support each centre must lie
         self.owner = np.full(shape, -1, dtype=np.int32)  # box whose top is the surface, -1 floor
         self.top = np.zeros(shape, dtype=np.int32)
         self.centre: list[tuple[float, float, float]] = []
@@ -358,7 +368,7 @@ class StackStructure:
                 own_checked: bool = False) -> bool:
         if not supports:
             return True
-        if not own_checked and not strictly_inside(centre, polygon):
+        if not own_checked and not strictly_inside(centre, polygon, self.margin):
             return False
         shares = self._distribute(centre, mass, supports)
         for (s, _), share in zip(supports, shares):

@@ -204,7 +204,8 @@ def _early_end(env: PhysicsPacking) -> dict:
             env.believed, env.cells[index], cfg.container_size[2],
             orientations=cfg.orientations, rule=cfg.stability, generator=cfg.candidates,
             support_ratio=cfg.support_ratio, containers=[c], corner_points=points,
-            stack_check=stack_check, tolerance=env.tolerance)
+            stack_check=stack_check, tolerance=env.tolerance,
+            support_margin=cfg.support_margin)
         ok = np.flatnonzero(mask)
         if len(ok) == 0:
             continue
