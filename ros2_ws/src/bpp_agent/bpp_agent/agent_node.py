@@ -24,6 +24,8 @@ Topics (all remappable; a REP 118 camera and the real driver need only remapping
 from __future__ import annotations
 
 import math
+import os
+import sys
 import time
 
 from bpp_arm.ros_main import spin_node
@@ -629,6 +631,13 @@ class AgentNode(Node):
         self.pending_goal = (goal, time.monotonic() + float(self.get_parameter('arm_wait').value))
         self._send_pending_goal()
 
+    def destroy_node(self) -> None:
+        # The planning scene's PyBullet client goes with the node, not at interpreter exit.
+        if getattr(self, 'checker', None) is not None:
+            self.checker.close()
+            self.checker = None
+        super().destroy_node()
+
     # -- container changes -------------------------------------------------------------------
 
     def _request_change(self, box_id: str, slot: int, why: str) -> bool:
@@ -723,6 +732,13 @@ class AgentNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     spin_node(AgentNode, args)
+    # The node is down and rclpy shut down. The interpreter's own teardown (collecting torch's
+    # and PyBullet's objects) took 4-5 s here, 11 s and more on loaded cores, past a
+    # supervisor's grace after SIGINT (faulthandler: garbage-collecting at exit); nothing is
+    # left to write, so the process ends now.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 if __name__ == '__main__':
