@@ -135,6 +135,11 @@ class AgentNode(Node):
                         'cells: the gap a real arm needs to set a box beside a wall or another '
                         'box without touching it (half on each side)',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=0.2)]))
+        d('support_margin', 0.0, ParameterDescriptor(
+            description='rule com: the box\'s centre of mass at least this far (m) inside its '
+                        'support polygon, so a box set down a few mm off its plan still stands '
+                        '(0: the rule as published)',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=0.1)]))
         d('level_tolerance', 0.01, ParameterDescriptor(
             description='height steps up to this (m) under a footprint count as level (a '
                         'camera sees a cell or two of them where boxes settled a few mm off), '
@@ -282,6 +287,7 @@ class AgentNode(Node):
         self.observed_stamp = [None] * self.n_containers   # the image each view came from
         self.margin = float(p('placement_margin'))
         self.snap_cells = int(np.floor(float(p('snap')) / self.cell_size + 1e-9))
+        self.support_margin_cells = float(p('support_margin')) / self.cell_size
         self.release_height = float(p('release_height'))
         self.corner_push = float(p('corner_push'))
         self.slide_any_side = bool(p('slide_any_side'))
@@ -472,7 +478,8 @@ class AgentNode(Node):
             cells, box_cells, self.spec.height, orientations=self.orientations, rule=self.rule,
             generator=self.generator, support_ratio=self.support_ratio,
             max_candidates=self.max_candidates, tolerance=self.tolerance_cells,
-            snap=self.snap_cells, snap_onto=self.observer.partial)
+            snap=self.snap_cells, snap_onto=self.observer.partial,
+            support_margin=self.support_margin_cells)
         # Everything decided is stamped with the time of the images it was decided from (the
         # newest): the arm node plans from a joint state at least that recent.
         stamp = time_msg(max(self.depth[k][0] for k in range(self.n_containers)))
