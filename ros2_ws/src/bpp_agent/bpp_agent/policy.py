@@ -109,6 +109,13 @@ def trained_setting(name: str, path: str | Path) -> Setting:
     return _trained(name, str(path.resolve()), path.stat().st_mtime)
 
 
+@functools.lru_cache(maxsize=32)
+def _ppo_network_kind(path: str, mtime: float) -> str:
+    """network.kind of a PPO checkpoint: map (reads its own grid only) or candidates (any)."""
+    from bpp_agent.ppo.checkpoint import load_policy
+    return load_policy(path)[1].network.kind
+
+
 def _n_orientations(orientations: str) -> int:
     return {'none': 1, 'yaw': 2, 'all': 6}.get(orientations, 6)
 
@@ -121,7 +128,12 @@ def checkpoint_mismatch(name: str, path: str | Path,
 
     trained = trained_setting(name, path)
     soft, hard = [], []
-    if tuple(requested.grid[:2]) != trained.grid:
+    any_grid = name == 'ppo' and _ppo_network_kind(str(Path(path).resolve()),
+                                                   Path(path).stat().st_mtime) == 'candidates'
+    if tuple(requested.grid[:2]) != trained.grid and any_grid:
+        soft.append(f'grid: trained {trained.grid[0]}x{trained.grid[1]}, asked '
+                    f'{requested.grid[0]}x{requested.grid[1]}')
+    elif tuple(requested.grid[:2]) != trained.grid:
         hard.append(f'grid: trained {trained.grid[0]}x{trained.grid[1]}, asked '
                     f'{requested.grid[0]}x{requested.grid[1]} (the network reads the whole '
                     f'heightmap)')

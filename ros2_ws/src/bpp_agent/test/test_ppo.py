@@ -240,10 +240,12 @@ def test_decision_bench_times_every_learnt_policy(capsys):
     from bpp_agent.dqn.bench import bench
 
     results = bench(quick=True)
-    assert set(results) == {'10x10', '10x10 ppo', '120x80'}
+    assert set(results) == {'10x10', '10x10 ppo', '10x10 ppo-cand', '120x80',
+                            '120x80 ppo-cand'}
     for row in results.values():
         assert row['decisions'] > 0 and row['median_ms'] > 0 and row['env_median_ms'] > 0
-    assert '10x10 ppo' in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert '10x10 ppo' in printed and '120x80 ppo-cand' in printed
 
 
 def test_every_committed_config_loads():

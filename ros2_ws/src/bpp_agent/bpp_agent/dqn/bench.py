@@ -82,6 +82,23 @@ def _ppo_shipped_or_untrained(folder: str) -> tuple[MapPolicy, str]:
         return MapPolicy(str(path)), 'untrained position-map network'
 
 
+def _candidate_policy(folder: str, grid: tuple[int, int], height: int, **env: object
+                      ) -> tuple[MapPolicy, str]:
+    """The candidate-set PPO actor of config/ppo_cand_rs125.yaml (its network section) with
+    untrained weights (its time does not depend on them) on the given problem: at 10x10 RS-125
+    setting 1, at 120x80 the cell's (metric cut, com, extreme points, 2 cm margin)."""
+    config = PPOConfig()
+    config.env.lookahead = 0
+    n = config.network
+    n.kind, n.channels, n.value_hidden, n.next_boxes = 'candidates', (16, 32), 128, 0
+    config.env.grid, config.env.height = grid, height
+    for key, value in env.items():
+        setattr(config.env, key, value)
+    path = Path(folder) / f'untrained_ppo_cand_{grid[0]}x{grid[1]}.pt'
+    save_ppo_policy(path, config, build_ppo_network(config, 2))
+    return MapPolicy(str(path)), 'untrained candidate-set network'
+
+
 def bench(quick: bool = False) -> dict:
     torch.set_num_threads(1)
     results = {}
@@ -93,15 +110,25 @@ def bench(quick: bool = False) -> dict:
         ppo, ppo_label = _ppo_shipped_or_untrained(tmp)
         results['10x10 ppo'] = _decision_times(ppo, 'rs125', range(3 if quick else 50))
         results['10x10 ppo']['network'] = ppo_label
+        cand, cand_label = _candidate_policy(tmp, (10, 10), 10)
+        results['10x10 ppo-cand'] = _decision_times(cand, 'rs125', range(3 if quick else 50))
+        results['10x10 ppo-cand']['network'] = cand_label
         results['120x80'] = _decision_times(big, 'metric-cut', range(1 if quick else 5))
         results['120x80']['network'] = big_label
-    print(f'{"grid":10s} {"decisions":>9s} {"cands":>6s} {"median ms":>10s} {"p95 ms":>8s} '
+        cand_big, cand_big_label = _candidate_policy(
+            tmp, (120, 80), 80, dataset='metric-cut', stability='com', candidates='extreme',
+            placement_margin=0.02)
+        results['120x80 ppo-cand'] = _decision_times(cand_big, 'metric-cut',
+                                                     range(1 if quick else 5))
+        results['120x80 ppo-cand']['network'] = cand_big_label
+    print(f'{"grid":15s} {"decisions":>9s} {"cands":>6s} {"median ms":>10s} {"p95 ms":>8s} '
           f'{"env ms":>7s} {"target":>7s}  network')
-    for grid, target in (('10x10', 5.0), ('10x10 ppo', 5.0), ('120x80', 30.0)):
+    for grid, target in (('10x10', 5.0), ('10x10 ppo', 5.0), ('10x10 ppo-cand', 5.0),
+                         ('120x80', 30.0), ('120x80 ppo-cand', 30.0)):
         r = results[grid]
         r['target_ms'] = target
         r['meets_target'] = r['median_ms'] <= target
-        print(f'{grid:10s} {r["decisions"]:9d} {r["candidates_mean"]:6.1f} '
+        print(f'{grid:15s} {r["decisions"]:9d} {r["candidates_mean"]:6.1f} '
               f'{r["median_ms"]:10.2f} {r["p95_ms"]:8.2f} {r["env_median_ms"]:7.2f} '
               f'{target:7.1f}  {r["network"]}')
     return results

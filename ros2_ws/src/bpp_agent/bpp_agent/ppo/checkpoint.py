@@ -6,6 +6,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from torch import nn
+
 from bpp_agent.dqn.checkpoint import read_policy_file, shipped_for_grid, write_policy_file
 from bpp_agent.ppo.config import PPOConfig, config_from_dict
 from bpp_agent.ppo.network import PositionMapNet
@@ -24,7 +26,12 @@ SHIPPED_DATASETS: dict[str, str] = {
 SHIPPED: tuple[str, ...] = tuple(SHIPPED_DATASETS)
 
 
-def build_network(config: PPOConfig, n_orientations: int) -> PositionMapNet:
+def build_network(config: PPOConfig, n_orientations: int) -> nn.Module:
+    """The config's actor-critic: PositionMapNet (network.kind map) or CandidateSetNet
+    (candidates; it has one output per candidate slot, whatever the orientations)."""
+    if config.network.kind == 'candidates':
+        from bpp_agent.ppo.candidate_network import CandidateSetNet
+        return CandidateSetNet(config.env.grid, config.network)
     return PositionMapNet(config.env.grid, n_orientations, config.network)
 
 
@@ -32,13 +39,13 @@ def n_orientations(config: PPOConfig) -> int:
     return 2 if config.env.orientations == 'yaw' else 1
 
 
-def save_policy(path: str | Path, config: PPOConfig, net: PositionMapNet,
+def save_policy(path: str | Path, config: PPOConfig, net: nn.Module,
                 meta: dict[str, Any] | None = None) -> None:
     write_policy_file(path, FORMAT, config, net, meta)
 
 
 def load_policy(path: str | Path, device: str = 'cpu'
-                ) -> tuple[PositionMapNet, PPOConfig, dict]:
+                ) -> tuple[nn.Module, PPOConfig, dict]:
     data = read_policy_file(path, FORMAT, 'PPO', device)
     config = config_from_dict(data['config'])
     net = build_network(config, n_orientations(config)).to(device)

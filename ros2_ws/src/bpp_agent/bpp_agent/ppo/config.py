@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from bpp_agent.dqn.config import ConfigError, EnvSettings, coerce_section, read_yaml
-from bpp_agent.ppo.network import MapNetworkSettings
+from bpp_agent.ppo.network import NETWORK_KINDS, MapNetworkSettings
 
 ALGORITHM = 'ppo'
 
@@ -75,12 +75,30 @@ class PPOConfig:
 
     def validate(self) -> PPOConfig:
         e, n, t = self.env, self.network, self.train
-        checks = [
+        if n.kind not in NETWORK_KINDS:
+            raise ConfigError(f'network.kind must be one of {", ".join(NETWORK_KINDS)}, got '
+                              f'{n.kind!r}')
+        if n.kind == 'map':
+            kind_checks = [
+                (e.candidates == 'grid',
+                 'env.candidates must be grid (every position is an action)'),
+                (0 <= n.next_boxes <= e.lookahead,
+                 'network.next_boxes must be between 0 and env.lookahead'),
+            ]
+        else:
+            kind_checks = [
+                (e.candidates != 'corners-remembered',
+                 'env.candidates must be grid, extreme or corners for network.kind candidates'),
+                (n.next_boxes == 0, 'network.next_boxes must be 0 for network.kind candidates'),
+                (n.max_candidates >= 1, 'network.max_candidates must be >= 1'),
+                (min(n.d_model, n.heads, n.layers, n.ff, n.context_pool, n.context_cells) >= 1
+                 and n.d_model % n.heads == 0,
+                 'network.d_model, heads, layers, ff, context_pool, context_cells must be >= 1 '
+                 'and heads must divide d_model'),
+            ]
+        checks = kind_checks + [
             (len(e.grid) == 2 and all(int(g) > 0 for g in e.grid), 'env.grid must be [L, W] > 0'),
-            (e.candidates == 'grid', 'env.candidates must be grid (every position is an action)'),
             (e.orientations in ('none', 'yaw'), 'env.orientations must be none|yaw'),
-            (0 <= n.next_boxes <= e.lookahead,
-             'network.next_boxes must be between 0 and env.lookahead'),
             (len(n.channels) > 0 and all(c > 0 for c in n.channels),
              'network.channels must be a non-empty list of sizes > 0'),
             (n.value_hidden > 0, 'network.value_hidden must be > 0'),

@@ -13,11 +13,27 @@ from torch.distributions import Categorical
 MASKED_LOGIT = -1e8
 
 
+NETWORK_KINDS = ('map', 'candidates')
+
+
 @dataclass
 class MapNetworkSettings:
+    """kind `map`: PositionMapNet (one logit per (orientation, x, y)); `candidates`:
+    bpp_agent.ppo.candidate_network.CandidateSetNet (one logit per feasible candidate of the
+    env's generator; channels are then its context trunk's, next_boxes must be 0)."""
+
     channels: tuple[int, ...] = (64, 64, 64, 64)  # 3x3 convs, padding 1 (keeps L x W)
     value_hidden: int = 256
     next_boxes: int = 1                            # next boxes fed in as planes
+    kind: str = 'map'
+    # kind candidates only:
+    max_candidates: int = 200   # K slots (feasible candidates; the lowest tops kept if more)
+    d_model: int = 64           # token width
+    heads: int = 4
+    layers: int = 2             # transformer encoder layers
+    ff: int = 128               # feed-forward width in each layer
+    context_pool: int = 4       # the heightmap as context_pool x context_pool tokens
+    context_cells: int = 16     # larger maps are max-pooled to at most this many cells a side
 
 
 def _orthogonal(layer: nn.Module, gain: float) -> nn.Module:

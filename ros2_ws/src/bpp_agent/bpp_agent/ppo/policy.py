@@ -25,7 +25,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from bpp_agent.ppo.candidate_observation import encode
 from bpp_agent.ppo.checkpoint import default_checkpoint, load_policy
+from bpp_agent.ppo.checkpoint import n_orientations as trained_orientations
 from bpp_agent.ppo.observation import state_channels
 from bpp_sim.packing.reward import hole_volumes
 
@@ -58,13 +60,16 @@ class MapPolicy:
         self.net, self.config, self.meta = load_policy(checkpoint, device)
         e = self.config.env
         self.size = (int(e.grid[0]), int(e.grid[1]), int(e.height))
+        # network.kind candidates: a candidate-set actor, which reads any grid.
+        self.candidate_set = self.config.network.kind == 'candidates'
 
     def reset(self, seed: int | None = None) -> None:
         """Greedy and stateless: nothing to reset (the seed is accepted for the protocol)."""
 
     def require_grid(self, grid: tuple[int, ...]) -> None:
-        """ValueError unless this checkpoint reads a container of grid (L, W) cells."""
-        if tuple(int(g) for g in grid[:2]) != self.size[:2]:
+        """ValueError unless this checkpoint reads a container of grid (L, W) cells (a
+        candidate-set actor reads any)."""
+        if not self.candidate_set and tuple(int(g) for g in grid[:2]) != self.size[:2]:
             raise ValueError(f'PPO checkpoint {self.checkpoint} reads a {self.size[0]}x'
                              f'{self.size[1]} heightmap, this container is {grid[0]}x{grid[1]}'
                              ' cells')
@@ -77,7 +82,7 @@ class MapPolicy:
         cands = info['candidates']
         mask = np.asarray(info['action_mask'], bool)[:len(cands.x)]
         orientation = np.asarray(cands.orientation)
-        n_orientations = self.net.n_orientations
+        n_orientations = trained_orientations(self.config)
         if (orientation[mask] >= n_orientations).any():
             raise ValueError(f'PPO checkpoint {self.checkpoint} knows {n_orientations} '
                              'orientation(s) (its env.orientations '
@@ -90,6 +95,8 @@ class MapPolicy:
             age = ids[np.clip(slot, 0, len(ids) - 1)]
             mask = mask & (age == age[mask].min())
         slots = np.unique(slot[mask])  # only the maps with something feasible run the net
+        if self.candidate_set:
+            return self._candidate_scores(heightmaps, obs, cands, mask, slot, slots)
         state = np.stack([state_channels(heightmaps[c], obs['box'], obs['next_boxes'],
                                          self.size, self.net.settings.next_boxes)
                           for c in slots]) if len(slots) else None
@@ -123,6 +130,32 @@ class MapPolicy:
                 out[j] -= self.hole_weight * hole_volumes(
                     heightmaps[c], np.asarray(cands.x)[j], np.asarray(cands.y)[j],
                     np.asarray(cands.z)[j], size[own, 0], size[own, 1])
+        return out
+
+    def _candidate_scores(self, heightmaps: np.ndarray, obs: dict, cands, mask: np.ndarray,
+                          slot: np.ndarray, slots: np.ndarray) -> np.ndarray:
+        """scores() for a candidate-set actor: one pass per container with something feasible,
+        over (up to network.max_candidates of) its feasible candidates."""
+        out = np.full(len(cands.x), -np.inf, np.float32)
+        size = (heightmaps.shape[1], heightmaps.shape[2], self.size[2])
+        k = int(self.config.network.max_candidates)
+        for c in slots:
+            state, filled, index = encode(heightmaps[c], obs['box'], cands, mask & (slot == c),
+                                          size, k)
+            with torch.no_grad():
+                logits, _ = self.net(torch.from_numpy(state)[None],
+                                     torch.from_numpy(filled)[None], size[:2])
+            logits = logits[0].numpy()[filled]
+            j = index[filled]
+            if len(slots) > 1 and self.container_score == 'log-softmax':
+                top = logits.max()
+                logits = logits - (top + np.log(np.exp(logits - top).sum()))
+            out[j] = logits
+            if self.hole_weight:
+                sz = np.asarray(cands.size)[j]
+                out[j] -= self.hole_weight * hole_volumes(
+                    heightmaps[c], np.asarray(cands.x)[j], np.asarray(cands.y)[j],
+                    np.asarray(cands.z)[j], sz[:, 0], sz[:, 1])
         return out
 
     def select(self, obs: dict, info: dict) -> tuple[int, float]:

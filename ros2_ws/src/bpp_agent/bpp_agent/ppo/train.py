@@ -21,13 +21,23 @@ import numpy as np
 import torch
 from torch import nn
 
-from bpp_agent.ppo.checkpoint import build_network, save_policy
+from bpp_agent.ppo.candidate_observation import CandidateSetObservation
+from bpp_agent.ppo.checkpoint import build_network, n_orientations, save_policy
 from bpp_agent.ppo.config import PPOConfig, save_config
 from bpp_agent.ppo.observation import PositionMapObservation
 from bpp_agent.training_run import GracefulStop, open_log, save_atomic, seed_everything
 
 LOG_FIELDS = ('global_step', 'episode', 'wall_s', 'utilization', 'items',
               'rolling_utilization', 'loss', 'entropy', 'approx_kl')
+
+
+def make_observation(env: gym.Env, config: PPOConfig) -> gym.Wrapper:
+    """The network's view of the packing env (network.kind): the position map or the
+    candidate set."""
+    n = config.network
+    if n.kind == 'candidates':
+        return CandidateSetObservation(env, n.max_candidates)
+    return PositionMapObservation(env, n.next_boxes)
 
 
 def _make_env_fn(config: PPOConfig, index: int) -> Callable[[], gym.Env]:
@@ -38,7 +48,7 @@ def _make_env_fn(config: PPOConfig, index: int) -> Callable[[], gym.Env]:
         env = DatasetEpisodes(make_packing_env(config), make_sequence_factory(config),
                               config.env.train_files, offset=index,
                               stride=config.train.num_envs)
-        return PositionMapObservation(env, config.network.next_boxes)
+        return make_observation(env, config)
     return thunk
 
 
@@ -162,8 +172,7 @@ def _train(config: PPOConfig, out: Path, resume: bool, progress: bool,
         envs: VectorCollector | Any = RayCollector(config)
     else:
         envs = VectorCollector(config)
-    n_orientations = envs.n_actions // (config.env.grid[0] * config.env.grid[1])
-    net = build_network(config, n_orientations)
+    net = build_network(config, n_orientations(config))
     optimizer = torch.optim.Adam(net.parameters(), lr=t.learning_rate, eps=1e-5)
     global_step, episodes, wall_before, updates = 0, 0, 0.0, 0
     recent: deque[float] = deque(maxlen=t.rolling_window)
