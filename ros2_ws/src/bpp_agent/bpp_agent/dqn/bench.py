@@ -1,9 +1,13 @@
 """`bpp bench dqn`: decision time of the learnt policies per box (median, p95) at 10x10 (the
 shipped DQN and position-map PPO checkpoints, RS-125 setting 1) and at 120x80 (a 1.2 x 0.8 m
 container at 1 cm cells, metric-cut parcels, the shipped metric DQN), each on the problem its
-checkpoint was trained for; an untrained network where none is shipped. `env ms` is the core's
-step after the decision (placing the box, then the next box's candidates and mask), which the
-agent pays too: with `grid` candidates that is every position's stability check.
+checkpoint was trained for; an untrained network where none is shipped. The `ppo-cand` rows
+time the candidate-set PPO network (config/ppo_cand_rs125.yaml's, untrained weights) at 10x10
+on RS-125 setting 1 and at 120x80 on the cell's problem (com, extreme points, 2 cm margin).
+`env ms` is the core's step after the decision (placing the box, then the next box's
+candidates and mask), which the agent pays too: with `grid` candidates that is every
+position's stability check.
+`cpu ms` is the decision's median thread CPU time, which other jobs on the cores change least.
 
 Targets (issue 4): median <= 5 ms at 10x10, <= 30 ms at 120x80, on the 2-core CPU.
 """
@@ -33,15 +37,16 @@ def _decision_times(policy, dataset: str, seeds: range) -> dict:
     from bpp_sim.packing import datasets
 
     env = make_packing_env(policy.config)   # the env the checkpoint was trained in
-    times, env_times, candidates = [], [], []
+    times, cpu_times, env_times, candidates = [], [], [], []
     for seed in seeds:
         seq = datasets.generate(dataset, seed=seed)
         obs, info = env.reset(options={'sequence': seq})
         done = not info['action_mask'].any()
         while not done:
-            start = time.perf_counter()
+            start, cpu = time.perf_counter(), time.thread_time()
             action, _ = policy.select(obs, info)
             times.append((time.perf_counter() - start) * 1e3)
+            cpu_times.append((time.thread_time() - cpu) * 1e3)
             candidates.append(int(info['action_mask'].sum()))
             start = time.perf_counter()
             obs, _, done, truncated, info = env.step(action)
@@ -49,6 +54,7 @@ def _decision_times(policy, dataset: str, seeds: range) -> dict:
             done = done or truncated
     return {'decisions': len(times), 'median_ms': float(np.median(times)),
             'p95_ms': float(np.percentile(times, 95)),
+            'cpu_median_ms': float(np.median(cpu_times)),
             'candidates_mean': float(np.mean(candidates)),
             'env_median_ms': float(np.median(env_times))}
 
@@ -122,13 +128,14 @@ def bench(quick: bool = False) -> dict:
                                                      range(1 if quick else 5))
         results['120x80 ppo-cand']['network'] = cand_big_label
     print(f'{"grid":15s} {"decisions":>9s} {"cands":>6s} {"median ms":>10s} {"p95 ms":>8s} '
-          f'{"env ms":>7s} {"target":>7s}  network')
+          f'{"cpu ms":>7s} {"env ms":>7s} {"target":>7s}  network')
     for grid, target in (('10x10', 5.0), ('10x10 ppo', 5.0), ('10x10 ppo-cand', 5.0),
                          ('120x80', 30.0), ('120x80 ppo-cand', 30.0)):
         r = results[grid]
         r['target_ms'] = target
         r['meets_target'] = r['median_ms'] <= target
         print(f'{grid:15s} {r["decisions"]:9d} {r["candidates_mean"]:6.1f} '
-              f'{r["median_ms"]:10.2f} {r["p95_ms"]:8.2f} {r["env_median_ms"]:7.2f} '
+              f'{r["median_ms"]:10.2f} {r["p95_ms"]:8.2f} {r["cpu_median_ms"]:7.2f} '
+              f'{r["env_median_ms"]:7.2f} '
               f'{target:7.1f}  {r["network"]}')
     return results

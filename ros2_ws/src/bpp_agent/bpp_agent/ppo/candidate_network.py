@@ -107,7 +107,8 @@ class CandidateSetNet(nn.Module):
         n_fixed = 1 + ctx.shape[1]
         pad = torch.cat([torch.zeros(batch, n_fixed, dtype=torch.bool, device=mask.device),
                          ~live], 1)
-        out = self.norm(self.encoder(tokens, src_key_padding_mask=pad))
+        # No padding (one state, as at decision time): no mask, the encoder's fast path.
+        out = self.norm(self.encoder(tokens, src_key_padding_mask=None if live.all() else pad))
         cand_out = out[:, n_fixed:]
         logits = self.actor(cand_out).squeeze(-1)
         logits = torch.where(live, logits, torch.full_like(logits, MASKED_LOGIT))
