@@ -142,6 +142,14 @@ def test_checkpoint_round_trip_and_policy_on_other_generators_and_grids(tmp_path
     with torch.no_grad():
         torch.testing.assert_close(loaded(state, mask), net.eval()(state, mask))
     policy = MapPolicy(str(tmp_path / 'p.pt'), hole_weight=0)
+    # The policy scores each candidate by its slot's logit (it passes the filled slots only).
+    raw_obs, raw_info = env.unwrapped._observe(), env.unwrapped._info()
+    scores = policy.scores(raw_obs, raw_info)
+    with torch.no_grad():
+        logits = loaded(state, mask)[0][0].numpy()
+    filled = obs['mask'] > 0
+    np.testing.assert_allclose(scores[env._index[filled]], logits[filled], rtol=1e-4,
+                               atol=1e-4)
     seq = datasets.generate('rs125', seed=11)
     for candidates in ('grid', 'extreme'):
         record = pack_sequence(seq, policy, 'structured', PackingConfig(

@@ -67,18 +67,20 @@ class CandidateSetNet(nn.Module):
         return hm, box, feats
 
     def forward(self, state: torch.Tensor, mask: torch.Tensor,
-                grid: tuple[int, int] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                grid: tuple[int, int] | None = None, value: bool = True
+                ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """state (B, L*W + 3 + K*F), mask (B, K) bool -> masked logits (B, K), value (B,).
         Any grid (L, W) and any K: the set and the pooled context have no fixed size.
 
         A large batch (the PPO update's minibatches) runs in chunks of rows with similar
         candidate counts, each encoder pass trimmed to its own fullest row: the same result as
-        one pass (rows do not interact), with far less padding."""
+        one pass (rows do not interact), with far less padding. value=False skips the critic
+        (decisions need the logits only) and returns None for it."""
         batch, k_max = mask.shape
-        if batch <= CHUNK:
-            return self._forward(state, mask, grid)
+        if batch <= CHUNK or not value:
+            return self._forward(state, mask, grid, value)
         order = torch.argsort(mask.sum(1), stable=True)
-        parts = [self._forward(state[i], mask[i], grid) for i in order.split(CHUNK)]
+        parts = [self._forward(state[i], mask[i], grid, True) for i in order.split(CHUNK)]
         inverse = torch.empty_like(order)
         inverse[order] = torch.arange(batch, device=order.device)
         logits = torch.cat([p[0] for p in parts])[inverse]
@@ -86,7 +88,8 @@ class CandidateSetNet(nn.Module):
         return logits, value
 
     def _forward(self, state: torch.Tensor, mask: torch.Tensor,
-                 grid: tuple[int, int] | None) -> tuple[torch.Tensor, torch.Tensor]:
+                 grid: tuple[int, int] | None, value: bool
+                 ) -> tuple[torch.Tensor, torch.Tensor | None]:
         batch, k_max = mask.shape
         hm, box, feats = self.split(state, k_max, grid)
         # Only as many slots as the fullest row of this batch run through the encoder (the
@@ -115,10 +118,12 @@ class CandidateSetNet(nn.Module):
         if k < k_max:
             logits = torch.cat([logits, torch.full((batch, k_max - k), MASKED_LOGIT,
                                                    dtype=logits.dtype, device=logits.device)], 1)
+        if not value:
+            return logits, None
         weights = live.float().unsqueeze(-1)
         pooled = (cand_out * weights).sum(1) / weights.sum(1).clamp(min=1.0)
-        value = self.critic(torch.cat([out[:, 0], out[:, 1:n_fixed].mean(1), pooled], -1))
-        return logits, value.squeeze(-1)
+        v = self.critic(torch.cat([out[:, 0], out[:, 1:n_fixed].mean(1), pooled], -1))
+        return logits, v.squeeze(-1)
 
     def act(self, state: torch.Tensor, mask: torch.Tensor, action: torch.Tensor | None = None
             ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from bpp_agent.ppo.candidate_observation import encode
+from bpp_agent.ppo.candidate_observation import FEATURES, encode
 from bpp_agent.ppo.checkpoint import default_checkpoint, load_policy
 from bpp_agent.ppo.checkpoint import n_orientations as trained_orientations
 from bpp_agent.ppo.observation import state_channels
@@ -142,11 +142,13 @@ class MapPolicy:
         for c in slots:
             state, filled, index = encode(heightmaps[c], obs['box'], cands, mask & (slot == c),
                                           size, k)
+            n = int(filled.sum())  # the filled slots come first: pass only those
+            state = state[:len(state) - (k - n) * FEATURES]
             with torch.no_grad():
                 logits, _ = self.net(torch.from_numpy(state)[None],
-                                     torch.from_numpy(filled)[None], size[:2])
-            logits = logits[0].numpy()[filled]
-            j = index[filled]
+                                     torch.from_numpy(filled[:n])[None], size[:2], value=False)
+            logits = logits[0].numpy()
+            j = index[:n]
             if len(slots) > 1 and self.container_score == 'log-softmax':
                 top = logits.max()
                 logits = logits - (top + np.log(np.exp(logits - top).sum()))
