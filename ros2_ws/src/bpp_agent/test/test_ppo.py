@@ -13,7 +13,7 @@ from bpp_agent.ppo.checkpoint import build_network, load_policy, save_policy
 from bpp_agent.ppo.config import PPOConfig, config_from_dict, load_config, save_config
 from bpp_agent.ppo.network import MASKED_LOGIT
 from bpp_agent.ppo.observation import PositionMapObservation, map_index, state_channels
-from bpp_agent.ppo.policy import MapPolicy
+from bpp_agent.ppo.policy import HOLE_WEIGHT, MapPolicy
 from bpp_agent.ppo.train import gae
 from bpp_agent.runner import pack_sequence
 
@@ -147,6 +147,7 @@ def test_hole_weight_charges_each_candidate_its_hole_volume(tmp_path):
     assert np.isneginf(charged[~info['action_mask'][:len(c.x)]]).all()
     with pytest.raises(ValueError, match='hole_weight must be >= 0'):
         MapPolicy(str(tmp_path / 'p.pt'), hole_weight=-1)
+    assert MapPolicy(str(tmp_path / 'p.pt')).hole_weight == HOLE_WEIGHT  # a position map's
 
 
 def test_policy_refuses_another_grid(tmp_path):

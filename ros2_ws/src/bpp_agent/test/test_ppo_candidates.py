@@ -142,6 +142,9 @@ def test_checkpoint_round_trip_and_policy_on_other_generators_and_grids(tmp_path
     with torch.no_grad():
         torch.testing.assert_close(loaded(state, mask), net.eval()(state, mask))
     policy = MapPolicy(str(tmp_path / 'p.pt'), hole_weight=0)
+    # Its default hole weight is 0 (the prior lowers a candidate-set actor); given, it is kept.
+    assert MapPolicy(str(tmp_path / 'p.pt')).hole_weight == 0.0
+    assert MapPolicy(str(tmp_path / 'p.pt'), hole_weight=0.5).hole_weight == 0.5
     # The policy scores each candidate by its slot's logit (it passes the filled slots only).
     raw_obs, raw_info = env.unwrapped._observe(), env.unwrapped._info()
     scores = policy.scores(raw_obs, raw_info)

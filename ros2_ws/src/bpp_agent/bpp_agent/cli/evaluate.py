@@ -85,8 +85,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'candidates (without a checkpoint: the closest shipped one)')
     parser.add_argument('--ppo-hole-weight', type=float, metavar='W',
                         help='PPO score = logit - W * hole volume in cells (default: '
-                             'bpp_agent.ppo.policy.HOLE_WEIGHT; 0: the bare actor). Reported '
-                             'as "ppo (hole W)" when not the default')
+                             'bpp_agent.ppo.policy.HOLE_WEIGHT for a position-map checkpoint, '
+                             '0 for a candidate-set one; 0: the bare actor). Reported as '
+                             '"ppo (hole W)" when given and not HOLE_WEIGHT')
     parser.add_argument('--stability', choices=list(RULE_NAMES),
                         help=f'default {d["stability"]} (pct is another name for stack)')
     parser.add_argument('--orientations', choices=['none', 'yaw', 'all'],
@@ -376,8 +377,9 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise CommandError(str(exc)) from None
     baseline = args.baseline_sequences or args.sequences
-    hole_weight = HOLE_WEIGHT if args.ppo_hole_weight is None else args.ppo_hole_weight
-    if not hole_weight >= 0:
+    # None: each checkpoint's default (HOLE_WEIGHT, 0 for a candidate-set actor).
+    hole_weight = args.ppo_hole_weight
+    if hole_weight is not None and not hole_weight >= 0:
         raise CommandError(f'--ppo-hole-weight must be >= 0, got {hole_weight}')
     if min(args.sequences, args.workers, baseline) <= 0:
         raise CommandError('--sequences, --baseline-sequences and --workers must be > 0')
@@ -421,7 +423,7 @@ def run(args: argparse.Namespace) -> int:
                 label = name
                 if name == 'ppo':
                     kwargs['hole_weight'] = hole_weight
-                    if hole_weight != HOLE_WEIGHT:
+                    if hole_weight is not None and hole_weight != HOLE_WEIGHT:
                         label = f'ppo (hole {hole_weight:g})'
                     if stream is not None:
                         kwargs['container_score'] = container_score
@@ -554,7 +556,7 @@ def _included(folders: list[str]) -> tuple[dict, dict, list[str]]:
 
 
 def _command(args: argparse.Namespace, values: dict, sources: list, baseline: int,
-             hole_weight: float, stream: dict | None = None,
+             hole_weight: float | None, stream: dict | None = None,
              container_score: str = 'log-softmax') -> str:
     """The bpp eval command line that reproduces this run (every setting spelt out)."""
     parts = [f'--policy {" ".join(args.policy)}']
@@ -585,7 +587,7 @@ def _command(args: argparse.Namespace, values: dict, sources: list, baseline: in
         parts.append(f'--ppo-checkpoint {args.ppo_checkpoint}')
     if args.allow_mismatch:
         parts.append('--allow-mismatch')
-    if 'ppo' in args.policy:
+    if 'ppo' in args.policy and hole_weight is not None:
         parts.append(f'--ppo-hole-weight {hole_weight:g}')
     if args.include:
         parts.append(f'--include {" ".join(args.include)}')

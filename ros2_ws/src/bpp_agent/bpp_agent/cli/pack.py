@@ -48,7 +48,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'candidates (without --checkpoint: the closest shipped one)')
     parser.add_argument('--ppo-hole-weight', type=float, metavar='W',
                         help='--policy ppo: score = logit - W * hole volume in cells (default: '
-                             'bpp_agent.ppo.policy.HOLE_WEIGHT; 0: the bare actor)')
+                             'bpp_agent.ppo.policy.HOLE_WEIGHT for a position-map checkpoint, '
+                             '0 for a candidate-set one; 0: the bare actor)')
     parser.add_argument('--env', default='structured', choices=['structured', 'physics'])
     parser.add_argument('--orientations', choices=list(ORIENTATIONS),
                         help=f'default {d["orientations"]}')

@@ -8,7 +8,9 @@ The score may also charge for the paper's hole term (bpp_sim.packing.reward): sc
 hole_weight * v_hole, v_hole in cells, the empty volume the box would enclose under itself.
 The actor was trained on the volume reward alone; this prior, a ranking change at decision time
 only, gained about 1 point on held-out validation sequences of both shipped problems (docs/ppo.md),
-so HOLE_WEIGHT is the default and hole_weight=0 is the bare actor.
+so HOLE_WEIGHT is the default and hole_weight=0 is the bare actor. A candidate-set actor
+(network.kind candidates) packs more without it on the same validation seeds, so its default
+is 0.
 
 Several containers (one joint candidate list): the actor runs once per container map that has
 a feasible candidate. Logits of different maps are not comparable (a softmax ignores a
@@ -41,15 +43,14 @@ class MapPolicy:
     name = 'ppo'
 
     def __init__(self, checkpoint: str | None = None, device: str = 'cpu',
-                 threads: int | None = 1, hole_weight: float = HOLE_WEIGHT,
+                 threads: int | None = 1, hole_weight: float | None = None,
                  container_score: str = 'log-softmax') -> None:
         # One intra-op thread, as DQNPolicy: per-step batches are tiny.
         if threads is not None:
             torch.set_num_threads(threads)
-        if not hole_weight >= 0:
+        if hole_weight is not None and not hole_weight >= 0:
             raise ValueError(f'hole_weight must be >= 0 (logit per cell of hole), got '
                              f'{hole_weight}')
-        self.hole_weight = float(hole_weight)
         if container_score not in CONTAINER_SCORES:
             raise ValueError(f'container_score must be one of {CONTAINER_SCORES}, got '
                              f'{container_score!r}')
@@ -62,6 +63,9 @@ class MapPolicy:
         self.size = (int(e.grid[0]), int(e.grid[1]), int(e.height))
         # network.kind candidates: a candidate-set actor, which reads any grid.
         self.candidate_set = self.config.network.kind == 'candidates'
+        if hole_weight is None:  # the checkpoint kind's default (module docstring)
+            hole_weight = 0.0 if self.candidate_set else HOLE_WEIGHT
+        self.hole_weight = float(hole_weight)
 
     def reset(self, seed: int | None = None) -> None:
         """Greedy and stateless: nothing to reset (the seed is accepted for the protocol)."""
