@@ -14,10 +14,9 @@ import math
 import torch
 from torch import nn
 from torch.nn import functional as F
-from torch.distributions import Categorical
 
 from bpp_agent.ppo.candidate_observation import FEATURES
-from bpp_agent.ppo.network import MASKED_LOGIT, MapNetworkSettings, _orthogonal
+from bpp_agent.ppo.network import MASKED_LOGIT, MapNetworkSettings, _orthogonal, masked_act
 
 CHUNK = 32  # rows per encoder pass in a large batch (sorted by candidate count)
 
@@ -130,9 +129,4 @@ class CandidateSetNet(nn.Module):
         """(action, log-prob, entropy over the filled slots, value); samples when action is
         None."""
         logits, value = self(state, mask)
-        dist = Categorical(logits=logits)
-        if action is None:
-            action = dist.sample()
-        p = dist.probs
-        entropy = -(p * torch.where(mask, dist.logits, torch.zeros_like(p))).sum(-1)
-        return action, dist.log_prob(action), entropy, value
+        return masked_act(logits, value, mask, action)

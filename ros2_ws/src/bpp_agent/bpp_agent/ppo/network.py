@@ -75,10 +75,18 @@ class PositionMapNet(nn.Module):
         """(action, log-prob, entropy over the feasible cells, value); samples when action is
         None."""
         logits, value = self(state, mask)
-        dist = Categorical(logits=logits)
-        if action is None:
-            action = dist.sample()
-        # Entropy of the masked distribution: masked cells have p = 0 and add nothing.
-        p = dist.probs
-        entropy = -(p * torch.where(mask, dist.logits, torch.zeros_like(p))).sum(-1)
-        return action, dist.log_prob(action), entropy, value
+        return masked_act(logits, value, mask, action)
+
+
+def masked_act(logits: torch.Tensor, value: torch.Tensor | None, mask: torch.Tensor,
+               action: torch.Tensor | None = None
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """(action, log-prob, entropy over the True entries of mask, value) of masked logits;
+    samples when action is None. Both PPO actors act through this."""
+    dist = Categorical(logits=logits)
+    if action is None:
+        action = dist.sample()
+    # Entropy of the masked distribution: masked entries have p = 0 and add nothing.
+    p = dist.probs
+    entropy = -(p * torch.where(mask, dist.logits, torch.zeros_like(p))).sum(-1)
+    return action, dist.log_prob(action), entropy, value
