@@ -25,7 +25,7 @@ from bpp_sim.physics.env import PhysicsOptions, PhysicsPacking
 from bpp_sim.physics.placement import PlacementErrorModel
 
 
-def first_parting(seq, cfg: PackingConfig, policy: str, seed: int,
+def first_parting(seq, policy: str, seed: int,
                   structured: StructuredPacking, physics: PhysicsPacking) -> dict:
     envs = (structured, physics)
     policies = [make_policy(policy), make_policy(policy)]
@@ -82,7 +82,7 @@ def main() -> None:
     structured, physics = StructuredPacking(cfg), PhysicsPacking(cfg, physics=options)
     maps, choices = [], []
     for s, seq in enumerate(seqs):
-        r = first_parting(seq, cfg, args.policy, s, structured, physics)
+        r = first_parting(seq, args.policy, s, structured, physics)
         ratio = r['physics'] / r['structured'] if r['structured'] > 0 else float('nan')
         line = f'seed {args.seed0 + s}: ratio {ratio:.3f}'
         if r['map'] is None:
