@@ -380,6 +380,22 @@ def test_agreement_allows_an_edge_one_cell_off_and_catches_a_missing_box():
     assert agreement(np.zeros_like(record), record) < 0.95   # AGREE_SHARE is 0.98
 
 
+def test_the_final_view_lag_says_when_the_last_image_predates_the_last_outcome():
+    from builtin_interfaces.msg import Time
+    from sensor_msgs.msg import Image
+
+    from bpp_agent.graph import final_view_lag
+
+    log = EpisodeLog()
+    assert final_view_lag(log) is None                  # nothing seen, nothing to say
+    log.outcomes = [{'id': 'a', 'sim_time': 7.0}, {'id': 'b', 'sim_time': 15.5}]
+    log.last_depth[0] = Image()
+    log.last_depth[0].header.stamp = Time(sec=12, nanosec=500_000_000)
+    assert final_view_lag(log) == pytest.approx(3.0)    # the image before b's placement
+    log.last_depth[0].header.stamp = Time(sec=18)
+    assert final_view_lag(log) is None
+
+
 @pytest.mark.parametrize('domain', [-1, 233, 250])
 def test_a_domain_id_dds_cannot_use_is_a_clear_error_before_any_node_starts(tmp_path, domain):
     from bpp_agent.graph import GraphError, run_graph

@@ -109,7 +109,7 @@ def agreement(observed: np.ndarray, record: np.ndarray,
 
 def check_invariant(result: RunResult, cfg: DemoConfig) -> list[str]:
     """What breaks the invariant (empty: it holds)."""
-    from bpp_agent.graph import box_sizes, final_heightmap
+    from bpp_agent.graph import box_sizes, final_heightmap, final_view_lag
 
     problems = []
     ids = [o['id'] for o in result.outcomes]
@@ -140,8 +140,12 @@ def check_invariant(result: RunResult, cfg: DemoConfig) -> list[str]:
         from bpp_sim.packing.container import ContainerSpec
 
         final = final_heightmap(result.log, cfg)
+        lag = final_view_lag(result.log)
         if final is None:
             problems.append('no observation of the container at the end')
+        elif lag is not None:
+            problems.append(f'no image of the container after the last outcome: the newest '
+                            f'is {lag:.1f} s (simulated) older')
         else:
             spec = ContainerSpec.from_metres(cfg.container_size, cfg.cell_size)
             placements = json.loads((result.out / 'placements.json').read_text())

@@ -59,6 +59,9 @@ AGENT_SETTING = {'rule': 'com', 'orientations': 'yaw', 'candidates': 'extreme'}
 # What the cell received and when (bpp_sim.input_trace): two sync runs are compared by it.
 INPUT_TRACE = 'cell_inputs.jsonl'
 MAX_DOMAIN_ID = 232   # the largest ROS_DOMAIN_ID whose DDS ports fit (UDP port arithmetic)
+# Wall watchdog on the cell's final view after the feed ends: the arm's retreat and the render
+# take simulated time, which a loaded machine stretches; the run does not wait forever.
+FINAL_VIEW_TIMEOUT_S = 60.0
 
 
 class GraphError(RuntimeError):
@@ -611,7 +614,12 @@ def _wait_episode(procs: list[NodeProcess], observer: Observer, timeout_s: float
                 last = max((o.get('sim_time', 0.0) for o in log.outcomes), default=0.0)
                 seen = max(log.depth_stamps, default=-1.0) > last
             waited = time.monotonic() - done_at
-            if waited > 1.5 and (seen or waited > 10.0):
+            if waited > 1.5 and seen:
+                return None
+            if waited > FINAL_VIEW_TIMEOUT_S:
+                progress(f'demo: no image of the container after the last outcome within '
+                         f'{FINAL_VIEW_TIMEOUT_S:.0f} s (wall); the record\'s last view is '
+                         f'older than the last placement')
                 return None
         if time.monotonic() - start > timeout_s:
             return f'the episode did not end within {timeout_s:.0f} s ({n} outcomes so far)'
@@ -635,6 +643,18 @@ def height_errors_mm(believed: list[tuple[float, np.ndarray, int]],
         if after is not None and after.shape == belief.shape:
             errors.append(float(np.mean(np.abs(belief - after)) * 1e3))
     return errors
+
+
+def final_view_lag(log: EpisodeLog, slot: int = 0) -> float | None:
+    """Simulated seconds by which a container's last depth image predates the last outcome
+    (None: the image is newer, or there is no outcome or no image)."""
+    from bpp_arm.ros_time import to_seconds
+
+    if slot not in log.last_depth or not log.outcomes:
+        return None
+    last = max(o.get('sim_time', 0.0) for o in log.outcomes)
+    stamp = to_seconds(log.last_depth[slot].header.stamp)
+    return None if stamp > last else last - stamp
 
 
 def final_heightmap(log: EpisodeLog, cfg: DemoConfig, slot: int = 0) -> np.ndarray | None:
