@@ -37,32 +37,40 @@ SETTING = dict(orientations='yaw', rule='com', generator='extreme', support_rati
 LOOKAHEAD = 5
 
 
-def run(seed: int, policy, checker: PlaceChecker | None) -> dict:
+def run(seed: int, policy, checker: PlaceChecker | None, quick_check: bool = True) -> dict:
     spec = ContainerSpec.from_metres(SIZE, CELL)
     seq = metric_cut(seed)
     cells = np.zeros((1,) + spec.shape, dtype=np.int32)
     policy.reset()
-    volume, cpu, wall, checks = 0.0, [], [], []
+    volume, cpu, wall, checks, looks = 0.0, [], [], [], []
     sizes = [spec.box_cells(b.size, MARGIN) for b in seq.boxes]
     for n, b in enumerate(seq.boxes):
         t0, c0 = time.perf_counter(), time.process_time()
         box = sizes[n]
         cands, mask = heightmap_candidates(cells, box, spec.height, **SETTING)
         heights = [cells[0].astype(float) * CELL]
-        tried = [0]
+        tried, looked = [0], [0]
 
-        def check(i: int) -> str | None:
-            tried[0] += 1
+        def place(i: int) -> tuple[int, np.ndarray, int]:
             c = cands.at(i)
             dx, dy, _ = c['size']
             centre = np.array([(c['x'] + dx / 2) * CELL, (c['y'] + dy / 2) * CELL,
                                c['z'] * CELL + b.size[2] / 2])
+            return int(c['container']), centre, int(c['orientation'] != 0)
+
+        def check(i: int) -> str | None:
+            tried[0] += 1
+            k, centre, yaw = place(i)
             try:
-                checker.plan(int(c['container']), centre, tuple(b.size),
-                             int(c['orientation'] != 0), heights, RELEASE)
+                checker.plan(k, centre, tuple(b.size), yaw, heights, RELEASE)
             except PlanningError as exc:
                 return str(exc)
             return None
+
+        def quick(i: int) -> str | None:
+            looked[0] += 1
+            k, centre, yaw = place(i)
+            return checker.descend_check(k, centre, tuple(b.size), yaw, heights, RELEASE)
 
         action = None
         if mask.any():
@@ -75,15 +83,17 @@ def run(seed: int, policy, checker: PlaceChecker | None) -> dict:
                        'box': np.asarray(box, dtype=np.float32), 'next_boxes': nxt}
                 info = {'action_mask': mask, 'candidates': cands, 'container_ids': [0]}
                 action, _, _ = select(policy, obs, info, check if checker else None,
-                                      REFINE_TRIES)
+                                      REFINE_TRIES, quick=quick if quick_check else None)
         cpu.append(time.process_time() - c0)
         wall.append(time.perf_counter() - t0)
         checks.append(tried[0])
+        looks.append(looked[0])
         if action is not None:
             cells = heightmaps_after(cells, cands)[action].astype(np.int32).reshape(cells.shape)
             volume += float(np.prod(b.size))
     return {'utilization': volume / float(np.prod(SIZE)), 'cpu_ms': 1e3 * np.array(cpu),
-            'wall_ms': 1e3 * np.array(wall), 'checks': np.array(checks)}
+            'wall_ms': 1e3 * np.array(wall), 'checks': np.array(checks),
+            'looks': np.array(looks)}
 
 
 def mmm(values) -> str:
@@ -95,6 +105,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--policy', default='dqn')
     ap.add_argument('--seeds', default='1000000-1000019')
+    ap.add_argument('--no-quick', action='store_true',
+                    help='without the quick descend check before the swept one')
     args = ap.parse_args()
     a, _, b = args.seeds.partition('-')
     seeds = list(range(int(a), int(b or a) + 1))
@@ -104,16 +116,17 @@ def main() -> None:
                                                   orientations='yaw', candidates='extreme')
     policy = make_policy(args.policy, **kwargs)
     checker = PlaceChecker(CellLayout.for_cell(1, SIZE))
-    rows, cpu, wall, checks = [], [], [], []
+    rows, cpu, wall, checks, looks = [], [], [], [], []
     try:
         for s in seeds:
             free = run(s, policy, None)
-            packable = run(s, policy, checker)
+            packable = run(s, policy, checker, not args.no_quick)
             rows.append((s, free['utilization'], packable['utilization']))
             cpu.append(packable['cpu_ms'])
             wall.append(packable['wall_ms'])
             checks.append(packable['checks'])
-            chose = packable['checks'] > 0
+            looks.append(packable['looks'])
+            chose = (packable['checks'] + packable['looks']) > 0
             print(f'{s}: utilization {free["utilization"]:.3f} without the mask, '
                   f'{packable["utilization"]:.3f} with it; {int(chose.sum())} of '
                   f'{len(chose)} parcels offered a choice, their decision median '
@@ -127,13 +140,15 @@ def main() -> None:
     print(f'with - without (points):      {mmm(100 * (u[:, 1] - u[:, 0]))}; mean '
           f'{100 * (u[:, 1] - u[:, 0]).mean():+.2f}')
     cpu, wall, checks = np.concatenate(cpu), np.concatenate(wall), np.concatenate(checks)
+    looks = np.concatenate(looks)
     print(f'decision with the mask, {len(cpu)} decisions: process CPU median {np.median(cpu):.1f}'
           f' ms (p90 {np.percentile(cpu, 90):.1f}, max {cpu.max():.1f}); wall median '
           f'{np.median(wall):.1f} ms (p90 {np.percentile(wall, 90):.1f}, max {wall.max():.1f})')
     print(f'swept checks per decision: median {np.median(checks):.0f}, mean {checks.mean():.2f}'
-          f', max {checks.max()}; decisions with none (nothing feasible): '
-          f'{int((checks == 0).sum())}')
-    chosen = checks > 0
+          f', max {checks.max()}; quick descend looks: mean {looks.mean():.2f}, max '
+          f'{looks.max()}; decisions with neither (nothing feasible and reachable): '
+          f'{int(((checks + looks) == 0).sum())}')
+    chosen = (checks + looks) > 0
     print(f'decisions the policy made ({int(chosen.sum())}): process CPU median '
           f'{np.median(cpu[chosen]):.1f} ms (p90 {np.percentile(cpu[chosen], 90):.1f}), wall '
           f'median {np.median(wall[chosen]):.1f} ms (p90 {np.percentile(wall[chosen], 90):.1f})')

@@ -452,6 +452,29 @@ class AgentNode(Node):
         yaw = math.atan2(2.0 * (o.w * o.z + o.x * o.y), 1.0 - 2.0 * (o.y * o.y + o.z * o.z))
         return self.checker.pick_in_base(stamped.header.frame_id, (p.x, p.y, p.z), yaw)
 
+    def _place_centre(self, cands, index: int, size_m) -> np.ndarray:
+        """Where the goal will send candidate `index`'s box centre (its container's frame,
+        m): leaned as _decide leans it."""
+        c = cands.at(index)
+        cs = self.cell_size
+        dx, dy, _ = c['size']
+        lean = self.release_lean(int(c['container']), int(c['x']), int(c['y']), int(dx),
+                                 int(dy), int(c['z']))
+        return np.array([(c['x'] + dx / 2) * cs + lean[0], (c['y'] + dy / 2) * cs + lean[1],
+                         c['z'] * cs + size_m[2] / 2])
+
+    def _descend_clear(self, cands, index: int, size_m, heights_m) -> str | None:
+        """The quick look before the full plan: None when the straight descend to candidate
+        `index` clears the observed stacks on one of the reachability map's branches."""
+        c = cands.at(index)
+        why = self.checker.descend_check(int(c['container']),
+                                         self._place_centre(cands, index, size_m),
+                                         tuple(size_m), int(c['orientation'] != 0),
+                                         list(heights_m), self.release_height)
+        if why is not None:
+            self.get_logger().info(f'candidate {index} is not robot-packable: {why}')
+        return why
+
     def _plannable(self, cands, index: int, size_m, heights_m, pick=None) -> str | None:
         """None when the pick-and-place to candidate `index` plans clear of the observed
         stacks, the walls, the conveyor and the pedestal (as the arm node will plan it, from
@@ -459,13 +482,7 @@ class AgentNode(Node):
         from bpp_arm.planning import PlanningError
 
         c = cands.at(index)
-        cs = self.cell_size
-        dx, dy, _ = c['size']
-        # Where the goal will send it: leaned as _decide leans it.
-        lean = self.release_lean(int(c['container']), int(c['x']), int(c['y']), int(dx),
-                                 int(dy), int(c['z']))
-        centre = np.array([(c['x'] + dx / 2) * cs + lean[0], (c['y'] + dy / 2) * cs + lean[1],
-                           c['z'] * cs + size_m[2] / 2])
+        centre = self._place_centre(cands, index, size_m)
         try:
             self.checker.plan(int(c['container']), centre, tuple(size_m),
                               int(c['orientation'] != 0), list(heights_m),
@@ -549,13 +566,14 @@ class AgentNode(Node):
                          f'(rule {self.rule})')
             self.decision_pub.publish(Float64(data=(time.perf_counter() - start) * 1e3))
             return
-        check = None
+        check = quick = None
         if self.checker is not None:
             split['candidates'] = time.perf_counter()
             mask = reach_mask(self.checker, cands, mask, self.cell_size, size_m[2],
                               self.release_height, self.orientations, list(heights_m))
             pick = self._pick_in_base(q.pick_pose)
             check = lambda i: self._plannable(cands, i, size_m, heights_m, pick)  # noqa: E731
+            quick = lambda i: self._descend_clear(cands, i, size_m, heights_m)  # noqa: E731
             if not mask.any():
                 self.ledger.arrival(None)
                 self._reject(box.id, PlacementOutcome.REJECTED_NO_FIT,
@@ -572,7 +590,7 @@ class AgentNode(Node):
         action, score, failed = select(self.policy, obs,
                                        {'action_mask': mask, 'candidates': cands,
                                         'container_ids': list(self.ledger.ids)},
-                                       check, self.refine_tries)
+                                       check, self.refine_tries, quick=quick)
         if action is None:
             self.ledger.arrival(None)
             self._reject(box.id, PlacementOutcome.REJECTED_NO_FIT,

@@ -25,9 +25,9 @@ and the height raised until it clears.
 With a planning scene (`bpp_arm.collision.PlanningScene`: every container of the layout, their
 stacks, the conveyor, the pedestal, the floor) every plan is checked sample by sample for the
 arm's links, the suction tool and the held parcel; one that collides is replaced by the next
-alternative (the wrist turned by pi, higher transfers, a via point above the container's
-middle, the other IK branches) and when none clears, a CollisionError names the link, the
-obstacle and the phase of the first plan.
+alternative (the wrist turned by pi, the whole cycle on the wrist-flipped IK branch, higher
+transfers, a via point above the container's middle, the other IK branches) and when none
+clears, a CollisionError names the link, the obstacle and the phase of the first plan.
 
 Nothing here moves anything: a plan that cannot be made raises PlanningError first.
 """
@@ -237,6 +237,19 @@ def _line(name: str, start_tcp: np.ndarray, end_tcp: np.ndarray, yaw: float,
         raise PlanningError(f'{name}: the line start is outside the joint limits')
     q_mid = np.unwrap(q_mid, axis=0)
     q_mid += first - q_mid[0]
+    if not exact_start:
+        # A joint that leaves its range along the line may fit a whole turn away (its range
+        # is +-2 pi): the turn that fits nearest q_start.
+        for j in range(6):
+            col = q_mid[:, j]
+            lo, hi = limits.position_lower[j], limits.position_upper[j]
+            if col.min() >= lo and col.max() <= hi:
+                continue
+            fits = [k for k in (-2, -1, 1, 2) if col.min() + 2 * math.pi * k >= lo
+                    and col.max() + 2 * math.pi * k <= hi]
+            if fits:
+                k = min(fits, key=lambda k: abs(col[0] + 2 * math.pi * k - q_start[j]))
+                q_mid[:, j] += 2 * math.pi * k
     q_lo = q_mid + np.angle(np.exp(1j * (q_lo - q_mid)))
     q_hi = q_mid + np.angle(np.exp(1j * (q_hi - q_mid)))
     if np.any(q_mid < limits.position_lower) or np.any(q_mid > limits.position_upper):
@@ -300,17 +313,40 @@ class _Variant:
     branch: int | None = None
     extra_height: float = 0.0
     via: tuple[float, float, float] | None = None
+    # The whole cycle, from the approach's straight line to the descend, on this IK branch:
+    # the joint moves between branches are the approach and the retreat, without the parcel.
+    cycle_branch: int | None = None
 
     def describe(self) -> str:
         parts = [f'yaw {self.yaw:.2f}']
         if self.branch is not None:
             parts.append(f'IK branch {self.branch}')
+        if self.cycle_branch is not None:
+            parts.append(f'cycle on IK branch {self.cycle_branch}')
         if self.extra_height:
             parts.append(f'transfer +{self.extra_height:.2f} m')
         if self.via is not None:
             parts.append('via ({:.2f}, {:.2f}, {:.2f})'.format(*self.via))
         return ', '.join(parts)
 
+
+# kinematics.inverse_batch's branch bit of the wrist (branch = 4 * shoulder + 2 * wrist +
+# elbow): branch ^ WRIST_BIT has the same shoulder and elbow, wrist 2 the other way round.
+WRIST_BIT = 2
+
+
+def _branch_of(pose: np.ndarray, q: np.ndarray, robot: str) -> int | None:
+    """The IK branch (inverse_batch numbering) of joint positions q at tool0 pose `pose`."""
+    sols, valid = inverse_batch(pose[None], robot, wrist_3_default=float(q[5]))
+    gap = np.abs(np.angle(np.exp(1j * (sols[0] - q)))).max(axis=1)
+    gap[~valid[0]] = np.inf
+    k = int(np.argmin(gap))
+    return k if gap[k] < 1e-4 else None
+
+
+# A cycle on another IK branch than the start's: the approach's joint move (the branch
+# change) ends this much (m) above the usual approach height.
+CYCLE_APPROACH = 0.15
 
 # Higher transfers tried (m above the lowest that clears) and how many plans at most.
 HIGHER_TRANSFERS: tuple[float, ...] = (0.15, 0.30)
@@ -336,7 +372,9 @@ def plan_pick_and_place(pick_tcp, place_tcp, yaw: float, *, pick_yaw: float = 0.
                         config: PickPlaceConfig | None = None, scene=None,
                         box_size: tuple[float, float, float] | None = None,
                         check_first_move: bool = True,
-                        max_alternatives: int = MAX_ALTERNATIVES) -> PickPlacePlan:
+                        max_alternatives: int = MAX_ALTERNATIVES,
+                        cycle_branches: Sequence[int] | None = None,
+                        place_branch: int | None = None) -> PickPlacePlan:
     """Plan and time a pick-and-place in the UR `base` frame.
 
     pick_tcp / place_tcp: TCP positions (m) at the pick (the parcel's top-face centre on the
@@ -352,12 +390,18 @@ def plan_pick_and_place(pick_tcp, place_tcp, yaw: float, *, pick_yaw: float = 0.
     scene: a `bpp_arm.collision.PlanningScene`; every sample of the plan is then checked for
     the arm's links, the tool and the held parcel (box_size: its length, width along the
     pick yaw, and height, m; default a point of box_height) against the scene, and the planner
-    tries its alternatives (the wrist turned by pi, higher transfers, a via point, the other
-    IK branches) until one clears; when none does, a CollisionError names the link, the
-    obstacle and the phase. Raises PlanningError before anything moves. The first joint move
-    (from q_start toward the pick) is not checked when q_start is itself in collision or
-    check_first_move is false (a failed goal left the arm where it stopped). max_alternatives:
-    how many plans at most (a quick check of a candidate tries fewer).
+    tries its alternatives (the wrist turned by pi, descending on `cycle_branches`, higher
+    transfers, a via point, the other IK branches) until one clears; when none does,
+    a CollisionError names the link, the obstacle and the phase. Raises PlanningError before
+    anything moves. The first joint move (from q_start toward the pick) is not checked when
+    q_start is itself in collision or check_first_move is false (a failed goal left the arm
+    where it stopped). max_alternatives: how many plans at most (a quick check of a
+    candidate tries fewer). cycle_branches: IK
+    branches on which the whole cycle (the approach's line, pick, lift, transfer, descend) is
+    tried right after the turned wrist, the branch changes then falling in the approach and
+    the retreat, without the parcel (default: the first plan's pick branch with its wrist
+    flipped; () for none). place_branch: the IK branch known to reach the place (a
+    reachability map's): the plans descending on it are tried first.
     """
     started = time.perf_counter()
     cfg = config or PickPlaceConfig()
@@ -396,7 +440,7 @@ def plan_pick_and_place(pick_tcp, place_tcp, yaw: float, *, pick_yaw: float = 0.
 
     ctx = _Context(pick, place, pick_yaw, box_height, obstacle_top_z, obstacles,
                    parcel_radius, q0, q_final, cfg, limits,
-                   robot_params(cfg.robot).joint_names())
+                   robot_params(cfg.robot).joint_names(), cycle_branches, place_branch)
     first = ctx.first_variant(yaw)
     if scene is None:
         plan = ctx.build(first)
@@ -457,7 +501,9 @@ class _Context:
     """What every variant of one pick-and-place shares."""
 
     def __init__(self, pick, place, pick_yaw, box_height, obstacle_top_z, obstacles,
-                 parcel_radius, q0, q_final, cfg, limits, names) -> None:
+                 parcel_radius, q0, q_final, cfg, limits, names,
+                 cycle_branches: Sequence[int] | None = None,
+                 place_branch: int | None = None) -> None:
         self.pick, self.place, self.pick_yaw = pick, place, pick_yaw
         self.box_height, self.obstacle_top_z = box_height, obstacle_top_z
         self.obstacles, self.parcel_radius = obstacles, parcel_radius
@@ -476,6 +522,41 @@ class _Context:
         self.q_above_pick = self.approach_line.positions[0]
         self.q_lift_guess = _ik('lift', np.array([pick[0], pick[1], self.transfer_z]),
                                 pick_yaw, self.q_pick, cfg)
+        # The branch the first plan picks on, and the cycle branches tried after it (its wrist
+        # flipped: the same shoulder and elbow, wrist 2 the other way round).
+        self.pick_branch = _branch_of(_tool0_pose(pick, pick_yaw, cfg.tcp_offset),
+                                      self.q_pick, cfg.robot)
+        self.cycle_branches: tuple[int, ...] = () if cycle_branches is None else tuple(
+            int(b) for b in cycle_branches)
+        if cycle_branches is None and self.pick_branch is not None:
+            self.cycle_branches = (self.pick_branch ^ WRIST_BIT,)
+        self._approaches: dict[int, SampledTrajectory] = {}
+        self.place_branch = None if place_branch is None else int(place_branch)
+
+    def _approach_on(self, branch: int) -> SampledTrajectory:
+        """The approach's straight line down to the pick on IK branch `branch` (whole turns
+        nearest the start's joints)."""
+        line = self._approaches.get(branch)
+        if line is None:
+            cfg = self.cfg
+            high = self.above_pick + np.array([0.0, 0.0, CYCLE_APPROACH])
+            sols, valid = inverse_batch(_tool0_pose(high, self.pick_yaw, cfg.tcp_offset)[None],
+                                        cfg.robot, wrist_3_default=float(self.q0[5]),
+                                        branch=branch)
+            if not valid[0, 0]:
+                raise PlanningError(f'approach: IK branch {branch} does not reach above the '
+                                    f'pick')
+            ref = nearest_within_limits(sols[0, 0], self.q0, cfg.robot)
+            if ref is None:
+                raise PlanningError(f'approach: IK branch {branch} above the pick is outside '
+                                    f'the joint limits')
+            # The joint move onto another branch swings the tool: it ends CYCLE_APPROACH
+            # higher, clear of the parcel waiting below, and the line comes down from there.
+            start = self.above_pick + np.array([0.0, 0.0, CYCLE_APPROACH])
+            line = _line('approach', start, self.pick, self.pick_yaw, ref, cfg,
+                         self.limits, exact_start=False, branch=branch)
+            self._approaches[branch] = line
+        return line
 
     def first_variant(self, yaw: float) -> _Variant:
         """The place yaw, either way round: the one with the smaller wrist turn."""
@@ -497,12 +578,37 @@ class _Context:
         return _Variant(place_yaw)
 
     def alternatives(self, first: _Variant, scene):
-        """The variants in the order tried: as planned, the wrist turned by pi, higher
-        transfers, through a via point above the middle of the container the place is in,
-        then every other IK branch that reaches the place (each way round)."""
+        """The variants in the order tried: as planned, the wrist turned by pi, descending
+        on each of cycle_branches (the branch changed in the transfer, each way round; the
+        whole cycle on it, each way round, then 0.15 m higher), higher transfers, through a
+        via point above the middle of the container the place is in, then every other IK
+        branch that reaches the place (each way round). With a place_branch (the branch a
+        reachability map says reaches the place), the plans that descend on it come first."""
         other = first.yaw + math.pi if first.yaw < math.pi else first.yaw - math.pi
+        seen: set[_Variant] = set()
+        for v in self._alternatives(first, other, scene):
+            if v not in seen:
+                seen.add(v)
+                yield v
+
+    def _alternatives(self, first: _Variant, other: float, scene):
+        up = HIGHER_TRANSFERS[0]
+
+        def on(b: int):
+            """Descending on branch b: the branch changed in the transfer (0.15 m higher),
+            then the whole cycle on it."""
+            for place_yaw in (first.yaw, other):
+                yield _Variant(place_yaw, branch=int(b), extra_height=up)
+            for place_yaw in (first.yaw, other):
+                yield _Variant(place_yaw, cycle_branch=int(b))
+            yield _Variant(first.yaw, cycle_branch=int(b), extra_height=up)
+
+        if self.place_branch is not None and self.place_branch != self.pick_branch:
+            yield from on(self.place_branch)
         yield first
         yield _Variant(other)
+        for branch in self.cycle_branches:
+            yield from on(branch)
         for extra in HIGHER_TRANSFERS:
             yield _Variant(first.yaw, extra_height=extra)
         lay = scene.layout
@@ -510,27 +616,28 @@ class _Context:
         if k is not None:
             mid = lay.container_to_base(np.array([lay.container_size[0] / 2,
                                                   lay.container_size[1] / 2, 0.0]), k)
-            via = (float(mid[0]), float(mid[1]),
-                   float(self.transfer_z + HIGHER_TRANSFERS[0]))
-            yield _Variant(first.yaw, extra_height=HIGHER_TRANSFERS[0], via=via)
+            via = (float(mid[0]), float(mid[1]), float(self.transfer_z + up))
+            yield _Variant(first.yaw, extra_height=up, via=via)
         sols, valid = inverse_batch(_tool0_pose(self.place, first.yaw,
                                                 self.cfg.tcp_offset)[None], self.cfg.robot)
         for branch in np.flatnonzero(valid[0]).tolist():
             for place_yaw in (first.yaw, other):
-                yield _Variant(place_yaw, branch=int(branch),
-                               extra_height=HIGHER_TRANSFERS[0])
+                yield _Variant(place_yaw, branch=int(branch), extra_height=up)
 
     def build(self, v: _Variant, allow_branch_change: bool = False) -> PickPlacePlan:
         cfg, limits, names = self.cfg, self.limits, self.names
         pick, place, pick_yaw = self.pick, self.place, self.pick_yaw
         place_yaw = v.yaw
         transfer_z = self.transfer_z + v.extra_height
-        approach_line = self.approach_line
+        approach_line, q_above_pick, q_pick = self.approach_line, self.q_above_pick, self.q_pick
+        if v.cycle_branch is not None:
+            approach_line = self._approach_on(v.cycle_branch)
+            q_above_pick, q_pick = approach_line.positions[0], approach_line.positions[-1]
         target_clear = self.obstacle_top_z + cfg.clearance + self.box_height
         for _ in range(6):
             top_pick = np.array([pick[0], pick[1], transfer_z])
             top_place = np.array([place[0], place[1], transfer_z])
-            if abs(transfer_z - self.above_pick[2]) < 1e-9:
+            if v.cycle_branch is None and abs(transfer_z - self.above_pick[2]) < 1e-9:
                 lift = reversed_motion(approach_line)
             else:
                 lift = _line('lift', pick, top_pick, pick_yaw, approach_line.positions[-1],
@@ -539,7 +646,8 @@ class _Context:
             if v.branch is None:
                 _ik('above-place', top_place, place_yaw, q_lift, cfg)
             descend = _line('descend', top_place, place, place_yaw, q_lift, cfg, limits,
-                            exact_start=False, branch=v.branch)
+                            exact_start=False,
+                            branch=v.branch if v.cycle_branch is None else v.cycle_branch)
             q_top_place = descend.positions[0]
             try:
                 if v.via is None:
@@ -581,7 +689,7 @@ class _Context:
         q_place = descend.positions[-1]
         retreat_line = reversed_motion(descend)
         try:
-            to_above_pick = time_joint_motion(self.q0, self.q_above_pick, limits,
+            to_above_pick = time_joint_motion(self.q0, q_above_pick, limits,
                                               cfg.sample_dt, names)
             self.first_move_duration = to_above_pick.duration
             to_end = time_joint_motion(retreat_line.positions[-1], self.q_final, limits,
@@ -604,8 +712,8 @@ class _Context:
             trajectory=trajectory, phases=phases, suction_on_time=timing['pick'][0],
             suction_off_time=timing['release'][0], robot=cfg.robot, tcp_offset=cfg.tcp_offset,
             transfer_tcp_z=float(transfer_z),
-            waypoints={'start': self.q0, 'above_pick': self.q_above_pick,
-                       'pick': self.q_pick, 'above_place': q_top_place, 'place': q_place,
+            waypoints={'start': self.q0, 'above_pick': q_above_pick,
+                       'pick': q_pick, 'above_place': q_top_place, 'place': q_place,
                        'end': self.q_final},
             variant=v.describe())
 

@@ -34,22 +34,25 @@ import numpy as np
 from bpp_arm.collision import CollisionConfig, dilate, NOISE_FLOOR, PlanningScene
 from bpp_arm.kinematics import inverse_batch
 from bpp_arm.layout import CellLayout, READY_BRANCH
-from bpp_arm.planning import _tool0_pose, PickPlaceConfig, PickPlacePlan, plan_pick_and_place
+from bpp_arm.planning import (_tool0_pose, PickPlaceConfig, PickPlacePlan, plan_pick_and_place,
+                              WRIST_BIT)
 
 YAWS = (0.0, math.pi / 2)
 # How many of the planner's alternatives the refine check tries (the arm node tries them
 # all, so what the check accepts, the arm node plans too).
-CHECK_ALTERNATIVES = 8
+CHECK_ALTERNATIVES = 10
 # IK branches the map counts: the ready pose's. The planner plans on the branch nearest the
 # joints it comes from (the ready pose's) and tries another branch only as a late alternative,
 # after a joint move between branches that often sweeps the parcel down; a map over every
 # branch offered places (by the arm-side wall near the container's ends, elbow or shoulder
 # flipped) that the refine check then refused after all its alternatives.
-MAP_BRANCHES = (READY_BRANCH,)
+MAP_BRANCHES = (READY_BRANCH, READY_BRANCH ^ WRIST_BIT)
 # The agent's checks keep this much more clearance (m) than the arm node's 1 cm: the arm node
 # plans the same goal again from the measured joints (a few mrad from the ready pose), and a
 # plan the check passed by a hair must still pass there.
 CHECK_MARGIN = 0.005
+# Spacing (m) of the postures `PlaceChecker.descend_check` looks at along a descend.
+DESCEND_STEP = 0.1
 
 
 def map_nodes(length: float, cell: float = 0.05, band_step: float = 0.005) -> np.ndarray:
@@ -70,6 +73,10 @@ class ReachabilityMap:
     min_top: np.ndarray         # (n_containers, nx, ny, 2) m above each container's floor
     height_step: float          # m between the heights checked
     cell: float = 0.05          # the regular grid's spacing (m)
+    # Per branch of `branches` (MAP_BRANCHES): (n_containers, nx, ny, 2, len(branches)); its
+    # minimum over the branches is min_top.
+    branch_top: np.ndarray | None = None
+    branches: tuple[int, ...] = ()
 
     def nodes(self) -> tuple[np.ndarray, np.ndarray]:
         """x and y (m, container frame) of the map's nodes."""
@@ -86,6 +93,10 @@ class ReachabilityMap:
         y = np.asarray(y, float)
         k = np.asarray(container, int)
         w = np.asarray(yaw_index, int)
+        return np.asarray(top, float) >= self._need(self.min_top, k, x, y, w) - 1e-9
+
+    def _need(self, m: np.ndarray, k, x, y, w) -> np.ndarray:
+        """The hardest of the (up to four) nodes around each position in table m."""
         nx, ny = len(self.xs), len(self.ys)
         # The nodes at or just below and at or just above each position (one node when it is
         # on one), clipped to the outermost nodes.
@@ -93,10 +104,22 @@ class ReachabilityMap:
         xh = np.clip(np.searchsorted(self.xs, x - 1e-9, 'left'), 0, nx - 1)
         yl = np.clip(np.searchsorted(self.ys, y + 1e-9, 'right') - 1, 0, ny - 1)
         yh = np.clip(np.searchsorted(self.ys, y - 1e-9, 'left'), 0, ny - 1)
-        m = self.min_top
-        need = np.maximum(np.maximum(m[k, xl, yl, w], m[k, xl, yh, w]),
+        return np.maximum(np.maximum(m[k, xl, yl, w], m[k, xl, yh, w]),
                           np.maximum(m[k, xh, yl, w], m[k, xh, yh, w]))
-        return np.asarray(top, float) >= need - 1e-9
+
+    def place_branch(self, container: int, x: float, y: float, top: float,
+                     yaw_index: int) -> int | None:
+        """The first of `branches` that reaches the TCP position (as `lookup` judges it), or
+        None (none does, or the map has no per-branch table)."""
+        if self.branch_top is None:
+            return None
+        for i, b in enumerate(self.branches):
+            need = self._need(self.branch_top[..., i], np.array([int(container)]),
+                              np.array([float(x)]), np.array([float(y)]),
+                              np.array([int(yaw_index)]))
+            if float(top) >= float(need[0]) - 1e-9:
+                return int(b)
+        return None
 
     def coverage(self, container: int, heights: np.ndarray) -> np.ndarray:
         """(len(heights), 2) share of a container's regular-grid nodes reachable at each TCP
@@ -137,7 +160,7 @@ def _key(layout: CellLayout, robot: str, config: CollisionConfig, cell: float,
     # The map has no stack: only what the links and the tool clear matters.
     scene = {k: v for k, v in asdict(config).items() if not k.startswith('stack')}
     text = json.dumps([asdict(layout), robot, scene, cell, height_step, band_step,
-                       list(MAP_BRANCHES), 5],
+                       list(MAP_BRANCHES), 6],
                       sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -157,13 +180,15 @@ def build_map(scene: PlanningScene, cell: float = 0.05, height_step: float = 0.0
     if cache and path.is_file():
         data = np.load(path)
         return ReachabilityMap(data['xs'], data['ys'], data['min_top'],
-                               float(data['height_step']), float(data['cell']))
+                               float(data['height_step']), float(data['cell']),
+                               data['branch_top'], tuple(int(b) for b in data['branches']))
     length, width, height = lay.container_size
     xs = map_nodes(length, cell, band_step)
     ys = map_nodes(width, cell, band_step)
     # From above the walls down to the floor, top first.
     tops = np.arange(height + height_step, -1e-9, -height_step)
-    min_top = np.full((lay.n_containers, len(xs), len(ys), len(YAWS)), np.inf)
+    branch_top = np.full((lay.n_containers, len(xs), len(ys), len(YAWS), len(MAP_BRANCHES)),
+                         np.inf)
     scene.set_stacks(None)
     for c in range(lay.n_containers):
         for k, yaw in enumerate(YAWS):
@@ -173,34 +198,36 @@ def build_map(scene: PlanningScene, cell: float = 0.05, height_step: float = 0.0
                     points = lay.container_to_base(np.stack([np.full_like(tops, x),
                                                              np.full_like(tops, y), tops], 1),
                                                    c)
-                    min_top[c, i, j, k] = _lowest_clear(scene, points, tops, place_yaw)
+                    branch_top[c, i, j, k] = _lowest_clear(scene, points, tops, place_yaw)
+    min_top = branch_top.min(axis=-1)
     if cache:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(f'.{os.getpid()}.tmp.npz')
-        np.savez(tmp, xs=xs, ys=ys, cell=cell, min_top=min_top, height_step=height_step)
+        np.savez(tmp, xs=xs, ys=ys, cell=cell, min_top=min_top, height_step=height_step,
+                 branch_top=branch_top, branches=np.array(MAP_BRANCHES))
         os.replace(tmp, path)
-    return ReachabilityMap(xs, ys, min_top, height_step, cell)
+    return ReachabilityMap(xs, ys, min_top, height_step, cell, branch_top, MAP_BRANCHES)
 
 
 def _lowest_clear(scene: PlanningScene, points: np.ndarray, tops: np.ndarray,
-                  place_yaw: float) -> float:
-    """Lowest top reached along the vertical line (points from the top down) without a
-    collision of the links or the tool, over MAP_BRANCHES and both ways round; inf when not
-    even the top is clear."""
-    best = math.inf
+                  place_yaw: float) -> np.ndarray:
+    """Per branch of MAP_BRANCHES, the lowest top reached along the vertical line (points
+    from the top down) without a collision of the links or the tool, either way round; inf
+    when not even the top is clear."""
+    best = np.full(len(MAP_BRANCHES), math.inf)
     tcp = scene.layout.tcp_offset
     for yaw in (place_yaw, place_yaw + math.pi):
         poses = np.stack([_tool0_pose(p, yaw, tcp) for p in points])
         sols, valid = inverse_batch(poses, scene.robot)
-        for b in MAP_BRANCHES:
+        for i, b in enumerate(MAP_BRANCHES):
+            if best[i] <= tops[-1] + 1e-9:
+                continue
             lowest = math.inf
             for n in range(len(points)):
                 if not valid[n, b] or scene.check(sols[n, b][None], every=True) is not None:
                     break
                 lowest = tops[n]
-            best = min(best, lowest)
-            if best <= tops[-1] + 1e-9:
-                return best
+            best[i] = min(best[i], lowest)
     return best
 
 
@@ -281,6 +308,47 @@ class PlaceChecker:
             ok[sel] = col[i, j] <= np.asarray(top_m, float)[sel] - clearance + 1e-9
         return ok
 
+    def _set_stacks(self, heightmaps_m) -> None:
+        # The refine loop checks several choices against the same heightmaps: the stacks are
+        # built once for them.
+        key = _stacks_key(heightmaps_m)
+        if key != self._stacks_key:
+            self.scene.set_stacks(heightmaps_m)
+            self._stacks_key = key
+
+    def descend_check(self, container: int, centre: np.ndarray,
+                      size: tuple[float, float, float], yaw_index: int, heightmaps_m,
+                      release: float = 0.01) -> str | None:
+        """A quick look before the full plan: the straight descend to the place (its
+        postures every DESCEND_STEP from the place up to above the walls) on each of the
+        map's branches, either way round, against the scene with every container's stack.
+        None when one of them clears (the full plan may still fail), else why not (the full
+        plan's alternatives descend on these branches too, so it would fail there)."""
+        lay = self.layout
+        self._set_stacks(heightmaps_m)
+        h = float(size[2])
+        top = float(centre[2]) + h / 2 + release
+        tops = np.arange(top, lay.container_size[2] + self.config.approach_height + 1e-9,
+                         DESCEND_STEP)
+        pts = lay.container_to_base(np.stack([np.full_like(tops, centre[0]),
+                                              np.full_like(tops, centre[1]), tops], 1),
+                                    container)
+        yaw = lay.place_yaw(YAWS[yaw_index], container)
+        first = None
+        for b in self.map.branches or MAP_BRANCHES:
+            for y in (yaw, yaw + math.pi):
+                poses = np.stack([_tool0_pose(p, y, lay.tcp_offset) for p in pts])
+                sols, valid = inverse_batch(poses, self.robot, branch=int(b))
+                if not valid.all():
+                    continue
+                q = np.unwrap(sols[:, 0], axis=0)
+                hit = self.scene.check(q, tuple(float(v) for v in size),
+                                       np.full(len(q), 2, np.int8), every=True)
+                if hit is None:
+                    return None
+                first = first or f'the descend on IK branch {b}: {hit.describe()}'
+        return first or 'no IK branch of the map reaches the descend'
+
     def plan(self, container: int, centre: np.ndarray, size: tuple[float, float, float],
              yaw_index: int, heightmaps_m, release: float = 0.01,
              q_start: np.ndarray | None = None,
@@ -294,14 +362,11 @@ class PlaceChecker:
         lay = self.layout
         h = float(size[2])
         pick_tcp, pick_yaw = (lay.pick_tcp(h), lay.pick_yaw) if pick is None else pick
-        # The refine loop checks several choices against the same heightmaps: the stacks are
-        # built once for them.
-        key = _stacks_key(heightmaps_m)
-        if key != self._stacks_key:
-            self.scene.set_stacks(heightmaps_m)
-            self._stacks_key = key
+        self._set_stacks(heightmaps_m)
         top_z, obstacles = lay.transfer_obstacles(container, heightmaps_m)
         top = np.asarray(centre, float) + np.array([0.0, 0.0, h / 2 + release])
+        # The branch the map reaches the place on (the ready one first): its plans first.
+        branch = self.map.place_branch(container, top[0], top[1], top[2], yaw_index)
         return plan_pick_and_place(
             np.asarray(pick_tcp, float), lay.container_to_base(top, container),
             lay.place_yaw(YAWS[yaw_index], container), pick_yaw=float(pick_yaw), box_height=h,
@@ -309,4 +374,4 @@ class PlaceChecker:
             parcel_radius=0.5 * math.hypot(size[0], size[1]),
             q_start=self.ready if q_start is None else q_start, config=self.config,
             scene=self.scene, box_size=tuple(float(s) for s in size),
-            max_alternatives=max_alternatives)
+            max_alternatives=max_alternatives, place_branch=branch)

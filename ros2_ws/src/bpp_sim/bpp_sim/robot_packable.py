@@ -7,9 +7,11 @@ Two layers, both from bpp_arm.reachability:
    straight descend against the observed stacks as the planning scene grows them: candidates
    the arm cannot reach without a link or tool collision with the cell, or whose tool would
    meet a neighbour, are masked before the policy sees them.
-2. `select`: the policy picks among the rest; its choice is planned in full against the
-   observed stacks (`check(index)`: None when the plan clears, else the reason); a choice that
-   fails is masked and the policy asked again, at most `tries` times.
+2. `select`: the policy picks among the rest; its choice is first looked at quickly
+   (`quick(index)`, optional: the straight descend against the observed stacks), then
+   planned in full against them (`check(index)`: None when the plan clears, else the
+   reason); a choice that fails is masked and the policy asked again, at most `tries` full
+   plans (and `quick_tries` quick refusals, which cost a few ms each).
 
 The agent node uses these (its `robot_packable` parameter).
 """
@@ -24,6 +26,9 @@ from bpp_sim.packing.candidates import Candidates, ORIENTATIONS
 
 # How many of the policy's choices are planned in full before the box counts as unplaceable.
 REFINE_TRIES = 5
+# How many choices a quick look (select's `quick`) may refuse before the rest go to the full
+# check without it.
+QUICK_TRIES = 20
 
 
 def candidate_tcp(cands: Candidates, cell: float, box_height: float, release: float,
@@ -61,18 +66,28 @@ def reach_mask(checker, cands: Candidates, mask: np.ndarray, cell: float,
 
 
 def select(policy, obs: dict, info: dict, check: Callable[[int], str | None] | None,
-           tries: int = REFINE_TRIES) -> tuple[int | None, float, list[str]]:
-    """(action, score, reasons of the choices that failed the swept check); action None when
-    none of `tries` choices could be planned (they are masked in info['action_mask'])."""
+           tries: int = REFINE_TRIES, quick: Callable[[int], str | None] | None = None,
+           quick_tries: int = QUICK_TRIES) -> tuple[int | None, float, list[str]]:
+    """(action, score, reasons of the choices that failed); action None when none of `tries`
+    choices could be planned (they are masked in info['action_mask']). quick: a cheap look
+    before the swept check (None: go on to it), whose refusals are masked without counting
+    toward `tries`, `quick_tries` of them at most."""
     if check is None:
         action, score = policy.select(obs, info)
         return action, score, []
     mask = info['action_mask']
     reasons: list[str] = []
-    for _ in range(tries):
-        if not mask.any():
-            break
+    planned = quick_refused = 0
+    while planned < tries and mask.any():
         action, score = policy.select(obs, info)
+        if quick is not None and quick_refused < quick_tries:
+            why = quick(int(action))
+            if why is not None:
+                quick_refused += 1
+                reasons.append(why)
+                mask[int(action)] = False
+                continue
+        planned += 1
         why = check(int(action))
         if why is None:
             return int(action), float(score), reasons
