@@ -37,7 +37,8 @@ SETTING = dict(orientations='yaw', rule='com', generator='extreme', support_rati
 LOOKAHEAD = 5
 
 
-def run(seed: int, policy, checker: PlaceChecker | None, quick_check: bool = True) -> dict:
+def run(seed: int, policy, checker: PlaceChecker | None, quick_check: bool = True,
+        agreement: dict | None = None) -> dict:
     spec = ContainerSpec.from_metres(SIZE, CELL)
     seq = metric_cut(seed)
     cells = np.zeros((1,) + spec.shape, dtype=np.int32)
@@ -70,7 +71,15 @@ def run(seed: int, policy, checker: PlaceChecker | None, quick_check: bool = Tru
         def quick(i: int) -> str | None:
             looked[0] += 1
             k, centre, yaw = place(i)
-            return checker.descend_check(k, centre, tuple(b.size), yaw, heights, RELEASE)
+            why = checker.descend_check(k, centre, tuple(b.size), yaw, heights, RELEASE)
+            if agreement is not None:   # the full plan of the same choice, for the record
+                try:
+                    checker.plan(k, centre, tuple(b.size), yaw, heights, RELEASE)
+                    planned = True
+                except PlanningError:
+                    planned = False
+                agreement[(why is None, planned)] = agreement.get((why is None, planned), 0) + 1
+            return why
 
         action = None
         if mask.any():
@@ -107,6 +116,9 @@ def main() -> None:
     ap.add_argument('--seeds', default='1000000-1000019')
     ap.add_argument('--no-quick', action='store_true',
                     help='without the quick descend check before the swept one')
+    ap.add_argument('--agreement', action='store_true',
+                    help='also plan in full every choice the quick check looks at, and print '
+                         'how often the two agree (slower; the decision times then include it)')
     args = ap.parse_args()
     a, _, b = args.seeds.partition('-')
     seeds = list(range(int(a), int(b or a) + 1))
@@ -117,10 +129,11 @@ def main() -> None:
     policy = make_policy(args.policy, **kwargs)
     checker = PlaceChecker(CellLayout.for_cell(1, SIZE))
     rows, cpu, wall, checks, looks = [], [], [], [], []
+    agreement = {} if args.agreement else None
     try:
         for s in seeds:
             free = run(s, policy, None)
-            packable = run(s, policy, checker, not args.no_quick)
+            packable = run(s, policy, checker, not args.no_quick, agreement)
             rows.append((s, free['utilization'], packable['utilization']))
             cpu.append(packable['cpu_ms'])
             wall.append(packable['wall_ms'])
@@ -148,6 +161,12 @@ def main() -> None:
           f', max {checks.max()}; quick descend looks: mean {looks.mean():.2f}, max '
           f'{looks.max()}; decisions with neither (nothing feasible and reachable): '
           f'{int(((checks + looks) == 0).sum())}')
+    if agreement is not None:
+        keys = ((False, False), (False, True), (True, False), (True, True))
+        a = {k: agreement.get(k, 0) for k in keys}
+        print(f'quick check against the full plan: refused {a[False, False] + a[False, True]}'
+              f' (the full plan failed {a[False, False]} of them), passed '
+              f'{a[True, False] + a[True, True]} (the full plan failed {a[True, False]})')
     chosen = (checks + looks) > 0
     print(f'decisions the policy made ({int(chosen.sum())}): process CPU median '
           f'{np.median(cpu[chosen]):.1f} ms (p90 {np.percentile(cpu[chosen], 90):.1f}), wall '
