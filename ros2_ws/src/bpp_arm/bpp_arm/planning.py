@@ -350,7 +350,8 @@ CYCLE_APPROACH = 0.15
 
 # Higher transfers tried (m above the lowest that clears) and how many plans at most.
 HIGHER_TRANSFERS: tuple[float, ...] = (0.15, 0.30)
-MAX_ALTERNATIVES = 24
+# 24 before the whole-cycle plans on the wrist-flipped branch (3 of them) came in among them.
+MAX_ALTERNATIVES = 27
 
 
 class CollisionError(PlanningError):

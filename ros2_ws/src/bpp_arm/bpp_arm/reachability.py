@@ -51,8 +51,12 @@ MAP_BRANCHES = (READY_BRANCH, READY_BRANCH ^ WRIST_BIT)
 # plans the same goal again from the measured joints (a few mrad from the ready pose), and a
 # plan the check passed by a hair must still pass there.
 CHECK_MARGIN = 0.005
-# Spacing (m) of the postures `PlaceChecker.descend_check` looks at along a descend.
+# Spacing (m) of the postures `PlaceChecker.descend_check` looks at along a descend, and the
+# IK branches it tries, in order: the map's, then the shoulder turned over (5: elbow and wrist
+# as the ready branch sees them from the other side; 7), which reaches past a stack standing
+# between the base and the place.
 DESCEND_STEP = 0.1
+DESCEND_BRANCHES = MAP_BRANCHES + (READY_BRANCH ^ 7, READY_BRANCH ^ 5)
 
 
 def map_nodes(length: float, cell: float = 0.05, band_step: float = 0.005) -> np.ndarray:
@@ -246,6 +250,7 @@ class PlaceChecker:
         self.map = build_map(self.scene, cell=map_cell)
         self.ready = self.layout.ready_q(robot)
         self._stacks_key: tuple | None = None
+        self._last_descend: tuple | None = None
 
     def close(self) -> None:
         self.scene.close()
@@ -320,10 +325,28 @@ class PlaceChecker:
                       size: tuple[float, float, float], yaw_index: int, heightmaps_m,
                       release: float = 0.01) -> str | None:
         """A quick look before the full plan: the straight descend to the place (its
-        postures every DESCEND_STEP from the place up to above the walls) on each of the
-        map's branches, either way round, against the scene with every container's stack.
-        None when one of them clears (the full plan may still fail), else why not (the full
-        plan's alternatives descend on these branches too, so it would fail there)."""
+        postures every DESCEND_STEP from the place up to above the walls) on each of
+        DESCEND_BRANCHES, either way round, against the scene with every container's stack.
+        None when one of them clears (the full plan may still fail; `plan` then tries the
+        plans descending on that branch first), else why not."""
+        return self._descend(container, centre, size, yaw_index, heightmaps_m, release)[1]
+
+    def _descend(self, container: int, centre: np.ndarray, size: tuple[float, float, float],
+                 yaw_index: int, heightmaps_m, release: float) -> tuple[int | None, str | None]:
+        """(the first of DESCEND_BRANCHES whose straight descend clears, None) or (None, why
+        not); the last answer is kept for `plan` (the same choice is looked at, then
+        planned)."""
+        key = (int(container), tuple(np.round(np.asarray(centre, float), 6)),
+               tuple(float(v) for v in size), int(yaw_index), float(release),
+               _stacks_key(heightmaps_m))
+        if self._last_descend is not None and self._last_descend[0] == key:
+            return self._last_descend[1]
+        answer = self._descend_uncached(container, centre, size, yaw_index, heightmaps_m,
+                                        release)
+        self._last_descend = (key, answer)
+        return answer
+
+    def _descend_uncached(self, container, centre, size, yaw_index, heightmaps_m, release):
         lay = self.layout
         self._set_stacks(heightmaps_m)
         h = float(size[2])
@@ -335,7 +358,7 @@ class PlaceChecker:
                                     container)
         yaw = lay.place_yaw(YAWS[yaw_index], container)
         first = None
-        for b in self.map.branches or MAP_BRANCHES:
+        for b in DESCEND_BRANCHES:
             for y in (yaw, yaw + math.pi):
                 poses = np.stack([_tool0_pose(p, y, lay.tcp_offset) for p in pts])
                 sols, valid = inverse_batch(poses, self.robot, branch=int(b))
@@ -345,9 +368,9 @@ class PlaceChecker:
                 hit = self.scene.check(q, tuple(float(v) for v in size),
                                        np.full(len(q), 2, np.int8), every=True)
                 if hit is None:
-                    return None
+                    return int(b), None
                 first = first or f'the descend on IK branch {b}: {hit.describe()}'
-        return first or 'no IK branch of the map reaches the descend'
+        return None, first or 'no IK branch reaches the descend'
 
     def plan(self, container: int, centre: np.ndarray, size: tuple[float, float, float],
              yaw_index: int, heightmaps_m, release: float = 0.01,
@@ -365,8 +388,11 @@ class PlaceChecker:
         self._set_stacks(heightmaps_m)
         top_z, obstacles = lay.transfer_obstacles(container, heightmaps_m)
         top = np.asarray(centre, float) + np.array([0.0, 0.0, h / 2 + release])
-        # The branch the map reaches the place on (the ready one first): its plans first.
-        branch = self.map.place_branch(container, top[0], top[1], top[2], yaw_index)
+        # The branch whose descend clears the stacks (the ready one first), else the one the
+        # map reaches the place on: its plans first.
+        branch = self._descend(container, centre, size, yaw_index, heightmaps_m, release)[0]
+        if branch is None:
+            branch = self.map.place_branch(container, top[0], top[1], top[2], yaw_index)
         return plan_pick_and_place(
             np.asarray(pick_tcp, float), lay.container_to_base(top, container),
             lay.place_yaw(YAWS[yaw_index], container), pick_yaw=float(pick_yaw), box_height=h,

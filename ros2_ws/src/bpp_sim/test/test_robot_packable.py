@@ -118,3 +118,29 @@ def test_select_asks_again_when_the_choice_cannot_be_planned():
     action, _, failed = select(_Ranked(), {}, {'action_mask': np.ones(4, dtype=bool)},
                                lambda i: 'never', tries=3)
     assert action is None and len(failed) == 3
+
+
+def test_quick_refusals_do_not_count_toward_the_tries():
+    # Candidates 0-3 fail the quick look, 4 passes it but not the full plan, 5 is planned.
+    quick = (lambda i: f'blocked {i}' if i < 4 else None)
+    action, _, failed = select(_Ranked(), {}, {'action_mask': np.ones(8, dtype=bool)},
+                               lambda i: None if i == 5 else f'no {i}', tries=2, quick=quick)
+    assert action == 5
+    assert failed == ['blocked 0', 'blocked 1', 'blocked 2', 'blocked 3', 'no 4']
+    # At most quick_tries quick refusals; the choices after them go to the full plan alone.
+    action, _, failed = select(_Ranked(), {}, {'action_mask': np.ones(8, dtype=bool)},
+                               lambda i: None if i == 2 else f'no {i}', tries=5,
+                               quick=lambda i: 'blocked', quick_tries=2)
+    assert action == 2 and failed == ['blocked', 'blocked']
+
+
+def test_the_quick_look_refuses_a_descend_over_a_tall_stack(checker):
+    # The far side's floor beyond a tall stack on the arm's side (as the swept check test
+    # above): the forearm meets the stack on both of the map's branches.
+    heights = np.zeros((120, 80))
+    heights[:, 35:] = 0.6
+    why = checker.descend_check(1, np.array([0.6, 0.15, 0.05]), (0.2, 0.2, 0.1), 0,
+                                [None, heights])
+    assert why is not None and 'stack' in why
+    assert checker.descend_check(1, np.array([0.6, 0.15, 0.05]), (0.2, 0.2, 0.1), 0,
+                                 [None, None]) is None
