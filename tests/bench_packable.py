@@ -116,6 +116,9 @@ def main() -> None:
     ap.add_argument('--seeds', default='1000000-1000019')
     ap.add_argument('--no-quick', action='store_true',
                     help='without the quick descend check before the swept one')
+    ap.add_argument('--profile', action='store_true',
+                    help='run the masked episodes under cProfile and print where their time '
+                         'went (the functions by cumulative time)')
     ap.add_argument('--agreement', action='store_true',
                     help='also plan in full every choice the quick check looks at, and print '
                          'how often the two agree (slower; the decision times then include it)')
@@ -130,10 +133,18 @@ def main() -> None:
     checker = PlaceChecker(CellLayout.for_cell(1, SIZE))
     rows, cpu, wall, checks, looks = [], [], [], [], []
     agreement = {} if args.agreement else None
+    profiler = None
+    if args.profile:
+        import cProfile
+        profiler = cProfile.Profile()
     try:
         for s in seeds:
             free = run(s, policy, None)
+            if profiler is not None:
+                profiler.enable()
             packable = run(s, policy, checker, not args.no_quick, agreement)
+            if profiler is not None:
+                profiler.disable()
             rows.append((s, free['utilization'], packable['utilization']))
             cpu.append(packable['cpu_ms'])
             wall.append(packable['wall_ms'])
@@ -161,6 +172,9 @@ def main() -> None:
           f', max {checks.max()}; quick descend looks: mean {looks.mean():.2f}, max '
           f'{looks.max()}; decisions with neither (nothing feasible and reachable): '
           f'{int(((checks + looks) == 0).sum())}')
+    if profiler is not None:
+        import pstats
+        pstats.Stats(profiler).sort_stats('cumulative').print_stats(25)
     if agreement is not None:
         keys = ((False, False), (False, True), (True, False), (True, True))
         a = {k: agreement.get(k, 0) for k in keys}
