@@ -7,16 +7,19 @@ node inside the walls to one node inside, and every 5 mm between a wall's first 
 where a wrist's few millimetres decide) and per yaw (0 and pi/2 in the container frame), the
 lowest TCP height (the parcel's top above the container's floor, m) from which the straight
 descend from above the walls is free of collisions of the arm's links and the tool with the
-cell (every container, the conveyor, the pedestal; no stack), on the ready pose's IK branch
-(MAP_BRANCHES: the one the planner's first plans use) and either way round (the suction cup
-is symmetric). Below that height, or at a node never reached, the
-place is masked. Built once per layout and collision settings with the planning scene's
-queries, and cached on disk (BPP_CACHE_DIR, else ~/.cache/bpp_cell).
+cell (every container, the conveyor, the pedestal; no stack), per IK branch of MAP_BRANCHES
+(the ready pose's and its wrist flip, which between them reach the arm-side strip and the far
+side low) and either way round (the suction cup is symmetric). Below the lower of the two
+heights, or at a node never reached, the place is masked. Built once per layout and collision
+settings with the planning scene's queries, and cached on disk (BPP_CACHE_DIR, else
+~/.cache/bpp_cell).
 
 `PlaceChecker` is what the agent uses: `mask(...)` (a vectorised map look-up for every
 candidate), `tool_clear(...)` (the suction tool's straight descend against the observed
-stacks, grown as the planning scene grows them, for every candidate at once) and `plan(...)`
-(the full pick-and-place against the scene with the observed stacks, bpp_arm.planning).
+stacks, grown as the planning scene grows them, for every candidate at once),
+`descend_check(...)` (a quick look at one choice's straight descend against the stacks on a
+few branches) and `plan(...)` (the full pick-and-place against the scene with the observed
+stacks, bpp_arm.planning, the plans descending on the branch that reaches first).
 bpp_sim.robot_packable's `select` is the refine loop.
 """
 
@@ -41,11 +44,11 @@ YAWS = (0.0, math.pi / 2)
 # How many of the planner's alternatives the refine check tries (the arm node tries them
 # all, so what the check accepts, the arm node plans too).
 CHECK_ALTERNATIVES = 10
-# IK branches the map counts: the ready pose's. The planner plans on the branch nearest the
-# joints it comes from (the ready pose's) and tries another branch only as a late alternative,
-# after a joint move between branches that often sweeps the parcel down; a map over every
-# branch offered places (by the arm-side wall near the container's ends, elbow or shoulder
-# flipped) that the refine check then refused after all its alternatives.
+# IK branches the map counts: the ready pose's and its wrist flip (same shoulder and elbow),
+# whose forearm comes down on the container's side of the arm-side wall where the ready
+# branch's passes through its top. A map over every branch offered places (by the arm-side
+# wall near the container's ends, elbow or shoulder flipped) that the refine check then
+# refused after all its alternatives.
 MAP_BRANCHES = (READY_BRANCH, READY_BRANCH ^ WRIST_BIT)
 # The agent's checks keep this much more clearance (m) than the arm node's 1 cm: the arm node
 # plans the same goal again from the measured joints (a few mrad from the ready pose), and a
