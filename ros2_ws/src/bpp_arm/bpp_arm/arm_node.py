@@ -55,7 +55,7 @@ import time
 from bpp_msgs.action import ExecutePlacement
 from bpp_msgs.msg import ArmLockstep
 import numpy as np
-from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
@@ -178,6 +178,12 @@ class ArmNode(Node):
         # neighbour's edge, a surface higher than observed); it is released there and the arm
         # retreats, where a rigid place would push on to a tracking-error failure. 0: off.
         d('contact_tolerance', 0.05)
+        d('touchdown_window', 0.05, ParameterDescriptor(
+            description='a touch-down (contact_tolerance) counts only with the TCP at most this '
+                        'high above the planned place (m): higher up the lag is the parcel '
+                        'brushing a wall or a neighbour\'s side on its way down, and letting '
+                        'go there would drop it from that height',
+            floating_point_range=[FloatingPointRange(from_value=0.001, to_value=2.0)]))
         # Where every cycle ends: above the pick station, out of the cameras' view. A goal
         # that failed leaves the arm where it stopped; the next cycle brings it back here.
         d('home_joints', [float(v) for v in cell.ready_q()])
@@ -521,7 +527,8 @@ class ArmNode(Node):
         return ExecutionTracker(plan, float(self._p('tracking_tolerance')),
                                 float(self._p('settle_tolerance')), timeout,
                                 self.config.limits(), lag_window=float(self._p('lag_window')),
-                                contact_tolerance=contact)
+                                contact_tolerance=contact,
+                                touchdown_window=float(self._p('touchdown_window')))
 
     def _follow_wall(self, handle, plan, tracker: ExecutionTracker, msg: JointTrajectory,
                      started: float):

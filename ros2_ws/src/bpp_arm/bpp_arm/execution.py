@@ -15,6 +15,7 @@ import math
 
 import numpy as np
 
+from bpp_arm.kinematics import forward
 from bpp_arm.planning import PickPlacePlan
 from bpp_arm.timing import MotionLimits
 
@@ -49,19 +50,32 @@ class ExecutionTracker:
     def __init__(self, plan: PickPlacePlan, tracking_tolerance: float = 0.2,
                  settle_tolerance: float = 0.02, timeout: float | None = None,
                  limits: MotionLimits | None = None, velocity_margin: float = 1.2,
-                 lag_window: float = 0.2, contact_tolerance: float = 0.0) -> None:
+                 lag_window: float = 0.2, contact_tolerance: float = 0.0,
+                 touchdown_window: float = math.inf) -> None:
         """contact_tolerance (rad, 0: off): in the descend, with the parcel held, a tracking
         error above it is read as the parcel touching down early (on a neighbour's edge, a
         higher surface than observed) and reported as contact, not failure: a force-guarded
-        place stops there and lets go, where a rigid one would push on until it fails."""
+        place stops there and lets go, where a rigid one would push on until it fails.
+
+        touchdown_window (m): a touch-down counts only with the measured TCP at most this high
+        above the planned place. Higher up, the lag is the held parcel brushing a wall or a
+        neighbour's side on its way down, not a surface under it; letting go there drops the
+        parcel from that height, so the arm goes on (and fails past tracking_tolerance)."""
         if tracking_tolerance <= 0 or settle_tolerance <= 0:
             raise ValueError('tolerances must be > 0 rad')
         if not 0 <= contact_tolerance < tracking_tolerance:
             raise ValueError(f'contact_tolerance must be >= 0 and below the tracking '
                              f'tolerance {tracking_tolerance} rad, got {contact_tolerance}')
+        if not touchdown_window > 0:
+            raise ValueError(f'touchdown_window must be > 0 m, got {touchdown_window}')
         self.contact_tolerance = contact_tolerance
-        self._previous = ('', False)   # (phase, within the contact tolerance) of the last update
+        self.touchdown_window = touchdown_window
+        # The arm followed the plan in this descend (within the contact tolerance) at least
+        # once: a lag after that is a touch-down, one from the first look in it a failure.
+        self._tracked_descend = False
         self.plan = plan
+        self._place_tcp_z = self._tcp_z(plan.waypoints['place']) \
+            if 'place' in plan.waypoints and math.isfinite(touchdown_window) else None
         self.limits = limits or MotionLimits.for_robot(plan.robot)
         # Measured velocities are noisy: a breach is beyond the limit by this factor.
         self.velocity_margin = velocity_margin
@@ -80,6 +94,17 @@ class ExecutionTracker:
         # (wall time, trajectory time) of the recent updates: the trajectory time at a stamp.
         self._history_wall = [0.0]
         self._history_trajectory = [0.0]
+
+    def _tcp_z(self, q: np.ndarray) -> float:
+        """Height of the TCP (tcp_offset along the tool's z from tool0) in the base frame."""
+        pose = forward(np.asarray(q, float), self.plan.robot)
+        return float(pose[2, 3] + self.plan.tcp_offset * pose[2, 2])
+
+    def height_above_place(self, q: np.ndarray) -> float:
+        """How far the TCP at joints q stands above the planned place (m; inf: unknown)."""
+        if self._place_tcp_z is None:
+            return math.inf if math.isfinite(self.touchdown_window) else 0.0
+        return self._tcp_z(q) - self._place_tcp_z
 
     def trajectory_time_at(self, age: float) -> float:
         """Trajectory time `age` seconds (wall clock) before the latest update."""
@@ -135,14 +160,17 @@ class ExecutionTracker:
             > self.limits.velocity * self.velocity_margin)
         names = plan.trajectory.joint_names
         phase = plan.phase_at(self.trajectory_time)
-        # A touch-down: the arm followed the plan into the descend (the previous update was
-        # there, within the contact tolerance) and lags now. An arm that comes into the
-        # descend already lagging (stuck earlier, seen late by a starved loop) has failed.
+        # A touch-down: the arm followed the plan in the descend (within the contact
+        # tolerance) and lags now, near the place. An arm that comes into the descend already
+        # lagging (stuck earlier, seen late by a starved loop) has failed.
+        lagging = error > self.contact_tolerance
         contact = bool(self.contact_tolerance > 0 and phase == 'descend'
-                       and self._previous == ('descend', True)
+                       and self._tracked_descend and lagging
                        and self._suction_on_sent and not self._suction_off_sent
-                       and error > self.contact_tolerance and not outside.any())
-        self._previous = (phase, error <= self.contact_tolerance)
+                       and not outside.any()
+                       and self.height_above_place(q) <= self.touchdown_window)
+        if phase == 'descend' and not lagging:
+            self._tracked_descend = True
         if contact:
             pass   # the caller releases and retreats; the plan ends here
         elif outside.any() or too_fast.any():

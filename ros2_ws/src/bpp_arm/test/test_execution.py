@@ -167,6 +167,63 @@ def test_a_stop_outside_the_descend_stays_a_failure_with_a_contact_tolerance(pla
     assert not last.contact and 'tracking error' in last.failure
 
 
+def _descend_time_at_height(tracker, plan, height):
+    """The first time in the descend with the planned TCP at most `height` above the place."""
+    start, end = next((s, e) for name, s, e in plan.phases if name == 'descend')
+    for t in np.linspace(start, end, 400):
+        if tracker.height_above_place(plan.trajectory.state_at(t)[0]) <= height:
+            return float(t)
+    raise AssertionError('the descend never comes that low')
+
+
+def _held_back(tracker, plan, where, dt=0.02, until=None):
+    """Joint states measured now (age 0) of an arm at where(trajectory time) as its clock runs;
+    the statuses until a contact, a failure, or the trajectory time `until`."""
+    statuses = []
+    while not statuses or not (statuses[-1].contact or statuses[-1].failure):
+        if until is not None and tracker.trajectory_time >= until:
+            break
+        q, _ = plan.trajectory.state_at(where(tracker.trajectory_time + dt))
+        statuses.append(tracker.update(dt, 1.0, q, measured_age=0.0))
+    return statuses
+
+
+def test_a_stop_high_in_the_descend_is_a_brush_not_a_touch_down(plan):
+    """Above the touch-down window the lag is the parcel brushing a side: no release there
+    (it would drop the parcel from that height); held against it, the arm fails."""
+    tracker = ExecutionTracker(plan, contact_tolerance=0.05, touchdown_window=0.05)
+    assert tracker.height_above_place(plan.waypoints['place']) == pytest.approx(0.0, abs=1e-6)
+    high = _descend_time_at_height(tracker, plan, 0.3)
+    statuses = _held_back(tracker, plan, lambda t: min(t, high))
+    assert not any(s.contact for s in statuses)
+    assert 'tracking error' in statuses[-1].failure and 'descend' in statuses[-1].failure
+
+
+def test_a_stop_inside_the_touch_down_window_is_a_touch_down(plan):
+    tracker = ExecutionTracker(plan, contact_tolerance=0.05, touchdown_window=0.05)
+    low = _descend_time_at_height(tracker, plan, 0.04)
+    last = _held_back(tracker, plan, lambda t: min(t, low))[-1]
+    assert last.contact and not last.failure and last.phase == 'descend'
+
+
+def test_a_brush_high_up_then_a_touch_down_low_is_still_a_touch_down(plan):
+    """The parcel lags against a side high in the descend, slides on behind the plan, and
+    stops low."""
+    tracker = ExecutionTracker(plan, contact_tolerance=0.05, touchdown_window=0.05)
+    high = _descend_time_at_height(tracker, plan, 0.4)
+    low = _descend_time_at_height(tracker, plan, 0.04)
+    brush = _held_back(tracker, plan, lambda t: min(t, high), until=high + 0.06)
+    assert brush[-1].tracking_error > 0.05 and not any(s.contact or s.failure for s in brush)
+    rest = _held_back(tracker, plan, lambda t: min(t - 0.06, low))
+    assert rest[-1].contact and not rest[-1].failure
+
+
+@pytest.mark.parametrize('window', [0.0, -0.1])
+def test_a_touch_down_window_that_is_not_positive_is_refused(plan, window):
+    with pytest.raises(ValueError, match='touchdown_window'):
+        ExecutionTracker(plan, contact_tolerance=0.05, touchdown_window=window)
+
+
 @pytest.mark.parametrize('contact', [-0.01, 0.2, 0.3])
 def test_a_contact_tolerance_not_below_the_tracking_tolerance_is_refused(plan, contact):
     with pytest.raises(ValueError, match='contact_tolerance'):
