@@ -163,6 +163,16 @@ class AgentNode(Node):
         d('slide_any_side', True, ParameterDescriptor(
             description='also lean toward a +x / +y wall or neighbour where the box touches one '
                         'there and nothing on the opposite side (corner_push > 0)'))
+        d('release_clearance', 0.004, ParameterDescriptor(
+            description='the release is moved (within corner_push + half the placement margin '
+                        '+ this) so the box stands this far (m) from the walls and from every '
+                        'observed point above its bottom: the arm lowers it straight down, and '
+                        'a box planned a millimetre into a neighbour the cells rounded off '
+                        'brushes its side all the way down',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=0.02)]))
+        d('clear_release', True, ParameterDescriptor(
+            description='move the release clear of the walls and the observed neighbours '
+                        '(release_clearance); false: as planned plus the corner_push lean'))
         d('wait_for_outcome', True, ParameterDescriptor(
             description='after the arm is done, wait for the cell\'s PlacementOutcome of the '
                         'box (the simulated cell); false for a lab cell without an outcome '
@@ -285,12 +295,15 @@ class AgentNode(Node):
                                 RELEASE_SLACK),
             remember_blind=bool(p('remember_blind')), top_slack_cells=self.tolerance_cells)
         self.observed_stamp = [None] * self.n_containers   # the image each view came from
+        self.points = [None] * self.n_containers   # each view's points (clear_release)
         self.margin = float(p('placement_margin'))
         self.snap_cells = int(np.floor(float(p('snap')) / self.cell_size + 1e-9))
         self.support_margin_cells = float(p('support_margin')) / self.cell_size
         self.release_height = float(p('release_height'))
         self.corner_push = float(p('corner_push'))
         self.slide_any_side = bool(p('slide_any_side'))
+        self.release_clearance = float(p('release_clearance')) if bool(p('clear_release')) \
+            else None
         self.wait_for_outcome = bool(p('wait_for_outcome'))
         from bpp_agent.container_changes import ChangeRule, ContainerLedger
 
@@ -417,6 +430,7 @@ class AgentNode(Node):
                                        occlusion=self.occlusion)
             self.observer.update(k, obs)
             self.observed_stamp[k] = stamp
+            self.points[k] = obs.points
         return self.observer.cells
 
     def footprint_cells(self, size_m: tuple[float, float, float]) -> tuple[int, int, int]:
@@ -437,23 +451,32 @@ class AgentNode(Node):
                 continue
         return np.array(cells, dtype=np.float32).reshape(-1, 3)
 
-    def release_lean(self, k: int, x: int, y: int, dx: int, dy: int, z: int
-                     ) -> tuple[float, float]:
+    def release_lean(self, k: int, x: int, y: int, dx: int, dy: int, z: int,
+                     half: tuple[float, float] | None = None) -> tuple[float, float]:
         """(bx, by) m added to the planned centre of a box on cells (x, y, dx, dy) at height
         z (cells) of container k: leaned by corner_push toward the wall or neighbour it is
         planned against, judged on the observed heightmap as the direct-mode physics env does
         (bpp_sim.physics.placement.release_lean; the bottom is the highest observed point
-        under the footprint's cells at or below z, snapped edge cells left out)."""
-        from bpp_sim.physics.placement import release_lean
+        under the footprint's cells at or below z, snapped edge cells left out); then, given
+        the box's real half extents `half` (m) and with clear_release, moved to the nearest
+        offset that keeps it release_clearance from the walls and the observed points above
+        its bottom (bpp_sim.physics.placement.clear_release)."""
+        from bpp_sim.physics.placement import clear_release, release_lean
 
-        if self.corner_push == 0:
-            return 0.0, 0.0
         heights_m = self.observer.observed_m[k]
         under = self.observer.cells[k, x:x + dx, y:y + dy] <= z
         bottom = float(heights_m[x:x + dx, y:y + dy][under].max()) if under.any() \
             else z * self.cell_size
-        return release_lean(heights_m, x, y, dx, dy, bottom, self.cell_size, self.corner_push,
+        lean = release_lean(heights_m, x, y, dx, dy, bottom, self.cell_size, self.corner_push,
                             self.slide_any_side)
+        if half is None or self.release_clearance is None:
+            return lean
+        cs = self.cell_size
+        reach = self.corner_push + self.margin / 2 + self.release_clearance
+        bx, by, _ = clear_release(self.points[k], ((x + dx / 2) * cs, (y + dy / 2) * cs), half,
+                                  bottom, lean, (self.spec.shape[0] * cs, self.spec.shape[1] * cs),
+                                  reach, self.release_clearance)
+        return bx, by
 
     def _decide(self, q: BoxQueue) -> None:
         from bpp_sim.packing.candidates import heightmap_candidates, heightmaps_after
@@ -521,8 +544,9 @@ class AgentNode(Node):
         # leaned by corner_push toward what it is planned against, and rests on the surface:
         # its top is at z + its real height.
         real_h = size_m[2]
+        ext = (size_m[1], size_m[0]) if yaw else (size_m[0], size_m[1])
         lean = self.release_lean(int(c['container']), int(c['x']), int(c['y']), int(dx),
-                                 int(dy), int(c['z']))
+                                 int(dy), int(c['z']), (ext[0] / 2, ext[1] / 2))
         centre = ((c['x'] + dx / 2) * cs + lean[0], (c['y'] + dy / 2) * cs + lean[1],
                   c['z'] * cs + real_h / 2)
         frame = f'container_{c["container"]}'
@@ -532,7 +556,6 @@ class AgentNode(Node):
         placement.header.stamp, placement.header.frame_id = stamp, frame
         placement.pose = pose_msg(centre)
         placement.pose.orientation = yaw_quaternion(yaw)
-        ext = (size_m[1], size_m[0]) if yaw else (size_m[0], size_m[1])
         placement.extents.x, placement.extents.y, placement.extents.z = ext[0], ext[1], real_h
         self.placement_pub.publish(placement)
         # The next view may show its top there (the observer's memory of blind cells).

@@ -197,6 +197,24 @@ def test_partly_free_cells_are_the_edges_a_box_covers_in_part():
     assert not obs.partial[90, 10:29].any()
 
 
+def test_the_points_place_a_box_face_finer_than_the_cells():
+    """ObservedHeightmap.points: where a box's top ends, to about a pixel (4 mm at 320 px over
+    the container), never past its face; nothing of the walls' rim."""
+    cell = Cell(CellConfig(placement_error=PlacementErrorModel.exact()))
+    size, lo = (0.306, 0.206, 0.30), (0.60, 0.10)
+    centre = np.array([lo[0] + size[0] / 2, lo[1] + size[1] / 2, size[2] / 2])
+    cell.place_direct(ParcelSpec.from_size('p0', size), 0, centre, 0.0, np.random.default_rng(0))
+    cell.settle()
+    obs = cell.observe(0, GRID, CELL)
+    cell.close()
+    pts = obs.points
+    assert pts is not None and pts.shape[1] == 3
+    top = pts[(pts[:, 2] > 0.29) & (np.abs(pts[:, 1] - centre[1]) < 0.05)]
+    assert 0.906 - 0.005 < top[:, 0].max() <= 0.906 + 1e-3
+    assert 0.60 - 1e-3 <= top[:, 0].min() < 0.60 + 0.005
+    assert (pts[:, 2] < 0.75).all()   # the rim (0.8 m) is not a point over the floor
+
+
 def test_hidden_planned_cells_of_a_box_seen_as_planned_take_its_top():
     memory = np.zeros((20, 20), dtype=np.float32)
     seen_before = np.ones((20, 20), dtype=bool)

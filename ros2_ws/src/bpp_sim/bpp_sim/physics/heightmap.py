@@ -38,6 +38,10 @@ class ObservedHeightmap:
     # (L, W) bool: seen cells part of which lies half a cell or more below the cell's height
     # (the edge of a box that covers the cell only in part). None: not measured.
     partial: np.ndarray | None = None
+    # (N, 3) float32: every valid point over the container's floor (container frame, m), box
+    # sides and edges included, the walls' rim left out: where faces really stand, finer than
+    # the cells (`clear_release`). None: not kept.
+    points: np.ndarray | None = None
 
 
 @lru_cache(maxsize=8)
@@ -93,6 +97,7 @@ def heightmap_from_depth(depth: np.ndarray, k: list[float] | np.ndarray,
         rim_pixel = max(float(t[2, 3]) - max_height, 0.0) / float(np.asarray(k).ravel()[0])
         wall_inset = min(0.9 * cell_size, max(1e-3, 2.0 * rim_pixel))
     pts = deproject(depth, k) @ t[:3, :3].T + t[:3, 3]
+    surface = pts.copy()   # before the slope filter: sides are where faces stand
     edge = None
     if max_slope_deg is not None:
         if abs(t[2, 2]) > 0.999:  # looking straight down: slopes from depth differences
@@ -112,6 +117,12 @@ def heightmap_from_depth(depth: np.ndarray, k: list[float] | np.ndarray,
     # Points on the walls' inner planes are wall (the slope test misses the corners).
     on_wall = (x < _ON_WALL) | (x > ext_x - _ON_WALL) | (y < _ON_WALL) | (y > ext_y - _ON_WALL)
     ok &= ~on_wall
+    sx, sy = surface[:, 0], surface[:, 1]
+    rim = ((sx < wall_inset) | (sx > ext_x - wall_inset) | (sy < wall_inset)
+           | (sy > ext_y - wall_inset)) & (surface[:, 2] >= max_height - _RIM_TOLERANCE)
+    kept = (sx >= _ON_WALL) & (sx <= ext_x - _ON_WALL) & (sy >= _ON_WALL) \
+        & (sy <= ext_y - _ON_WALL) & ~rim
+    surface = surface[kept]
     # Points on a cell's boundary lines (a face flush with the grid, or a top edge settled a
     # hundredth of a millimetre over it) belong to neither cell for sure: left out.
     fx, fy = x / cell_size, y / cell_size
@@ -143,7 +154,7 @@ def heightmap_from_depth(depth: np.ndarray, k: list[float] | np.ndarray,
     else:
         filled = _fill_blind(heights, seen, max_height, occlusion)
     return ObservedHeightmap(filled.astype(np.float32), seen, int((~seen).sum()), int(ok.sum()),
-                             partial & seen)
+                             partial & seen, surface.astype(np.float32))
 
 
 def _coverage_heights(out: np.ndarray, flat: np.ndarray, z: np.ndarray, min_coverage: float,

@@ -71,3 +71,51 @@ def release_lean(observed_m: np.ndarray, x: int, y: int, dx: int, dy: int, botto
         else:
             bias.append(0.0)
     return bias[0], bias[1]
+
+
+def clear_release(points: np.ndarray | None, centre: tuple[float, float],
+                  half: tuple[float, float], bottom: float, lean: tuple[float, float],
+                  inner: tuple[float, float], reach: float, clearance: float = 0.004,
+                  above: float = 0.005, step: float = 0.001) -> tuple[float, float, bool]:
+    """(bx, by, clear): the release offset (m) nearest `lean` that keeps the box's footprint
+    (centre + offset +- half, container frame) `clearance` away from the walls (0..inner) and
+    from every observed point standing more than `above` over its bottom, searched every `step`
+    within +-reach per axis. A robot lowering a box straight down needs this: the cells round a
+    neighbour's face to the grid, and a box planned a millimetre into it brushes its side all the
+    way down. clear: False when no offset in reach is clear (the one with the fewest points in
+    the way is returned).
+
+    points: (N, 3) observed points (ObservedHeightmap.points); None: walls only."""
+    if reach < 0 or clearance < 0 or step <= 0:
+        raise ValueError(f'reach and clearance must be >= 0 and step > 0 m, got {reach}, '
+                         f'{clearance}, {step}')
+    n = int(round(reach / step))
+    offsets = np.arange(-n, n + 1) * step
+    c = np.asarray(centre, float)
+    h = np.asarray(half, float) + clearance
+    bounds = np.asarray(inner, float)
+    want = np.asarray(lean, float)
+    # Per axis: which offsets keep the footprint inside the walls.
+    inside = [(c[a] + offsets - h[a] >= -1e-9) & (c[a] + offsets + h[a] <= bounds[a] + 1e-9)
+              for a in (0, 1)]
+    if points is not None and len(points):
+        p = np.asarray(points, float)
+        near = (p[:, 2] > bottom + above) \
+            & (np.abs(p[:, 0] - c[0]) < h[0] + reach) & (np.abs(p[:, 1] - c[1]) < h[1] + reach)
+        p = p[near]
+    else:
+        p = np.zeros((0, 3))
+    # in_x[i, k]: point k lies within the footprint's x range at offset i (y alike); the
+    # points in the way of offset (i, j) are those in both: one matrix product.
+    in_x = (np.abs(p[None, :, 0] - (c[0] + offsets[:, None])) < h[0]).astype(np.float32)
+    in_y = (np.abs(p[None, :, 1] - (c[1] + offsets[:, None])) < h[1]).astype(np.float32)
+    blocked = in_x @ in_y.T
+    blocked[~inside[0], :] = np.inf
+    blocked[:, ~inside[1]] = np.inf
+    distance = np.hypot(offsets[:, None] - want[0], offsets[None, :] - want[1])
+    fewest = blocked.min()
+    if not np.isfinite(fewest):    # wider than the container with the clearance: as planned
+        return float(want[0]), float(want[1]), False
+    i, j = np.unravel_index(np.argmin(np.where(blocked == fewest, distance, np.inf)),
+                            blocked.shape)
+    return float(offsets[i]), float(offsets[j]), bool(fewest == 0)
