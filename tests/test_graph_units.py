@@ -270,11 +270,14 @@ def test_agent_reads_both_rep118_encodings_alike():
     assert np.median(maps['32FC1'][70:, 50:]) == pytest.approx(0.0, abs=0.01)
 
 
-@pytest.mark.parametrize('corner_push, gap', [(0.01, 0.0), (0.0, 0.01), (None, 0.01)])
-def test_the_agent_leans_the_release_into_the_corner_it_plans_against(corner_push, gap):
-    """With a 1 cm lean a box planned in the empty container's -x / -y corner is sent flush
-    against both walls, as the direct-mode env releases it; with corner_push 0 (the default)
-    it is sent to the centre of its cells, half the placement margin off each wall."""
+@pytest.mark.parametrize('params, gap', [({'corner_push': 0.01}, 0.004),
+                                          ({'corner_push': 0.01, 'clear_release': False}, 0.0),
+                                          ({'corner_push': 0.0}, 0.01), ({}, 0.01)])
+def test_the_agent_leans_the_release_into_the_corner_it_plans_against(params, gap):
+    """With a 1 cm lean a box planned in the empty container's -x / -y corner is sent toward
+    both walls, as the direct-mode env releases it, and stops release_clearance (4 mm) short
+    of them (flush without clear_release); with corner_push 0 (the default) it is sent to the
+    centre of its cells, half the placement margin off each wall."""
     import os
 
     import rclpy
@@ -283,7 +286,8 @@ def test_the_agent_leans_the_release_into_the_corner_it_plans_against(corner_pus
     from bpp_sim.ros_conversions import depth_to_image_msg
 
     os.environ['ROS_DOMAIN_ID'] = str(150 + os.getpid() % 50)
-    args = [] if corner_push is None else ['--ros-args', '-p', f'corner_push:={corner_push}']
+    args = ['--ros-args'] + [a for k, v in params.items()
+                             for a in ('-p', f'{k}:={str(v).lower()}')] if params else []
     rclpy.init(args=args)
     try:
         from bpp_agent.agent_node import AgentNode
@@ -406,6 +410,45 @@ def test_a_domain_id_dds_cannot_use_is_a_clear_error_before_any_node_starts(tmp_
     with pytest.raises(GraphError, match=f'ROS_DOMAIN_ID {domain} is out of range: use 0 to 232'):
         run_graph(DemoConfig(out_dir=tmp_path / 'run', sequence_file=seq, domain_id=domain))
     assert not (tmp_path / 'run' / 'logs' / 'cell_node.log').exists()
+
+
+def test_a_sigterm_stops_the_graph_and_its_nodes(tmp_path):
+    """A supervisor's SIGTERM ends run_graph as Ctrl-C does: every node process stopped, the
+    record written, KeyboardInterrupt to the caller (a bench stops too)."""
+    import os
+    import signal
+    import sys
+    import threading
+    import time
+
+    from bpp_agent.graph import NODES, run_graph
+
+    seq = tmp_path / 'seq.json'
+    seq.write_text(json.dumps({'container': {'size': list(CONTAINER)}, 'unit': 'm',
+                               'boxes': [{'id': 'a', 'size': [0.2, 0.2, 0.2]}]}))
+    pids = tmp_path / 'pids'
+    # Stand-ins for the nodes: they never publish, so the graph waits for them.
+    stand_in = [sys.executable, '-c',
+                f'import os, time; open({str(pids)!r}, "a").write(f"{{os.getpid()}}\\n"); '
+                f'time.sleep(120)']
+    cfg = DemoConfig(out_dir=tmp_path / 'run', sequence_file=seq,
+                     domain_id=150 + os.getpid() % 50, commands={n: stand_in for n in NODES})
+    before = signal.getsignal(signal.SIGTERM)
+    timer = threading.Timer(3.0, os.kill, (os.getpid(), signal.SIGTERM))
+    timer.start()
+    started = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        run_graph(cfg, progress=lambda line: None)
+    timer.cancel()
+    assert time.monotonic() - started < 30
+    assert signal.getsignal(signal.SIGTERM) == before
+    started_pids = [int(v) for v in pids.read_text().split()]
+    assert len(started_pids) >= 3
+    for pid in started_pids:
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+    assert json.loads((tmp_path / 'run' / 'summary.json').read_text())['failure'] == \
+        'interrupted'
 
 
 def test_containers_record_counts_closed_and_open_containers_by_their_ids():

@@ -525,6 +525,9 @@ def run_graph(cfg: DemoConfig, progress=print) -> dict:
                         bag_image_period=cfg.bag_image_period)
     start = time.monotonic()
     failure = None
+    # SIGTERM (a supervisor, `kill`) stops the graph as Ctrl-C does: the nodes are stopped and
+    # the record written, never left running.
+    previous_term = _raise_on_sigterm()
     try:
         for p in procs[:-1]:
             p.start(env)
@@ -554,6 +557,8 @@ def run_graph(cfg: DemoConfig, progress=print) -> dict:
                 injector.join(timeout=15.0)
         codes = {p.name: p.stop() for p in reversed(procs)}
         bag_counts = observer.close()
+        if previous_term is not None:
+            signal.signal(signal.SIGTERM, previous_term)
     wall = time.monotonic() - start
     summary = summarise(observer.log, cfg, wall, domain)
     summary['bag_messages'] = bag_counts
@@ -567,9 +572,23 @@ def run_graph(cfg: DemoConfig, progress=print) -> dict:
     summary['exit_codes'] = codes
     summary['failure'] = failure
     write_outputs(out, observer.log, summary, cfg)
+    if failure == 'interrupted':
+        raise KeyboardInterrupt   # the caller stops too (a bench does not go on)
     if failure is not None:
         raise GraphError(failure)
     return summary
+
+
+def _raise_on_sigterm():
+    """SIGTERM raises KeyboardInterrupt from here on; the previous handler (None off the main
+    thread, where signals cannot be handled)."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    return signal.signal(signal.SIGTERM, interrupt)
 
 
 def _run_injector(injector, handle: GraphHandle) -> None:
