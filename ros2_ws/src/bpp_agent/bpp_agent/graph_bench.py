@@ -125,8 +125,47 @@ def _sequence(seed: int, out: Path, boxes: int | None = None) -> Path:
     return path
 
 
+def parse_node_params(items: Sequence[str]) -> dict[str, dict]:
+    """['agent_node.corner_push=0.01', ...] -> {'agent_node': {'corner_push': 0.01}} (values
+    read as YAML, as a params file would); ValueError naming the bad item."""
+    import yaml
+
+    from bpp_agent.graph import NODES
+
+    params: dict[str, dict] = {}
+    for item in items:
+        key, eq, value = item.partition('=')
+        node, dot, name = key.partition('.')
+        if not eq or not dot or not name:
+            raise ValueError(f'{item!r} is not NODE.PARAMETER=VALUE')
+        if node not in NODES:
+            raise ValueError(f'{item!r}: no node {node!r}; the nodes are {", ".join(NODES)}')
+        params.setdefault(node, {})[name] = yaml.safe_load(value)
+    return params
+
+
+def direct_from_file(path: Path, seeds: Sequence[int], physics_seeds: Sequence[int]
+                     ) -> dict[int, list[float]]:
+    """The direct-mode figures of an earlier bench's JSON (--json), for the same sequences and
+    placement-error seeds; ValueError saying what does not match."""
+    data = json.loads(Path(path).read_text())
+    data = data.get('graph', data)
+    out = {}
+    for seed in seeds:
+        entry = data.get(str(seed))
+        if entry is None or 'direct_physics' not in entry:
+            raise ValueError(f'{path} has no direct-mode figures for sequence {seed}')
+        if entry.get('physics_seeds', list(physics_seeds)) != list(physics_seeds) or \
+                len(entry['direct_physics']) != len(physics_seeds):
+            raise ValueError(f'{path}: sequence {seed} was packed with placement-error seeds '
+                             f'{entry.get("physics_seeds", len(entry["direct_physics"]))}, '
+                             f'not {list(physics_seeds)}')
+        out[seed] = [float(v) for v in entry['direct_physics']]
+    return out
+
+
 def _graph(path: Path, out: Path, mode: str, load: bool = False,
-           domain_id: int | None = None) -> dict:
+           domain_id: int | None = None, params: dict[str, dict] | None = None) -> dict:
     from bpp_agent.cli.demo import choose_policy
     from bpp_agent.graph import DemoConfig, run_graph
     from bpp_sim.packing.container import ContainerSpec
@@ -139,7 +178,8 @@ def _graph(path: Path, out: Path, mode: str, load: bool = False,
     # not the demo's end after ten no-fits in a row: the same protocol on both sides.
     cfg = DemoConfig(out_dir=out, sequence_file=path, policy=policy, checkpoint=checkpoint,
                      time_scale=mode, record_bag=False, container_size=container,
-                     timeout_s=1800.0, max_consecutive_no_fit=0, domain_id=domain_id)
+                     timeout_s=1800.0, max_consecutive_no_fit=0, domain_id=domain_id,
+                     extra_params=params or {})
     burners = [subprocess.Popen([sys.executable, '-c', BURN]) for _ in range(2 if load else 0)]
     try:
         summary = run_graph(cfg, progress=lambda line: None)
@@ -186,12 +226,15 @@ def _progress(line: str) -> None:
 
 def bench(quick: bool = False, seeds: Sequence[int] | None = None,
           physics_seeds: Sequence[int] | None = None, modes: Sequence[str] = MODES,
-          domain_id: int | None = None, out_dir: Path | None = None) -> dict:
+          domain_id: int | None = None, out_dir: Path | None = None,
+          params: dict[str, dict] | None = None, direct_from: Path | None = None) -> dict:
     """Run the graph and the direct-mode env on each sequence; print the table and the summary.
 
     seeds / physics_seeds default to SEEDS / PHYSICS_SEEDS (their first under `quick`);
     modes is a subset of MODES; domain_id the graph's ROS_DOMAIN_ID (default: graph.py's, from
-    the pid); out_dir keeps every run's directory (default: a temporary one, removed)."""
+    the pid); out_dir keeps every run's directory (default: a temporary one, removed); params:
+    node parameters for the graph runs ({'agent_node': {'corner_push': 0.01}}); direct_from:
+    an earlier run's JSON whose direct-mode figures are taken instead of packing again."""
     from bpp_agent.graph import GraphError
     from bpp_sim.packing.sequence import load
 
@@ -201,6 +244,7 @@ def bench(quick: bool = False, seeds: Sequence[int] | None = None,
     else:
         physics_seeds = PHYSICS_SEEDS[:1] if quick else PHYSICS_SEEDS
     graph_modes = [m for m in ('sync', 'max') if m in modes]
+    reused = direct_from_file(direct_from, seeds, physics_seeds) if direct_from else None
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     rows, results = [], {}
     with tempfile.TemporaryDirectory(prefix='bpp_bench_graph_') as tmp:
@@ -213,7 +257,8 @@ def bench(quick: bool = False, seeds: Sequence[int] | None = None,
             for mode in graph_modes:
                 run_dir = tmp / f'{seed}_{mode}'
                 try:
-                    runs[mode] = _graph(path, run_dir, mode, domain_id=domain_id)
+                    runs[mode] = _graph(path, run_dir, mode, domain_id=domain_id,
+                                        params=params)
                 except GraphError as exc:
                     # One failed run (a node that exits, a stall) is reported in its row; the
                     # other sequences still run.
@@ -222,16 +267,18 @@ def bench(quick: bool = False, seeds: Sequence[int] | None = None,
                     f'utilization {runs[mode]["utilization"]:.3f}, '
                     f'{runs[mode]["wall_time_s"]:.0f} s' if 'failed' not in runs[mode]
                     else f'FAILED: {runs[mode]["failed"].splitlines()[0]}'))
-            direct = [_direct(path, s) for s in physics_seeds]
-            _progress(f'{seed} direct: ' + ' / '.join(f'{u:.3f}' for u in direct))
-            entry = {'boxes': boxes, 'direct_physics': direct}
+            direct = reused[seed] if reused else [_direct(path, s) for s in physics_seeds]
+            _progress(f'{seed} direct{" (from " + str(direct_from) + ")" if reused else ""}: '
+                      + ' / '.join(f'{u:.3f}' for u in direct))
+            entry = {'boxes': boxes, 'direct_physics': direct,
+                     'physics_seeds': list(physics_seeds), 'params': params or {}}
             for mode, s in runs.items():
                 entry[mode] = dict(s) if 'failed' in s else {k: s[k] for k in SUMMARY_KEYS}
                 rows.append((seed, boxes, mode, s, direct))
             if seed == seeds[0] and 'load' in modes and 'failed' not in runs['sync']:
                 try:
                     loaded = _graph(path, tmp / f'{seed}_sync_loaded', 'sync', load=True,
-                                    domain_id=domain_id)
+                                    domain_id=domain_id, params=params)
                     entry['sync_under_load'] = {
                         'identical': _same(runs['sync']['outcomes'], loaded['outcomes']),
                         **{k: loaded[k] for k in SUMMARY_KEYS}}

@@ -70,3 +70,34 @@ def test_the_help_names_the_unseen_base_seed():
     bench.add_arguments(parser)
     helps = {a.dest: a.help for a in parser._actions}
     assert f'from seed {graph_bench.UNSEEN_SEED0}' in helps['sequences']
+
+
+def test_node_params_parse_as_yaml_values_per_node():
+    assert graph_bench.parse_node_params(['agent_node.corner_push=0.01',
+                                          'agent_node.clear_release=false',
+                                          'arm_node.touchdown_window=0.1']) == {
+        'agent_node': {'corner_push': 0.01, 'clear_release': False},
+        'arm_node': {'touchdown_window': 0.1}}
+
+
+@pytest.mark.parametrize('item, message', [('corner_push=0.01', 'NODE.PARAMETER=VALUE'),
+                                           ('agent_node.corner_push', 'NODE.PARAMETER=VALUE'),
+                                           ('robot_node.x=1', "no node 'robot_node'")])
+def test_bad_node_params_name_the_item(item, message):
+    with pytest.raises(ValueError, match=message):
+        graph_bench.parse_node_params([item])
+
+
+def test_direct_figures_are_taken_only_for_the_same_sequences_and_seeds(tmp_path):
+    import json
+
+    path = tmp_path / 'earlier.json'
+    path.write_text(json.dumps({'graph': {'5': {'boxes': 3, 'direct_physics': [0.5, 0.6],
+                                                'physics_seeds': [0, 1]}}}))
+    assert graph_bench.direct_from_file(path, [5], [0, 1]) == {5: [0.5, 0.6]}
+    with pytest.raises(ValueError, match='no direct-mode figures for sequence 6'):
+        graph_bench.direct_from_file(path, [5, 6], [0, 1])
+    with pytest.raises(ValueError, match='placement-error seeds'):
+        graph_bench.direct_from_file(path, [5], [0, 1, 2])
+    assert main(['bench', 'graph', '--seeds', '5', '--physics-seeds', '0,1,2',
+                 '--direct-from', str(path)]) == 2

@@ -47,6 +47,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     graph.add_argument('--runs-dir', metavar='DIR',
                        help='keep every graph run\'s directory (summary, outcomes, node logs) '
                             'under DIR (default: a temporary directory, removed)')
+    graph.add_argument('--param', action='append', metavar='NODE.NAME=VALUE',
+                       help='a node parameter for the graph runs, e.g. '
+                            'agent_node.corner_push=0.01 (repeatable)')
+    graph.add_argument('--direct-from', metavar='FILE',
+                       help='take the direct-mode figures from an earlier run\'s --json (same '
+                            'seeds and placement-error seeds) instead of packing again')
 
 
 def graph_options(args: argparse.Namespace) -> dict:
@@ -78,6 +84,23 @@ def graph_options(args: argparse.Namespace) -> dict:
         options['domain_id'] = args.domain_id
     if args.runs_dir is not None:
         options['out_dir'] = Path(args.runs_dir)
+    if args.param:
+        try:
+            options['params'] = graph_bench.parse_node_params(args.param)
+        except ValueError as exc:
+            raise CommandError(str(exc)) from None
+    if args.direct_from is not None:
+        if not Path(args.direct_from).is_file():
+            raise CommandError(f'--direct-from {args.direct_from}: no such file')
+        quick = bool(getattr(args, 'quick', False))
+        seeds = options.get('seeds', graph_bench.SEEDS[:1] if quick else graph_bench.SEEDS)
+        physics = options.get('physics_seeds', graph_bench.PHYSICS_SEEDS[:1] if quick
+                              else graph_bench.PHYSICS_SEEDS)
+        try:
+            graph_bench.direct_from_file(Path(args.direct_from), seeds, physics)
+        except (ValueError, OSError) as exc:
+            raise CommandError(f'--direct-from: {exc}') from None
+        options['direct_from'] = Path(args.direct_from)
     return options
 
 
@@ -92,8 +115,9 @@ def run(args: argparse.Namespace) -> int:
     graph = graph_options(args)
     if graph and 'graph' not in names:
         # Flags a run would silently ignore are a mistake in the command.
-        raise CommandError('--seeds, --sequences, --physics-seeds, --modes, --domain-id and '
-                           '--runs-dir are options of the graph section: add `graph`')
+        raise CommandError('--seeds, --sequences, --physics-seeds, --modes, --domain-id, '
+                           '--runs-dir, --param and --direct-from are options of the graph '
+                           'section: add `graph`')
     results = {}
     for name in names:
         try:
