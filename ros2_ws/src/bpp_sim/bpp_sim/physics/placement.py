@@ -98,18 +98,25 @@ def clear_release(points: np.ndarray | None, centre: tuple[float, float],
     # Per axis: which offsets keep the footprint inside the walls.
     inside = [(c[a] + offsets - h[a] >= -1e-9) & (c[a] + offsets + h[a] <= bounds[a] + 1e-9)
               for a in (0, 1)]
+    blocked = np.zeros((2 * n + 2, 2 * n + 2))
     if points is not None and len(points):
-        p = np.asarray(points, float)
+        p = np.asarray(points)
         near = (p[:, 2] > bottom + above) \
             & (np.abs(p[:, 0] - c[0]) < h[0] + reach) & (np.abs(p[:, 1] - c[1]) < h[1] + reach)
-        p = p[near]
-    else:
-        p = np.zeros((0, 3))
-    # in_x[i, k]: point k lies within the footprint's x range at offset i (y alike); the
-    # points in the way of offset (i, j) are those in both: one matrix product.
-    in_x = (np.abs(p[None, :, 0] - (c[0] + offsets[:, None])) < h[0]).astype(np.float32)
-    in_y = (np.abs(p[None, :, 1] - (c[1] + offsets[:, None])) < h[1]).astype(np.float32)
-    blocked = in_x @ in_y.T
+        p = p[near].astype(float)
+        # Point k is in the way of the offsets o with |p - (c + o)| < h on both axes: a
+        # rectangle of offset indices; their count per offset by a 2-D difference array.
+        lo = np.ceil((p[:, :2] - c - h) / step + n + 1e-9).astype(int)
+        hi = np.floor((p[:, :2] - c + h) / step + n - 1e-9).astype(int)
+        lo, hi = np.maximum(lo, 0), np.minimum(hi, 2 * n)
+        keep = (lo <= hi).all(axis=1)
+        lo, hi = lo[keep], hi[keep] + 1
+        side = 2 * n + 2
+        corners = np.concatenate([lo[:, 0] * side + lo[:, 1], hi[:, 0] * side + hi[:, 1],
+                                  hi[:, 0] * side + lo[:, 1], lo[:, 0] * side + hi[:, 1]])
+        signs = np.repeat([1.0, 1.0, -1.0, -1.0], len(lo))
+        blocked += np.bincount(corners, signs, minlength=side * side).reshape(side, side)
+    blocked = np.cumsum(np.cumsum(blocked, axis=0), axis=1)[:2 * n + 1, :2 * n + 1]
     blocked[~inside[0], :] = np.inf
     blocked[:, ~inside[1]] = np.inf
     distance = np.hypot(offsets[:, None] - want[0], offsets[None, :] - want[1])
