@@ -191,7 +191,28 @@ def _graph(path: Path, out: Path, mode: str, load: bool = False,
     return summary
 
 
-def _direct(path: Path, seed: int) -> float:
+# How the direct-mode env releases each box: 'env', its own model (a 5 mm / 1 degree pick
+# chain, leaned 1 cm toward what it is planned against, slid off what it overlaps); 'arm', as
+# the simulated arm sets it down (where planned to about a millimetre, the agent's release
+# height above its rest, the agent's corner_push lean, slid off what it overlaps).
+DIRECT_RELEASES = ('env', 'arm')
+
+
+def direct_physics(release: str, params: dict[str, dict] | None = None) -> dict:
+    """config.extra['physics'] of the direct-mode twin for a DIRECT_RELEASES name."""
+    if release not in DIRECT_RELEASES:
+        raise ValueError(f'unknown direct release {release!r}; choose from '
+                         f'{", ".join(DIRECT_RELEASES)}')
+    if release == 'env':
+        return {}
+    agent = (params or {}).get('agent_node', {})
+    return {'placement_error': {'position_sigma': 0.0, 'yaw_sigma': 0.0,
+                                'release_height': float(agent.get('release_height', 0.01))},
+            'corner_push': float(agent.get('corner_push', 0.0)),
+            'slide_any_side': bool(agent.get('slide_any_side', True))}
+
+
+def _direct(path: Path, seed: int, physics: dict | None = None) -> float:
     from bpp_agent.graph import AGENT_SETTING
     from bpp_agent.policy import make_policy, resolve_checkpoint
     from bpp_agent.runner import pack_sequence
@@ -202,7 +223,8 @@ def _direct(path: Path, seed: int) -> float:
     config = PackingConfig(stability=AGENT_SETTING['rule'],
                            orientations=AGENT_SETTING['orientations'],
                            candidates=AGENT_SETTING['candidates'], placement_margin=0.02,
-                           on_unplaceable='skip', resolution=0.01)
+                           on_unplaceable='skip', resolution=0.01,
+                           extra={'physics': dict(physics or {})})
     grid = config.for_sequence(seq).container_size
     checkpoint = resolve_checkpoint('dqn', None, grid, rule=AGENT_SETTING['rule'],
                                     orientations=AGENT_SETTING['orientations'],
@@ -227,14 +249,16 @@ def _progress(line: str) -> None:
 def bench(quick: bool = False, seeds: Sequence[int] | None = None,
           physics_seeds: Sequence[int] | None = None, modes: Sequence[str] = MODES,
           domain_id: int | None = None, out_dir: Path | None = None,
-          params: dict[str, dict] | None = None, direct_from: Path | None = None) -> dict:
+          params: dict[str, dict] | None = None, direct_from: Path | None = None,
+          direct_release: str = 'env') -> dict:
     """Run the graph and the direct-mode env on each sequence; print the table and the summary.
 
     seeds / physics_seeds default to SEEDS / PHYSICS_SEEDS (their first under `quick`);
     modes is a subset of MODES; domain_id the graph's ROS_DOMAIN_ID (default: graph.py's, from
     the pid); out_dir keeps every run's directory (default: a temporary one, removed); params:
     node parameters for the graph runs ({'agent_node': {'corner_push': 0.01}}); direct_from:
-    an earlier run's JSON whose direct-mode figures are taken instead of packing again."""
+    an earlier run's JSON whose direct-mode figures are taken instead of packing again;
+    direct_release: how the direct-mode twin releases (DIRECT_RELEASES)."""
     from bpp_agent.graph import GraphError
     from bpp_sim.packing.sequence import load
 
@@ -245,6 +269,7 @@ def bench(quick: bool = False, seeds: Sequence[int] | None = None,
         physics_seeds = PHYSICS_SEEDS[:1] if quick else PHYSICS_SEEDS
     graph_modes = [m for m in ('sync', 'max') if m in modes]
     reused = direct_from_file(direct_from, seeds, physics_seeds) if direct_from else None
+    twin = direct_physics(direct_release, params)
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     rows, results = [], {}
     with tempfile.TemporaryDirectory(prefix='bpp_bench_graph_') as tmp:
@@ -267,11 +292,13 @@ def bench(quick: bool = False, seeds: Sequence[int] | None = None,
                     f'utilization {runs[mode]["utilization"]:.3f}, '
                     f'{runs[mode]["wall_time_s"]:.0f} s' if 'failed' not in runs[mode]
                     else f'FAILED: {runs[mode]["failed"].splitlines()[0]}'))
-            direct = reused[seed] if reused else [_direct(path, s) for s in physics_seeds]
+            direct = reused[seed] if reused else [_direct(path, s, twin)
+                                                  for s in physics_seeds]
             _progress(f'{seed} direct{" (from " + str(direct_from) + ")" if reused else ""}: '
                       + ' / '.join(f'{u:.3f}' for u in direct))
             entry = {'boxes': boxes, 'direct_physics': direct,
-                     'physics_seeds': list(physics_seeds), 'params': params or {}}
+                     'physics_seeds': list(physics_seeds), 'params': params or {},
+                     'direct_release': direct_release if not reused else 'from ' + str(direct_from)}
             for mode, s in runs.items():
                 entry[mode] = dict(s) if 'failed' in s else {k: s[k] for k in SUMMARY_KEYS}
                 rows.append((seed, boxes, mode, s, direct))

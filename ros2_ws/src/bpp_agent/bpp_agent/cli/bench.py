@@ -50,6 +50,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     graph.add_argument('--param', action='append', metavar='NODE.NAME=VALUE',
                        help='a node parameter for the graph runs, e.g. '
                             'agent_node.corner_push=0.01 (repeatable)')
+    graph.add_argument('--direct-release', choices=('env', 'arm'),
+                       help='how the direct-mode twin releases: env (default: its 5 mm / 1 deg '
+                            'placement error and 1 cm lean) or arm (as the simulated arm sets '
+                            'a box down: where planned, the agent\'s release height and lean)')
     graph.add_argument('--direct-from', metavar='FILE',
                        help='take the direct-mode figures from an earlier run\'s --json (same '
                             'seeds and placement-error seeds) instead of packing again')
@@ -89,6 +93,8 @@ def graph_options(args: argparse.Namespace) -> dict:
             options['params'] = graph_bench.parse_node_params(args.param)
         except ValueError as exc:
             raise CommandError(str(exc)) from None
+    if args.direct_release is not None:
+        options['direct_release'] = args.direct_release
     if args.direct_from is not None:
         if not Path(args.direct_from).is_file():
             raise CommandError(f'--direct-from {args.direct_from}: no such file')
@@ -116,8 +122,8 @@ def run(args: argparse.Namespace) -> int:
     if graph and 'graph' not in names:
         # Flags a run would silently ignore are a mistake in the command.
         raise CommandError('--seeds, --sequences, --physics-seeds, --modes, --domain-id, '
-                           '--runs-dir, --param and --direct-from are options of the graph '
-                           'section: add `graph`')
+                           '--runs-dir, --param, --direct-release and --direct-from are '
+                           'options of the graph section: add `graph`')
     results = {}
     for name in names:
         try:

@@ -38,9 +38,9 @@ class ObservedHeightmap:
     # (L, W) bool: seen cells part of which lies half a cell or more below the cell's height
     # (the edge of a box that covers the cell only in part). None: not measured.
     partial: np.ndarray | None = None
-    # (N, 3) float32: every valid point over the container's floor (container frame, m), box
-    # sides and edges included, the walls' rim left out: where faces really stand, finer than
-    # the cells (`clear_release`). None: not kept.
+    # (N, 3) float32: every valid point over the container's floor up to the walls' height
+    # (container frame, m), box sides and edges included, the walls' rim left out: where faces
+    # really stand, finer than the cells (`clear_release`). None: not kept.
     points: np.ndarray | None = None
 
 
@@ -120,8 +120,10 @@ def heightmap_from_depth(depth: np.ndarray, k: list[float] | np.ndarray,
     sx, sy = surface[:, 0], surface[:, 1]
     rim = ((sx < wall_inset) | (sx > ext_x - wall_inset) | (sy < wall_inset)
            | (sy > ext_y - wall_inset)) & (surface[:, 2] >= max_height - _RIM_TOLERANCE)
+    # Above the walls stands nothing packed: what is there (the arm at rest beside the
+    # container, seen over its edge) is no box's neighbour.
     kept = (sx >= _ON_WALL) & (sx <= ext_x - _ON_WALL) & (sy >= _ON_WALL) \
-        & (sy <= ext_y - _ON_WALL) & ~rim
+        & (sy <= ext_y - _ON_WALL) & ~rim & (surface[:, 2] <= max_height)
     surface = surface[kept]
     # Points on a cell's boundary lines (a face flush with the grid, or a top edge settled a
     # hundredth of a millimetre over it) belong to neither cell for sure: left out.
