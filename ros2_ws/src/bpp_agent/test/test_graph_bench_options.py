@@ -101,3 +101,14 @@ def test_direct_figures_are_taken_only_for_the_same_sequences_and_seeds(tmp_path
         graph_bench.direct_from_file(path, [5], [0, 1, 2])
     assert main(['bench', 'graph', '--seeds', '5', '--physics-seeds', '0,1,2',
                  '--direct-from', str(path)]) == 2
+
+
+def test_the_arm_twin_releases_as_the_agent_sets_the_arm_up():
+    assert graph_bench.direct_physics('env') == {}
+    twin = graph_bench.direct_physics('arm', {'agent_node': {'corner_push': 0.01}})
+    assert twin['placement_error'] == {'position_sigma': 0.0, 'yaw_sigma': 0.0,
+                                       'release_height': 0.01}
+    assert twin['corner_push'] == 0.01 and twin['slide_any_side'] is True
+    assert graph_bench.direct_physics('arm')['corner_push'] == 0.0
+    with pytest.raises(ValueError, match='unknown direct release'):
+        graph_bench.direct_physics('exact')
