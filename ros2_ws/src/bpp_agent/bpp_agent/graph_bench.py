@@ -212,7 +212,8 @@ def direct_physics(release: str, params: dict[str, dict] | None = None) -> dict:
             'slide_any_side': bool(agent.get('slide_any_side', True))}
 
 
-def _direct(path: Path, seed: int, physics: dict | None = None) -> float:
+def _direct(path: Path, seed: int, physics: dict | None = None) -> tuple[float, int]:
+    """(utilization, parcels toppled or fallen) of the direct-mode twin on one sequence."""
     from bpp_agent.graph import AGENT_SETTING
     from bpp_agent.policy import make_policy, resolve_checkpoint
     from bpp_agent.runner import pack_sequence
@@ -231,7 +232,7 @@ def _direct(path: Path, seed: int, physics: dict | None = None) -> float:
                                     candidates=AGENT_SETTING['candidates'])
     record = pack_sequence(seq, make_policy('dqn', checkpoint=checkpoint), 'physics', config,
                            seed=seed)
-    return float(record['utilization'])
+    return float(record['utilization']), len(record['toppled']) + len(record['fallen'])
 
 
 def _same(a: list[dict], b: list[dict]) -> bool:
@@ -292,13 +293,18 @@ def bench(quick: bool = False, seeds: Sequence[int] | None = None,
                     f'utilization {runs[mode]["utilization"]:.3f}, '
                     f'{runs[mode]["wall_time_s"]:.0f} s' if 'failed' not in runs[mode]
                     else f'FAILED: {runs[mode]["failed"].splitlines()[0]}'))
-            direct = reused[seed] if reused else [_direct(path, s, twin)
-                                                  for s in physics_seeds]
+            if reused:
+                direct, upset = reused[seed], None
+            else:
+                packed = [_direct(path, s, twin) for s in physics_seeds]
+                direct, upset = [u for u, _ in packed], [n for _, n in packed]
             _progress(f'{seed} direct{" (from " + str(direct_from) + ")" if reused else ""}: '
-                      + ' / '.join(f'{u:.3f}' for u in direct))
-            entry = {'boxes': boxes, 'direct_physics': direct,
+                      + ' / '.join(f'{u:.3f}' for u in direct)
+                      + (f' (toppled or fell: {" / ".join(map(str, upset))})' if upset else ''))
+            entry = {'boxes': boxes, 'direct_physics': direct, 'direct_toppled_or_fell': upset,
                      'physics_seeds': list(physics_seeds), 'params': params or {},
-                     'direct_release': direct_release if not reused else 'from ' + str(direct_from)}
+                     'direct_release': ('from ' + str(direct_from)) if reused
+                     else direct_release}
             for mode, s in runs.items():
                 entry[mode] = dict(s) if 'failed' in s else {k: s[k] for k in SUMMARY_KEYS}
                 rows.append((seed, boxes, mode, s, direct))
