@@ -50,10 +50,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     graph.add_argument('--param', action='append', metavar='NODE.NAME=VALUE',
                        help='a node parameter for the graph runs, e.g. '
                             'agent_node.corner_push=0.01 (repeatable)')
-    graph.add_argument('--direct-release', choices=('env', 'arm'),
+    graph.add_argument('--direct-release', choices=('env', 'arm', 'arm-jitter'),
                        help='how the direct-mode twin releases: env (default: its 5 mm / 1 deg '
-                            'placement error and 1 cm lean) or arm (as the simulated arm sets '
-                            'a box down: where planned, the agent\'s release height and lean)')
+                            'placement error and 1 cm lean), arm (as the simulated arm sets a '
+                            'box down: where planned, the agent\'s release height and lean) or '
+                            'arm-jitter (arm with 0.5 mm of placement error: the seeds\' spread '
+                            'is what millimetres alone do)')
     graph.add_argument('--direct-from', metavar='FILE',
                        help='take the direct-mode figures from an earlier run\'s --json (same '
                             'seeds and placement-error seeds) instead of packing again')
