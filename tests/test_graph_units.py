@@ -270,9 +270,9 @@ def test_agent_reads_both_rep118_encodings_alike():
     assert np.median(maps['32FC1'][70:, 50:]) == pytest.approx(0.0, abs=0.01)
 
 
-@pytest.mark.parametrize('params, gap', [({'corner_push': 0.01}, 0.004),
-                                          ({'corner_push': 0.01, 'clear_release': False}, 0.0),
-                                          ({'corner_push': 0.0}, 0.01), ({}, 0.01)])
+@pytest.mark.parametrize('params, gap', [
+    ({'corner_push': 0.01}, 0.004), ({'corner_push': 0.01, 'clear_release': False}, 0.0),
+    ({'corner_push': 0.0}, 0.01), ({}, 0.01)])
 def test_the_agent_leans_the_release_into_the_corner_it_plans_against(params, gap):
     """With a 1 cm lean a box planned in the empty container's -x / -y corner is sent toward
     both walls, as the direct-mode env releases it, and stops release_clearance (4 mm) short
