@@ -194,3 +194,46 @@ def test_queries_between_steps_leave_the_physics_bit_for_bit_the_same():
     reference = _drop_and_step(None)
     assert np.array_equal(reference, _drop_and_step(7))
     assert np.array_equal(reference, _drop_and_step(53))
+
+
+def test_a_heavy_parcel_stays_on_its_grasp_through_the_transfer(cell):
+    """A 9 kg parcel held by the cup keeps its pose in the tool frame to a few millimetres
+    through a fast transfer and descend (the world solves harder while the arm holds one:
+    with the resting world's 10 iterations it swung 57 mm off its grasp and brushed
+    neighbours planned 2 cm away); the resting world's iterations come back on release."""
+    import pybullet as pb
+
+    layout = layout_mod.CellLayout()
+    q0 = layout.ready_q()
+    cell.arm.reset_joints(q0)
+    size = (0.34, 0.38, 0.32)
+    cell.spawn_at_pick(ParcelSpec.from_size('heavy', size, 9.055))
+    cell.step(0.1)
+    centre = np.array([0.32, 0.58, 0.54])
+    plan = planning.plan_pick_and_place(
+        layout.pick_tcp(size[2]), layout.place_tcp(centre, size[2] + 0.01),
+        layout.place_yaw(np.pi / 2), box_height=size[2],
+        obstacle_top_z=layout.obstacle_top_z(), q_start=q0,
+        config=planning.PickPlaceConfig(tcp_offset=layout.tcp_offset))
+    names = list(plan.trajectory.joint_names)
+    order = [names.index(n) for n in cell.arm_joint_names]
+    client, dt = cell.world.client, cell.world.params.time_step
+    grip, slip, t = None, 0.0, 0.0
+    while t < plan.suction_off_time:
+        q, qd = plan.trajectory.state_at(t)
+        cell.arm.set_joint_targets(np.asarray(q)[order], np.asarray(qd)[order])
+        if grip is None and t >= plan.suction_on_time and cell.set_suction(True) == 'heavy':
+            grip = 0
+        cell.world.step(1)
+        t += dt
+        if grip is not None:
+            tool = pb.getLinkState(cell.arm.body, cell.arm.tool0, computeForwardKinematics=True,
+                                   physicsClientId=client)
+            pos, _ = pb.getBasePositionAndOrientation(cell.arm.held, physicsClientId=client)
+            rot = np.array(pb.getMatrixFromQuaternion(tool[5])).reshape(3, 3)
+            in_tool = rot.T @ (np.asarray(pos) - np.asarray(tool[4]))
+            grip = in_tool if isinstance(grip, int) else grip
+            slip = max(slip, float(np.linalg.norm(in_tool - grip)))
+    assert grip is not None and slip < 0.008
+    assert cell.set_suction(False) == 'heavy'
+    cell.remove_parcel('heavy')

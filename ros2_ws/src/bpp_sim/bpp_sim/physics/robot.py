@@ -133,6 +133,7 @@ class UR10Arm:
             released = self.held
             if self.suction_constraint is not None:
                 pb.removeConstraint(self.suction_constraint, physicsClientId=c)
+                self.world.set_holding(False)
             self.suction_constraint, self.held = None, None
             return released
         if self.held is not None:
@@ -153,6 +154,7 @@ class UR10Arm:
                     parentFrameOrientation=rel_q, physicsClientId=c)
                 pb.changeConstraint(self.suction_constraint, maxForce=2000.0,
                                     physicsClientId=c)
+                self.world.set_holding(True)   # a stiff grip: World.held_solver_iterations
                 self.held = body
                 return body
         return None

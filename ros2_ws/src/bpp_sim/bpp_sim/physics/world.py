@@ -19,6 +19,10 @@ class PhysicsParams:
     time_step: float = 1.0 / 240.0
     # Bullet's default is 50; boxes resting on boxes stay put with far fewer.
     solver_iterations: int = 10
+    # ... while the arm holds a parcel: the cup's constraint on the end of the arm's chain
+    # needs more. With 10, a 9 kg parcel swung up to 57 mm off its grasp in the transfer and
+    # 22 mm in the descend (it brushed neighbours planned 2 cm away); with 100, 3.8 mm.
+    held_solver_iterations: int = 100
     gravity: float = 9.81
     floor_friction: float = 0.6
     # Let resting bodies sleep: a settled stack then costs almost nothing per step.
@@ -32,8 +36,9 @@ class PhysicsParams:
     def __post_init__(self) -> None:
         if not 0.0 < self.time_step <= 0.05:
             raise ValueError(f'time_step must be in (0, 0.05] s, got {self.time_step}')
-        if self.solver_iterations < 1:
-            raise ValueError(f'solver_iterations must be >= 1, got {self.solver_iterations}')
+        if self.solver_iterations < 1 or self.held_solver_iterations < 1:
+            raise ValueError(f'solver_iterations and held_solver_iterations must be >= 1, got '
+                             f'{self.solver_iterations}, {self.held_solver_iterations}')
 
 
 class World:
@@ -53,6 +58,11 @@ class World:
         self.sim_time = 0.0
         self.steps = 0
         self._build()
+
+    def set_holding(self, holding: bool) -> None:
+        """Solver iterations for a world where the arm holds a parcel (or not)."""
+        n = self.params.held_solver_iterations if holding else self.params.solver_iterations
+        pb.setPhysicsEngineParameter(numSolverIterations=n, physicsClientId=self.client)
 
     def _build(self) -> None:
         c = self.client
