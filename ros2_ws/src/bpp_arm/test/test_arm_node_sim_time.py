@@ -98,12 +98,12 @@ def test_a_parcel_that_touches_down_early_is_released_there_and_the_arm_retreats
     # The node's own plan of this goal (from where the arm is, home at the end), to stop the
     # arm on its way down: the parcel met something the heightmap did not show.
     plan = arm.plan_goal(goal, driver.q.copy(), arm.home)
-    start, end = next((s, e) for name, s, e in plan.phases if name == 'descend')
     driver.suction_calls.clear()
     first, ended = len(driver.trajectories), len(driver.goals_ended)
-    # Three quarters down: the node (slowed at random, and skipping states it had no time for)
-    # has followed the descend for a while before the parcel stops.
-    driver.freeze_index, driver.freeze_at = first, start + 0.75 * (end - start)
+    # 4 cm above the place, inside the touch-down window: the node (slowed at random, and
+    # skipping states it had no time for) has followed the descend for a while before the
+    # parcel stops.
+    driver.freeze_index, driver.freeze_at = first, _descend_time_at_height(plan, 0.04)
     try:
         result, feedback = run_goal(client, goal, timeout=60.0)
     finally:
@@ -116,6 +116,36 @@ def test_a_parcel_that_touches_down_early_is_released_there_and_the_arm_retreats
     assert phases.index('descend') < phases.index('release') < phases.index('retreat')
     assert 0.05 < result.max_tracking_error < 0.2
     assert _goal_end(driver, ended)[1:] == (goal.box.id, True)
+
+
+def _descend_time_at_height(plan, height):
+    """The first time in the descend with the planned TCP at most `height` above the place."""
+    from bpp_arm.execution import ExecutionTracker
+
+    tracker = ExecutionTracker(plan, touchdown_window=1.0)
+    start, end = next((s, e) for name, s, e in plan.phases if name == 'descend')
+    for t in np.linspace(start, end, 400):
+        if tracker.height_above_place(plan.trajectory.state_at(t)[0]) <= height:
+            return float(t)
+    raise AssertionError('the descend never comes that low')
+
+
+def test_a_parcel_stopped_high_in_its_descend_is_not_let_go_there(sim_graph):
+    """Stopped 30 cm above its place (brushing a side, not on a surface), the parcel is held:
+    letting go would drop it; the goal fails on the tracking error."""
+    driver, client, arm = sim_graph
+    goal = placement_goal((0.5, 0.3, 0.2))
+    plan = arm.plan_goal(goal, driver.q.copy(), arm.home)
+    first, ended = len(driver.trajectories), len(driver.goals_ended)
+    driver.freeze_index, driver.freeze_at = first, _descend_time_at_height(plan, 0.3)
+    try:
+        result, _ = run_goal(client, goal, timeout=60.0)
+    finally:
+        driver.freeze_at = driver.freeze_index = None
+    # A touch-down would have let go and retreated: a success.
+    assert not result.success and 'tracking error' in result.reason
+    assert 'descend' in result.reason
+    assert _goal_end(driver, ended)[1:] == (goal.box.id, False)
 
 
 def test_a_stuck_arm_fails_on_simulated_time(sim_graph):
