@@ -5,8 +5,9 @@
 reversed order, plus a foreign joint, as a reminder that consumers index by name), publishes the
 speed scaling in percent and serves the std_srvs/SetBool suction service. `freeze_at` stops the
 arm at a trajectory time (a stuck arm, or with `freeze_index` one trajectory only: a parcel that
-touches down early). `measure_node_cycles` runs the arm node against it in
-one process and returns what each ExecutePlacement goal reported.
+touches down early); set after the arm passed that time (or after its trajectory ended), it
+stops the arm where it is, never moving it back. `measure_node_cycles` runs the arm node
+against it in one process and returns what each ExecutePlacement goal reported.
 
 With `sim_speed` it is a simulator instead: it owns a simulated clock (/clock) that runs
 sim_speed simulated seconds per wall second, stamps the joint states with it, starts each
@@ -68,6 +69,7 @@ class FakeDriver(Node):
         self.freeze_at: float | None = None
         self.freeze_index: int | None = None   # freeze only the trajectory with this index
         self._active = None
+        self._played = 0.0   # trajectory time the arm has reached on the active trajectory
         self.pub = self.create_publisher(JointState, '/joint_states', 10)
         self.scaling_pub = self.create_publisher(
             Float64, '/speed_scaling_state_broadcaster/speed_scaling', 10)
@@ -104,6 +106,7 @@ class FakeDriver(Node):
                          for p in msg.points]
             q = [self.q.copy()] + [np.array(p.positions)[order] for p in msg.points]
             self._active = (start_ns, np.array(t), np.array(q))
+            self._played = 0.0
             if self.sim_speed is not None and all(len(p.velocities) == 6 for p in msg.points):
                 qd = [np.zeros(6)] + [np.array(p.velocities) for p in msg.points]
                 self.barriers = sorted(start_ns * 1e-9 + barrier_times(np.array(t),
@@ -153,7 +156,10 @@ class FakeDriver(Node):
                 tau = max(0.0, (now_ns - start_ns) * 1e-9 * self.speed_percent / 100.0)
                 if self.freeze_at is not None and self.freeze_index in (
                         None, len(self.trajectories) - 1):
-                    tau = min(tau, self.freeze_at)
+                    # Stuck where it is: a freeze set after the arm passed freeze_at (or after
+                    # the trajectory ended) holds it there, never back along the trajectory.
+                    tau = min(tau, max(self.freeze_at, self._played))
+                self._played = max(self._played, tau)
                 self.q = np.array([np.interp(tau, t, q[:, j]) for j in range(6)])
             q = self.q.copy()
         msg = JointState()

@@ -150,8 +150,13 @@ def test_a_parcel_stopped_high_in_its_descend_is_not_let_go_there(sim_graph):
 
 def test_a_stuck_arm_fails_on_simulated_time(sim_graph):
     driver, client, _ = sim_graph
+    before = driver.q.copy()   # where the previous goal left the arm (home)
     driver.freeze_at, ended = 0.6, len(driver.goals_ended)
     try:
+        # Stuck where it stands: the freeze must not move the arm back along the trajectory
+        # that already ended (it did: the next plan then started inside the container).
+        time.sleep(0.1)
+        assert np.abs(driver.q - before).max() < 1e-9
         result, _ = run_goal(client, placement_goal((0.4, 0.3, 0.2)), timeout=60.0)
     finally:
         driver.freeze_at = None
