@@ -216,8 +216,10 @@ def direct_physics(release: str, params: dict[str, dict] | None = None) -> dict:
             'slide_any_side': bool(agent.get('slide_any_side', True))}
 
 
-def _direct(path: Path, seed: int, physics: dict | None = None) -> tuple[float, int]:
-    """(utilization, parcels toppled or fallen) of the direct-mode twin on one sequence."""
+def _direct(path: Path, seed: int, physics: dict | None = None,
+            params: dict[str, dict] | None = None) -> tuple[float, int]:
+    """(utilization, parcels toppled or fallen) of the direct-mode twin on one sequence; it
+    plans with the agent node's support_margin when params set one (m; the env's in cells)."""
     from bpp_agent.graph import AGENT_SETTING
     from bpp_agent.policy import make_policy, resolve_checkpoint
     from bpp_agent.runner import pack_sequence
@@ -229,6 +231,8 @@ def _direct(path: Path, seed: int, physics: dict | None = None) -> tuple[float, 
                            orientations=AGENT_SETTING['orientations'],
                            candidates=AGENT_SETTING['candidates'], placement_margin=0.02,
                            on_unplaceable='skip', resolution=0.01,
+                           support_margin=float((params or {}).get('agent_node', {}).get(
+                               'support_margin', 0.0)) / 0.01,
                            extra={'physics': dict(physics or {})})
     grid = config.for_sequence(seq).container_size
     checkpoint = resolve_checkpoint('dqn', None, grid, rule=AGENT_SETTING['rule'],
@@ -300,7 +304,7 @@ def bench(quick: bool = False, seeds: Sequence[int] | None = None,
             if reused:
                 direct, upset = reused[seed], None
             else:
-                packed = [_direct(path, s, twin) for s in physics_seeds]
+                packed = [_direct(path, s, twin, params) for s in physics_seeds]
                 direct, upset = [u for u, _ in packed], [n for _, n in packed]
             _progress(f'{seed} direct{" (from " + str(direct_from) + ")" if reused else ""}: '
                       + ' / '.join(f'{u:.3f}' for u in direct)
