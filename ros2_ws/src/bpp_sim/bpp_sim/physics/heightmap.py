@@ -97,16 +97,6 @@ def heightmap_from_depth(depth: np.ndarray, k: list[float] | np.ndarray,
         rim_pixel = max(float(t[2, 3]) - max_height, 0.0) / float(np.asarray(k).ravel()[0])
         wall_inset = min(0.9 * cell_size, max(1e-3, 2.0 * rim_pixel))
     pts = deproject(depth, k) @ t[:3, :3].T + t[:3, 3]
-    surface = pts.copy()   # before the slope filter: sides are where faces stand
-    edge = None
-    if max_slope_deg is not None:
-        if abs(t[2, 2]) > 0.999:  # looking straight down: slopes from depth differences
-            steep, edge = _steep_pixels_top_down(depth, float(np.asarray(k).ravel()[0]),
-                                                 max_slope_deg)
-        else:
-            steep, edge = _steep_pixels(pts.reshape(depth.shape + (3,)), max_slope_deg)
-        pts[steep.reshape(-1)] = np.nan
-        edge = edge.reshape(-1)
     x, y = pts[:, 0], pts[:, 1]
     ext_x, ext_y = n_x * cell_size, n_y * cell_size
     # NaN compares False: invalid pixels are dropped here too.
@@ -117,14 +107,19 @@ def heightmap_from_depth(depth: np.ndarray, k: list[float] | np.ndarray,
     # Points on the walls' inner planes are wall (the slope test misses the corners).
     on_wall = (x < _ON_WALL) | (x > ext_x - _ON_WALL) | (y < _ON_WALL) | (y > ext_y - _ON_WALL)
     ok &= ~on_wall
-    sx, sy = surface[:, 0], surface[:, 1]
-    rim = ((sx < wall_inset) | (sx > ext_x - wall_inset) | (sy < wall_inset)
-           | (sy > ext_y - wall_inset)) & (surface[:, 2] >= max_height - _RIM_TOLERANCE)
-    # Above the walls stands nothing packed: what is there (the arm at rest beside the
-    # container, seen over its edge) is no box's neighbour.
-    kept = (sx >= _ON_WALL) & (sx <= ext_x - _ON_WALL) & (sy >= _ON_WALL) \
-        & (sy <= ext_y - _ON_WALL) & ~rim & (surface[:, 2] <= max_height)
-    surface = surface[kept]
+    # The points kept before the slope filter (sides are where faces stand). Above the walls
+    # stands nothing packed: what is there (the arm at rest beside the container, seen over
+    # its edge) is no box's neighbour.
+    surface = pts[ok & (pts[:, 2] <= max_height)]
+    edge = None
+    if max_slope_deg is not None:
+        if abs(t[2, 2]) > 0.999:  # looking straight down: slopes from depth differences
+            steep, edge = _steep_pixels_top_down(depth, float(np.asarray(k).ravel()[0]),
+                                                 max_slope_deg)
+        else:
+            steep, edge = _steep_pixels(pts.reshape(depth.shape + (3,)), max_slope_deg)
+        ok &= ~steep.reshape(-1)
+        edge = edge.reshape(-1)
     # Points on a cell's boundary lines (a face flush with the grid, or a top edge settled a
     # hundredth of a millimetre over it) belong to neither cell for sure: left out.
     fx, fy = x / cell_size, y / cell_size
