@@ -25,7 +25,7 @@ from bpp_sim.physics.cell import Cell, CellConfig, RELEASE_SLACK
 from bpp_sim.physics.containers import ContainerGeometry
 from bpp_sim.physics.observer import HEIGHT_ROUNDING, HeightmapObserver, release_reach_cells
 from bpp_sim.physics.parcels import DEFAULT_DENSITY, ParcelSpec
-from bpp_sim.physics.placement import PlacementErrorModel, release_lean
+from bpp_sim.physics.placement import PlacementErrorModel, release_lean, resting_bottom
 from bpp_sim.physics.settling import FALLEN, PLACED, TOPPLED, OutcomeParams, SettleParams
 from bpp_sim.physics.transforms import permutation_rotation, world_extents
 from bpp_sim.physics.world import PhysicsParams
@@ -193,8 +193,8 @@ class PhysicsPacking(StructuredPacking):
         # Planned rest: centred on its cells (a box smaller than its rounded-up cells keeps
         # slack on every side), bottom on the observed surface under it (a footprint snapped
         # onto a neighbour's edge cells leaves them out: they stand above its z).
-        under = self.heightmaps[c, x:x + dx, y:y + dy] <= cand['z']
-        bottom = float(self.observed_m[c, x:x + dx, y:y + dy][under].max())
+        bottom = resting_bottom(self.observed_m[c], self.heightmaps[c], x, y, dx, dy,
+                                cand['z'], self.cell_size)
         centre = np.array([(x + dx / 2) * self.cell_size, (y + dy / 2) * self.cell_size,
                            bottom + ext[2] / 2])
         believed = self.heightmaps[c].copy()

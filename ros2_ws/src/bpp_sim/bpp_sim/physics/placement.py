@@ -43,6 +43,17 @@ class PlacementErrorModel:
                          self.release_height]), dyaw
 
 
+def resting_bottom(observed_m: np.ndarray, cells: np.ndarray, x: int, y: int, dx: int, dy: int,
+                   z: int, cell_size: float) -> float:
+    """Where a box planned on cells [x, x + dx) x [y, y + dy) at height z (cells) comes to
+    rest (m): the highest observed point (`observed_m`, the (L, W) metres of the map whose
+    cells are `cells`) under the footprint's cells at or below z. Cells above z are a
+    neighbour's edge cells the footprint was snapped onto; with none at or below z, z itself."""
+    under = cells[x:x + dx, y:y + dy] <= z
+    return float(observed_m[x:x + dx, y:y + dy][under].max()) if under.any() \
+        else z * cell_size
+
+
 def release_lean(observed_m: np.ndarray, x: int, y: int, dx: int, dy: int, bottom: float,
                  cell_size: float, corner_push: float, slide_any_side: bool = True
                  ) -> tuple[float, float]:
