@@ -75,7 +75,7 @@ class ExecutionTracker:
         self._tracked_descend = False
         self.plan = plan
         self._place_tcp_z = self._tcp_z(plan.waypoints['place']) \
-            if 'place' in plan.waypoints and math.isfinite(touchdown_window) else None
+            if 'place' in plan.waypoints else None
         self.limits = limits or MotionLimits.for_robot(plan.robot)
         # Measured velocities are noisy: a breach is beyond the limit by this factor.
         self.velocity_margin = velocity_margin
@@ -103,7 +103,7 @@ class ExecutionTracker:
     def height_above_place(self, q: np.ndarray) -> float:
         """How far the TCP at joints q stands above the planned place (m; inf: unknown)."""
         if self._place_tcp_z is None:
-            return math.inf if math.isfinite(self.touchdown_window) else 0.0
+            return math.inf
         return self._tcp_z(q) - self._place_tcp_z
 
     def trajectory_time_at(self, age: float) -> float:
@@ -168,7 +168,8 @@ class ExecutionTracker:
                        and self._tracked_descend and lagging
                        and self._suction_on_sent and not self._suction_off_sent
                        and not outside.any()
-                       and self.height_above_place(q) <= self.touchdown_window)
+                       and (math.isinf(self.touchdown_window)
+                            or self.height_above_place(q) <= self.touchdown_window))
         if phase == 'descend' and not lagging:
             self._tracked_descend = True
         if contact:
@@ -188,3 +189,14 @@ class ExecutionTracker:
         progress = self.trajectory_time / plan.duration if plan.duration > 0 else 1.0
         return TrackerStatus('done' if done else phase, float(progress), error, suction, done,
                              failure, contact)
+
+
+def descend_time_at_height(plan: PickPlacePlan, height: float, samples: int = 400) -> float:
+    """The first trajectory time in the plan's descend with the planned TCP at most `height`
+    (m) above the place (tests stop the arm there); ValueError if it never comes that low."""
+    tracker = ExecutionTracker(plan)
+    start, end = next((s, e) for name, s, e in plan.phases if name == 'descend')
+    for t in np.linspace(start, end, samples):
+        if tracker.height_above_place(plan.trajectory.state_at(t)[0]) <= height:
+            return float(t)
+    raise ValueError(f'the descend never comes within {height} m of the place')

@@ -21,6 +21,7 @@ import pytest  # noqa: E402
 rclpy = pytest.importorskip('rclpy')
 
 from bpp_arm.arm_node import ArmNode  # noqa: E402
+from bpp_arm.execution import descend_time_at_height  # noqa: E402
 from bpp_arm.fake_driver import (arm_against_driver, FakeDriver, placement_goal,  # noqa: E402
                                  run_goal, SIM_START)
 from bpp_arm.ros_time import to_seconds  # noqa: E402
@@ -103,7 +104,7 @@ def test_a_parcel_that_touches_down_early_is_released_there_and_the_arm_retreats
     # 4 cm above the place, inside the touch-down window: the node (slowed at random, and
     # skipping states it had no time for) has followed the descend for a while before the
     # parcel stops.
-    driver.freeze_index, driver.freeze_at = first, _descend_time_at_height(plan, 0.04)
+    driver.freeze_index, driver.freeze_at = first, descend_time_at_height(plan, 0.04)
     try:
         result, feedback = run_goal(client, goal, timeout=60.0)
     finally:
@@ -118,18 +119,6 @@ def test_a_parcel_that_touches_down_early_is_released_there_and_the_arm_retreats
     assert _goal_end(driver, ended)[1:] == (goal.box.id, True)
 
 
-def _descend_time_at_height(plan, height):
-    """The first time in the descend with the planned TCP at most `height` above the place."""
-    from bpp_arm.execution import ExecutionTracker
-
-    tracker = ExecutionTracker(plan, touchdown_window=1.0)
-    start, end = next((s, e) for name, s, e in plan.phases if name == 'descend')
-    for t in np.linspace(start, end, 400):
-        if tracker.height_above_place(plan.trajectory.state_at(t)[0]) <= height:
-            return float(t)
-    raise AssertionError('the descend never comes that low')
-
-
 def test_a_parcel_stopped_high_in_its_descend_is_not_let_go_there(sim_graph):
     """Stopped 30 cm above its place (brushing a side, not on a surface), the parcel is held:
     letting go would drop it; the goal fails on the tracking error."""
@@ -137,7 +126,7 @@ def test_a_parcel_stopped_high_in_its_descend_is_not_let_go_there(sim_graph):
     goal = placement_goal((0.5, 0.3, 0.2))
     plan = arm.plan_goal(goal, driver.q.copy(), arm.home)
     first, ended = len(driver.trajectories), len(driver.goals_ended)
-    driver.freeze_index, driver.freeze_at = first, _descend_time_at_height(plan, 0.3)
+    driver.freeze_index, driver.freeze_at = first, descend_time_at_height(plan, 0.3)
     try:
         result, _ = run_goal(client, goal, timeout=60.0)
     finally:

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from bpp_arm.execution import ExecutionTracker
+from bpp_arm.execution import descend_time_at_height, ExecutionTracker
 from bpp_arm.layout import CellLayout
 from bpp_arm.planning import PickPlaceConfig, plan_pick_and_place
 
@@ -167,15 +167,6 @@ def test_a_stop_outside_the_descend_stays_a_failure_with_a_contact_tolerance(pla
     assert not last.contact and 'tracking error' in last.failure
 
 
-def _descend_time_at_height(tracker, plan, height):
-    """The first time in the descend with the planned TCP at most `height` above the place."""
-    start, end = next((s, e) for name, s, e in plan.phases if name == 'descend')
-    for t in np.linspace(start, end, 400):
-        if tracker.height_above_place(plan.trajectory.state_at(t)[0]) <= height:
-            return float(t)
-    raise AssertionError('the descend never comes that low')
-
-
 def _held_back(tracker, plan, where, dt=0.02, until=None):
     """Joint states measured now (age 0) of an arm at where(trajectory time) as its clock runs;
     the statuses until a contact, a failure, or the trajectory time `until`."""
@@ -193,7 +184,7 @@ def test_a_stop_high_in_the_descend_is_a_brush_not_a_touch_down(plan):
     (it would drop the parcel from that height); held against it, the arm fails."""
     tracker = ExecutionTracker(plan, contact_tolerance=0.05, touchdown_window=0.05)
     assert tracker.height_above_place(plan.waypoints['place']) == pytest.approx(0.0, abs=1e-6)
-    high = _descend_time_at_height(tracker, plan, 0.3)
+    high = descend_time_at_height(plan, 0.3)
     statuses = _held_back(tracker, plan, lambda t: min(t, high))
     assert not any(s.contact for s in statuses)
     assert 'tracking error' in statuses[-1].failure and 'descend' in statuses[-1].failure
@@ -201,7 +192,7 @@ def test_a_stop_high_in_the_descend_is_a_brush_not_a_touch_down(plan):
 
 def test_a_stop_inside_the_touch_down_window_is_a_touch_down(plan):
     tracker = ExecutionTracker(plan, contact_tolerance=0.05, touchdown_window=0.05)
-    low = _descend_time_at_height(tracker, plan, 0.04)
+    low = descend_time_at_height(plan, 0.04)
     last = _held_back(tracker, plan, lambda t: min(t, low))[-1]
     assert last.contact and not last.failure and last.phase == 'descend'
 
@@ -210,8 +201,8 @@ def test_a_brush_high_up_then_a_touch_down_low_is_still_a_touch_down(plan):
     """The parcel lags against a side high in the descend, slides on behind the plan, and
     stops low."""
     tracker = ExecutionTracker(plan, contact_tolerance=0.05, touchdown_window=0.05)
-    high = _descend_time_at_height(tracker, plan, 0.4)
-    low = _descend_time_at_height(tracker, plan, 0.04)
+    high = descend_time_at_height(plan, 0.4)
+    low = descend_time_at_height(plan, 0.04)
     brush = _held_back(tracker, plan, lambda t: min(t, high), until=high + 0.06)
     assert brush[-1].tracking_error > 0.05 and not any(s.contact or s.failure for s in brush)
     rest = _held_back(tracker, plan, lambda t: min(t - 0.06, low))
