@@ -62,6 +62,7 @@ MAX_DOMAIN_ID = 232   # the largest ROS_DOMAIN_ID whose DDS ports fit (UDP port 
 # Wall watchdog on the cell's final view after the feed ends: the arm's retreat and the render
 # take simulated time, which a loaded machine stretches; the run does not wait forever.
 FINAL_VIEW_TIMEOUT_S = 60.0
+SIM_JOINT_STATE_TIMEOUT_S = 5.0
 
 
 class GraphError(RuntimeError):
@@ -465,7 +466,11 @@ def node_params(cfg: DemoConfig) -> dict[str, dict]:
                       'n_containers': int(cfg.n_containers),
                       'depth_rate': float(depth_rate),
                       'input_trace': str(Path(cfg.out_dir).resolve() / INPUT_TRACE)},
-        'arm_node': {**sim, 'n_containers': int(cfg.n_containers), 'container_size': container},
+        # Its wall-clock watchdog on joint states asks only whether the cell is alive: 5 s,
+        # since a starved simulator can pause that long (2 s, the lab default, failed a first
+        # goal on an overloaded machine).
+        'arm_node': {**sim, 'n_containers': int(cfg.n_containers), 'container_size': container,
+                     'joint_state_timeout': SIM_JOINT_STATE_TIMEOUT_S},
         'agent_node': {**sim, 'policy': cfg.policy, 'checkpoint': cfg.checkpoint,
                        'container_size': container, 'cell_size': float(cfg.cell_size),
                        'n_containers': int(cfg.n_containers),
