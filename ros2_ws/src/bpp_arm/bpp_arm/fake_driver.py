@@ -223,13 +223,15 @@ def arm_against_driver(make_driver: Callable[[], 'FakeDriver'], make_arm: Callab
     anything is destroyed (destroying nodes under a spinning executor can crash rclpy)."""
     import rclpy
     from rclpy.action import ActionClient
-    from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+    from rclpy.executors import SingleThreadedExecutor
+
+    from bpp_arm.ros_main import HandOffExecutor
 
     rclpy.init()
     driver, arm = make_driver(), make_arm()
     client_node = Node('arm_test_client')
     client = ActionClient(client_node, ExecutePlacement, '/execute_placement')
-    driver_executor, executor = SingleThreadedExecutor(), MultiThreadedExecutor(num_threads=6)
+    driver_executor, executor = SingleThreadedExecutor(), HandOffExecutor(num_threads=6)
     driver_executor.add_node(driver)
     for n in (arm, client_node):
         executor.add_node(n)
