@@ -63,6 +63,7 @@ MAX_DOMAIN_ID = 232   # the largest ROS_DOMAIN_ID whose DDS ports fit (UDP port 
 # Wall watchdog on the cell's final view after the feed ends: the arm's retreat and the render
 # take simulated time, which a loaded machine stretches; the run does not wait forever.
 FINAL_VIEW_TIMEOUT_S = 60.0
+SIM_JOINT_STATE_TIMEOUT_S = 5.0
 
 
 class GraphError(RuntimeError):
@@ -466,7 +467,11 @@ def node_params(cfg: DemoConfig) -> dict[str, dict]:
                       'n_containers': int(cfg.n_containers),
                       'depth_rate': float(depth_rate),
                       'input_trace': str(Path(cfg.out_dir).resolve() / INPUT_TRACE)},
-        'arm_node': {**sim, 'n_containers': int(cfg.n_containers), 'container_size': container},
+        # Its wall-clock watchdog on joint states asks only whether the cell is alive: 5 s,
+        # since a starved simulator can pause that long (2 s, the lab default, failed a first
+        # goal on an overloaded machine).
+        'arm_node': {**sim, 'n_containers': int(cfg.n_containers), 'container_size': container,
+                     'joint_state_timeout': SIM_JOINT_STATE_TIMEOUT_S},
         'agent_node': {**sim, 'policy': cfg.policy, 'checkpoint': cfg.checkpoint,
                        'container_size': container, 'cell_size': float(cfg.cell_size),
                        'n_containers': int(cfg.n_containers),
@@ -526,6 +531,9 @@ def run_graph(cfg: DemoConfig, progress=print) -> dict:
                         bag_image_period=cfg.bag_image_period)
     start = time.monotonic()
     failure = None
+    # SIGTERM (a supervisor, `kill`) stops the graph as Ctrl-C does: the nodes are stopped and
+    # the record written, never left running.
+    previous_term = _raise_on_sigterm()
     try:
         for p in procs[:-1]:
             p.start(env)
@@ -555,6 +563,8 @@ def run_graph(cfg: DemoConfig, progress=print) -> dict:
                 injector.join(timeout=15.0)
         codes = {p.name: p.stop() for p in reversed(procs)}
         bag_counts = observer.close()
+        if previous_term is not None:
+            signal.signal(signal.SIGTERM, previous_term)
     wall = time.monotonic() - start
     summary = summarise(observer.log, cfg, wall, domain)
     summary['bag_messages'] = bag_counts
@@ -568,9 +578,23 @@ def run_graph(cfg: DemoConfig, progress=print) -> dict:
     summary['exit_codes'] = codes
     summary['failure'] = failure
     write_outputs(out, observer.log, summary, cfg)
+    if failure == 'interrupted':
+        raise KeyboardInterrupt   # the caller stops too (a bench does not go on)
     if failure is not None:
         raise GraphError(failure)
     return summary
+
+
+def _raise_on_sigterm():
+    """SIGTERM raises KeyboardInterrupt from here on; the previous handler (None off the main
+    thread, where signals cannot be handled)."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    return signal.signal(signal.SIGTERM, interrupt)
 
 
 def _run_injector(injector, handle: GraphHandle) -> None:

@@ -38,6 +38,10 @@ class ObservedHeightmap:
     # (L, W) bool: seen cells part of which lies half a cell or more below the cell's height
     # (the edge of a box that covers the cell only in part). None: not measured.
     partial: np.ndarray | None = None
+    # (N, 3) float32: every valid point over the container's floor up to the walls' height
+    # (container frame, m), box sides and edges included, the walls' rim left out: where faces
+    # really stand, finer than the cells (`clear_release`). None: not kept.
+    points: np.ndarray | None = None
 
 
 @lru_cache(maxsize=8)
@@ -93,15 +97,6 @@ def heightmap_from_depth(depth: np.ndarray, k: list[float] | np.ndarray,
         rim_pixel = max(float(t[2, 3]) - max_height, 0.0) / float(np.asarray(k).ravel()[0])
         wall_inset = min(0.9 * cell_size, max(1e-3, 2.0 * rim_pixel))
     pts = deproject(depth, k) @ t[:3, :3].T + t[:3, 3]
-    edge = None
-    if max_slope_deg is not None:
-        if abs(t[2, 2]) > 0.999:  # looking straight down: slopes from depth differences
-            steep, edge = _steep_pixels_top_down(depth, float(np.asarray(k).ravel()[0]),
-                                                 max_slope_deg)
-        else:
-            steep, edge = _steep_pixels(pts.reshape(depth.shape + (3,)), max_slope_deg)
-        pts[steep.reshape(-1)] = np.nan
-        edge = edge.reshape(-1)
     x, y = pts[:, 0], pts[:, 1]
     ext_x, ext_y = n_x * cell_size, n_y * cell_size
     # NaN compares False: invalid pixels are dropped here too.
@@ -112,6 +107,19 @@ def heightmap_from_depth(depth: np.ndarray, k: list[float] | np.ndarray,
     # Points on the walls' inner planes are wall (the slope test misses the corners).
     on_wall = (x < _ON_WALL) | (x > ext_x - _ON_WALL) | (y < _ON_WALL) | (y > ext_y - _ON_WALL)
     ok &= ~on_wall
+    # The points kept before the slope filter (sides are where faces stand). Above the walls
+    # stands nothing packed: what is there (the arm at rest beside the container, seen over
+    # its edge) is no box's neighbour.
+    surface = pts[ok & (pts[:, 2] <= max_height)]
+    edge = None
+    if max_slope_deg is not None:
+        if abs(t[2, 2]) > 0.999:  # looking straight down: slopes from depth differences
+            steep, edge = _steep_pixels_top_down(depth, float(np.asarray(k).ravel()[0]),
+                                                 max_slope_deg)
+        else:
+            steep, edge = _steep_pixels(pts.reshape(depth.shape + (3,)), max_slope_deg)
+        ok &= ~steep.reshape(-1)
+        edge = edge.reshape(-1)
     # Points on a cell's boundary lines (a face flush with the grid, or a top edge settled a
     # hundredth of a millimetre over it) belong to neither cell for sure: left out.
     fx, fy = x / cell_size, y / cell_size
@@ -143,7 +151,7 @@ def heightmap_from_depth(depth: np.ndarray, k: list[float] | np.ndarray,
     else:
         filled = _fill_blind(heights, seen, max_height, occlusion)
     return ObservedHeightmap(filled.astype(np.float32), seen, int((~seen).sum()), int(ok.sum()),
-                             partial & seen)
+                             partial & seen, surface.astype(np.float32))
 
 
 def _coverage_heights(out: np.ndarray, flat: np.ndarray, z: np.ndarray, min_coverage: float,

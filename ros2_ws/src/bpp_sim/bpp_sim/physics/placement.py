@@ -43,6 +43,17 @@ class PlacementErrorModel:
                          self.release_height]), dyaw
 
 
+def resting_bottom(observed_m: np.ndarray, cells: np.ndarray, x: int, y: int, dx: int, dy: int,
+                   z: int, cell_size: float) -> float:
+    """Where a box planned on cells [x, x + dx) x [y, y + dy) at height z (cells) comes to
+    rest (m): the highest observed point (`observed_m`, the (L, W) metres of the map whose
+    cells are `cells`) under the footprint's cells at or below z. Cells above z are a
+    neighbour's edge cells the footprint was snapped onto; with none at or below z, z itself."""
+    under = cells[x:x + dx, y:y + dy] <= z
+    return float(observed_m[x:x + dx, y:y + dy][under].max()) if under.any() \
+        else z * cell_size
+
+
 def release_lean(observed_m: np.ndarray, x: int, y: int, dx: int, dy: int, bottom: float,
                  cell_size: float, corner_push: float, slide_any_side: bool = True
                  ) -> tuple[float, float]:
@@ -71,3 +82,58 @@ def release_lean(observed_m: np.ndarray, x: int, y: int, dx: int, dy: int, botto
         else:
             bias.append(0.0)
     return bias[0], bias[1]
+
+
+def clear_release(points: np.ndarray | None, centre: tuple[float, float],
+                  half: tuple[float, float], bottom: float, lean: tuple[float, float],
+                  inner: tuple[float, float], reach: float, clearance: float = 0.004,
+                  above: float = 0.005, step: float = 0.001) -> tuple[float, float, bool]:
+    """(bx, by, clear): the release offset (m) nearest `lean` that keeps the box's footprint
+    (centre + offset +- half, container frame) `clearance` away from the walls (0..inner) and
+    from every observed point standing more than `above` over its bottom, searched every `step`
+    within +-reach per axis. A robot lowering a box straight down needs this: the cells round a
+    neighbour's face to the grid, and a box planned a millimetre into it brushes its side all the
+    way down. clear: False when no offset in reach is clear (the one with the fewest points in
+    the way is returned).
+
+    points: (N, 3) observed points (ObservedHeightmap.points); None: walls only."""
+    if reach < 0 or clearance < 0 or step <= 0:
+        raise ValueError(f'reach and clearance must be >= 0 and step > 0 m, got {reach}, '
+                         f'{clearance}, {step}')
+    n = int(round(reach / step))
+    offsets = np.arange(-n, n + 1) * step
+    c = np.asarray(centre, float)
+    h = np.asarray(half, float) + clearance
+    bounds = np.asarray(inner, float)
+    want = np.asarray(lean, float)
+    # Per axis: which offsets keep the footprint inside the walls.
+    inside = [(c[a] + offsets - h[a] >= -1e-9) & (c[a] + offsets + h[a] <= bounds[a] + 1e-9)
+              for a in (0, 1)]
+    blocked = np.zeros((2 * n + 2, 2 * n + 2))
+    if points is not None and len(points):
+        p = np.asarray(points)
+        near = (p[:, 2] > bottom + above) \
+            & (np.abs(p[:, 0] - c[0]) < h[0] + reach) & (np.abs(p[:, 1] - c[1]) < h[1] + reach)
+        p = p[near].astype(float)
+        # Point k is in the way of the offsets o with |p - (c + o)| < h on both axes: a
+        # rectangle of offset indices; their count per offset by a 2-D difference array.
+        lo = np.ceil((p[:, :2] - c - h) / step + n + 1e-9).astype(int)
+        hi = np.floor((p[:, :2] - c + h) / step + n - 1e-9).astype(int)
+        lo, hi = np.maximum(lo, 0), np.minimum(hi, 2 * n)
+        keep = (lo <= hi).all(axis=1)
+        lo, hi = lo[keep], hi[keep] + 1
+        side = 2 * n + 2
+        corners = np.concatenate([lo[:, 0] * side + lo[:, 1], hi[:, 0] * side + hi[:, 1],
+                                  hi[:, 0] * side + lo[:, 1], lo[:, 0] * side + hi[:, 1]])
+        signs = np.repeat([1.0, 1.0, -1.0, -1.0], len(lo))
+        blocked += np.bincount(corners, signs, minlength=side * side).reshape(side, side)
+    blocked = np.cumsum(np.cumsum(blocked, axis=0), axis=1)[:2 * n + 1, :2 * n + 1]
+    blocked[~inside[0], :] = np.inf
+    blocked[:, ~inside[1]] = np.inf
+    distance = np.hypot(offsets[:, None] - want[0], offsets[None, :] - want[1])
+    fewest = blocked.min()
+    if not np.isfinite(fewest):    # wider than the container with the clearance: as planned
+        return float(want[0]), float(want[1]), False
+    i, j = np.unravel_index(np.argmin(np.where(blocked == fewest, distance, np.inf)),
+                            blocked.shape)
+    return float(offsets[i]), float(offsets[j]), bool(fewest == 0)
