@@ -144,6 +144,12 @@ class FakeDriver(Node):
                 self.sim += step
         self.clock_pub.publish(Clock(clock=time_msg(self.sim)))
 
+    def place_arm(self, q: np.ndarray) -> None:
+        """Put the arm at q at once, the trajectory it followed dropped (a test's reset)."""
+        with self.lock:
+            self._active, self._played = None, 0.0
+            self.q = np.asarray(q, float).copy()
+
     def _tick(self) -> None:
         if self.sim_speed is not None:
             self._advance_sim()

@@ -138,8 +138,11 @@ def test_a_parcel_stopped_high_in_its_descend_is_not_let_go_there(sim_graph):
 
 
 def test_a_stuck_arm_fails_on_simulated_time(sim_graph):
-    driver, client, _ = sim_graph
-    before = driver.q.copy()   # where the previous goal left the arm (home)
+    driver, client, arm = sim_graph
+    # From home: the previous test's goal failed with the arm in its descend.
+    driver.place_arm(arm.home)
+    time.sleep(0.1)
+    before = driver.q.copy()
     driver.freeze_at, ended = 0.6, len(driver.goals_ended)
     try:
         # Stuck where it stands: the freeze must not move the arm back along the trajectory
