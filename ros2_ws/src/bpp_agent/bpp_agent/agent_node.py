@@ -454,26 +454,15 @@ class AgentNode(Node):
     def release_lean(self, k: int, x: int, y: int, dx: int, dy: int, z: int,
                      half: tuple[float, float]) -> tuple[float, float]:
         """(bx, by) m added to the planned centre of a box on cells (x, y, dx, dy) at height
-        z (cells) of container k, whose real half extents are `half` (m): leaned by
-        corner_push toward the wall or neighbour it is planned against, judged on the observed
-        heightmap as the direct-mode physics env does (bpp_sim.physics.placement.release_lean
-        from its resting_bottom); then, with clear_release, moved to the nearest offset that
-        keeps it release_clearance from the walls and the observed points above its bottom
-        (bpp_sim.physics.placement.clear_release)."""
-        from bpp_sim.physics.placement import clear_release, release_lean, resting_bottom
+        z (cells) of container k, whose real half extents are `half` (m): the lean and, with
+        clear_release, the clearance of bpp_sim.physics.placement.release_offset, judged on the
+        observed heightmap and points as the direct-mode physics env judges them."""
+        from bpp_sim.physics.placement import release_offset
 
-        cs = self.cell_size
-        heights_m = self.observer.observed_m[k]
-        bottom = resting_bottom(heights_m, self.observer.cells[k], x, y, dx, dy, z, cs)
-        lean = release_lean(heights_m, x, y, dx, dy, bottom, cs, self.corner_push,
-                            self.slide_any_side)
-        if self.release_clearance is None:
-            return lean
-        reach = self.corner_push + self.margin / 2 + self.release_clearance
-        bx, by, _ = clear_release(self.points[k], ((x + dx / 2) * cs, (y + dy / 2) * cs), half,
-                                  bottom, lean, (self.spec.shape[0] * cs, self.spec.shape[1] * cs),
-                                  reach, self.release_clearance)
-        return bx, by
+        return release_offset(self.observer.observed_m[k], self.observer.cells[k],
+                              self.points[k], x, y, dx, dy, z, self.cell_size, half,
+                              self.corner_push, self.slide_any_side, self.margin,
+                              self.release_clearance)
 
     def _decide(self, q: BoxQueue) -> None:
         from bpp_sim.packing.candidates import heightmap_candidates, heightmaps_after

@@ -194,9 +194,10 @@ def _graph(path: Path, out: Path, mode: str, load: bool = False,
 # How the direct-mode env releases each box: 'env', its own model (a 5 mm / 1 degree pick
 # chain, leaned 1 cm toward what it is planned against, slid off what it overlaps); 'arm', as
 # the simulated arm sets it down (where planned: the graph's placed boxes settle a median
-# 0.3 mm from their plan; the agent's release height above its rest and its corner_push lean;
-# slid off what it overlaps); 'arm-jitter', the same with 0.5 mm of placement error, so its
-# placement-error seeds show how far millimetres alone move a sequence's result.
+# 0.3 mm from their plan; the agent's release height above its rest, its corner_push lean and
+# its cleared release; slid off what it overlaps); 'arm-jitter', the same with 0.5 mm of
+# placement error, so its placement-error seeds show how far millimetres alone move a
+# sequence's result.
 DIRECT_RELEASES = ('env', 'arm', 'arm-jitter')
 ARM_JITTER = 0.0005   # m, per horizontal axis
 
@@ -213,7 +214,10 @@ def direct_physics(release: str, params: dict[str, dict] | None = None) -> dict:
     return {'placement_error': {'position_sigma': sigma, 'yaw_sigma': 0.0,
                                 'release_height': float(agent.get('release_height', 0.01))},
             'corner_push': float(agent.get('corner_push', 0.0)),
-            'slide_any_side': bool(agent.get('slide_any_side', True))}
+            'slide_any_side': bool(agent.get('slide_any_side', True)),
+            # The agent node's cleared release (its defaults: clear_release, 4 mm).
+            'release_clearance': float(agent.get('release_clearance', 0.004))
+            if bool(agent.get('clear_release', True)) else None}
 
 
 def _direct(path: Path, seed: int, physics: dict | None = None,

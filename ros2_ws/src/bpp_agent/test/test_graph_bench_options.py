@@ -110,6 +110,9 @@ def test_the_arm_twin_releases_as_the_agent_sets_the_arm_up():
                                        'release_height': 0.01}
     assert twin['corner_push'] == 0.01 and twin['slide_any_side'] is True
     assert graph_bench.direct_physics('arm')['corner_push'] == 0.0
+    assert twin['release_clearance'] == 0.004
+    assert graph_bench.direct_physics('arm', {'agent_node': {'clear_release': False}})[
+        'release_clearance'] is None
     assert graph_bench.direct_physics('arm-jitter')['placement_error']['position_sigma'] == \
         graph_bench.ARM_JITTER > 0
     with pytest.raises(ValueError, match='unknown direct release'):

@@ -25,7 +25,8 @@ from bpp_sim.physics.cell import Cell, CellConfig, RELEASE_SLACK
 from bpp_sim.physics.containers import ContainerGeometry
 from bpp_sim.physics.observer import HEIGHT_ROUNDING, HeightmapObserver, release_reach_cells
 from bpp_sim.physics.parcels import DEFAULT_DENSITY, ParcelSpec
-from bpp_sim.physics.placement import PlacementErrorModel, release_lean, resting_bottom
+from bpp_sim.physics.placement import (PlacementErrorModel, release_lean, release_offset,
+                                       resting_bottom)
 from bpp_sim.physics.settling import FALLEN, PLACED, TOPPLED, OutcomeParams, SettleParams
 from bpp_sim.physics.transforms import permutation_rotation, world_extents
 from bpp_sim.physics.world import PhysicsParams
@@ -51,6 +52,10 @@ class PhysicsOptions:
     # Also lean toward a +x / +y neighbour or wall when the box touches one there and nothing
     # on the opposite side: the release slides against whichever neighbour the plan touches.
     slide_any_side: bool = True
+    # Release as the cell's agent node sends the arm (bpp_sim.physics.placement.release_offset):
+    # the lean, then moved to the nearest offset this far (m) from the walls and from what the
+    # camera sees above the box's bottom. None: the lean alone.
+    release_clearance: float | None = None
     # Blind cells keep the camera's earlier view of them (capped by the ray bound) unless it
     # saw an unexpected change within a box's reach (heightmap.remembered_blind). False: the
     # ray bound alone.
@@ -173,6 +178,7 @@ class PhysicsPacking(StructuredPacking):
             self._reach_cells, int(self.cells.min()) if len(self.cells) else 1,
             remember_blind=self.physics.remember_blind,
             height_rounding=self.physics.height_rounding, top_slack_cells=self.tolerance)
+        self.points: list[np.ndarray | None] = [None] * n   # each view's points
         for c in range(n):
             self._observe_container(c)
 
@@ -203,7 +209,8 @@ class PhysicsPacking(StructuredPacking):
         # Where the camera may see the new box's top: the plan grown by the release slack.
         self.observer.expect(c, x, y, dx, dy, bottom + float(ext[2]))
         self.cell.place_direct(spec, c, centre, rotation, self.np_random,
-                               error=self._leaning_error(c, x, y, dx, dy, bottom))
+                               error=self._leaning_error(c, x, y, dx, dy, cand['z'], bottom,
+                                                         (ext[0] / 2, ext[1] / 2)))
         report = self.cell.settle()
         self.box_ids[spec.id] = index
         changed = self._refresh_outcomes()
@@ -230,16 +237,24 @@ class PhysicsPacking(StructuredPacking):
         (it stands where it was planned) leaves nothing to slide into."""
         return self.observer.partial
 
-    def _leaning_error(self, c: int, x: int, y: int, dx: int, dy: int,
-                       bottom: float) -> PlacementErrorModel:
+    def _leaning_error(self, c: int, x: int, y: int, dx: int, dy: int, z: int,
+                       bottom: float, half: tuple[float, float]) -> PlacementErrorModel:
         """The error model with the release leaned toward each of -x, -y where the box is
         planned against a wall or against a neighbour standing above its bottom (seen by the
         camera); with `slide_any_side`, toward +x / +y where it touches something only on that
         side; toward open floor it is released as planned (`release_lean`, which the agent
         node uses too). A box leaned into a face squares against it (a corner touching first
-        turns the pushed box until its face meets the face): no yaw error then."""
+        turns the pushed box until its face meets the face): no yaw error then. With
+        release_clearance, released where the agent node sends the arm (release_offset: the
+        lean, then clear of the walls and the observed points), the error model's yaw kept."""
         push = self.physics.corner_push
         model = self.physics.placement_error
+        if self.physics.release_clearance is not None:
+            bias = release_offset(self.observed_m[c], self.heightmaps[c], self.points[c], x, y,
+                                  dx, dy, z, self.cell_size, half, push,
+                                  self.physics.slide_any_side, self.config.placement_margin,
+                                  self.physics.release_clearance)
+            return replace(model, bias=bias) if bias != (0.0, 0.0) else model
         if push == 0:
             return model
         bias = release_lean(self.observed_m[c], x, y, dx, dy, bottom, self.cell_size, push,
@@ -277,6 +292,7 @@ class PhysicsPacking(StructuredPacking):
         obs = self.cell.observe(c, self.spec_grid.shape, self.cell_size, rng=self._noise_rng,
                                 occlusion=self.physics.occlusion,
                                 min_coverage=self.physics.min_coverage)
+        self.points[c] = obs.points
         self.heightmaps[c] = self.observer.update(c, obs)
 
     @property
