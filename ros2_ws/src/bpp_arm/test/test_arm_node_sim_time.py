@@ -59,6 +59,20 @@ def _goal_end(driver, before: int, timeout: float = 10.0):
     return driver.goals_ended[before]
 
 
+def _goal_stopped_in_descend(driver, client, arm, goal, height: float):
+    """Run `goal` with the arm stopped in its descend `height` m above the place (the node's
+    own plan of it, from where the arm is, home at the end): the parcel met something the
+    heightmap did not show. Returns (result, feedback, trajectories before, goal ends before)."""
+    plan = arm.plan_goal(goal, driver.q.copy(), arm.home)
+    first, ended = len(driver.trajectories), len(driver.goals_ended)
+    driver.freeze_index, driver.freeze_at = first, descend_time_at_height(plan, height)
+    try:
+        result, feedback = run_goal(client, goal, timeout=60.0)
+    finally:
+        driver.freeze_at = driver.freeze_index = None
+    return result, feedback, first, ended
+
+
 def _stamp(msg) -> float:
     return to_seconds(msg.header.stamp)
 
@@ -96,19 +110,11 @@ def test_a_parcel_that_touches_down_early_is_released_there_and_the_arm_retreats
         sim_graph):
     driver, client, arm = sim_graph
     goal = placement_goal((0.5, 0.3, 0.2))
-    # The node's own plan of this goal (from where the arm is, home at the end), to stop the
-    # arm on its way down: the parcel met something the heightmap did not show.
-    plan = arm.plan_goal(goal, driver.q.copy(), arm.home)
     driver.suction_calls.clear()
-    first, ended = len(driver.trajectories), len(driver.goals_ended)
     # 4 cm above the place, inside the touch-down window: the node (slowed at random, and
     # skipping states it had no time for) has followed the descend for a while before the
     # parcel stops.
-    driver.freeze_index, driver.freeze_at = first, descend_time_at_height(plan, 0.04)
-    try:
-        result, feedback = run_goal(client, goal, timeout=60.0)
-    finally:
-        driver.freeze_at = driver.freeze_index = None
+    result, feedback, first, ended = _goal_stopped_in_descend(driver, client, arm, goal, 0.04)
     assert result.success, result.reason
     assert driver.suction_calls == [True, False]   # let go where it stopped
     assert len(driver.trajectories) == first + 2   # the plan, then the retreat from there
@@ -124,13 +130,7 @@ def test_a_parcel_stopped_high_in_its_descend_is_not_let_go_there(sim_graph):
     letting go would drop it; the goal fails on the tracking error."""
     driver, client, arm = sim_graph
     goal = placement_goal((0.5, 0.3, 0.2))
-    plan = arm.plan_goal(goal, driver.q.copy(), arm.home)
-    first, ended = len(driver.trajectories), len(driver.goals_ended)
-    driver.freeze_index, driver.freeze_at = first, descend_time_at_height(plan, 0.3)
-    try:
-        result, _ = run_goal(client, goal, timeout=60.0)
-    finally:
-        driver.freeze_at = driver.freeze_index = None
+    result, _, _, ended = _goal_stopped_in_descend(driver, client, arm, goal, 0.3)
     # A touch-down would have let go and retreated: a success.
     assert not result.success and 'tracking error' in result.reason
     assert 'descend' in result.reason
