@@ -457,11 +457,13 @@ class AgentNode(Node):
         z (cells) of container k, whose real half extents are `half` (m): the lean and, with
         clear_release, the clearance of bpp_sim.physics.placement.release_offset, judged on the
         observed heightmap and points as the direct-mode physics env judges them."""
-        from bpp_sim.physics.placement import release_offset
+        from bpp_sim.physics.placement import release_offset, resting_bottom
 
-        return release_offset(self.observer.observed_m[k], self.observer.cells[k],
-                              self.points[k], x, y, dx, dy, z, self.cell_size, half,
-                              self.corner_push, self.slide_any_side, self.margin,
+        heights_m = self.observer.observed_m[k]
+        bottom = resting_bottom(heights_m, self.observer.cells[k], x, y, dx, dy, z,
+                                self.cell_size)
+        return release_offset(heights_m, self.points[k], x, y, dx, dy, bottom, self.cell_size,
+                              half, self.corner_push, self.slide_any_side, self.margin,
                               self.release_clearance)
 
     def _decide(self, q: BoxQueue) -> None:

@@ -115,24 +115,24 @@ def test_the_release_slides_against_the_side_the_plan_touches():
     push = env.physics.corner_push
     env.observed_m[0] = 0.0
     # Against the -x and -y walls: leaned into the corner, as before.
-    assert env._leaning_error(0, 0, 0, 3, 3, 0, 0.0, HALF).bias == (-push, -push)
+    assert env._leaning_error(0, 0, 0, 3, 3, 0.0, HALF).bias == (-push, -push)
     # Pushed into a face, the box squares against it: no yaw error then.
-    assert env._leaning_error(0, 0, 0, 3, 3, 0, 0.0, HALF).yaw_sigma == 0.0
+    assert env._leaning_error(0, 0, 0, 3, 3, 0.0, HALF).yaw_sigma == 0.0
     # Open floor all round: released as planned, with the error model's yaw.
-    assert env._leaning_error(0, 3, 3, 3, 3, 0, 0.0, HALF).bias == (0.0, 0.0)
+    assert env._leaning_error(0, 3, 3, 3, 3, 0.0, HALF).bias == (0.0, 0.0)
     yaw = env.physics.placement_error.yaw_sigma
-    assert yaw > 0 and env._leaning_error(0, 3, 3, 3, 3, 0, 0.0, HALF).yaw_sigma == yaw
+    assert yaw > 0 and env._leaning_error(0, 3, 3, 3, 3, 0.0, HALF).yaw_sigma == yaw
     # Touching only the +x wall and a +y neighbour: slides toward them.
     env.observed_m[0, 7:10, 8] = 0.3
-    assert env._leaning_error(0, 7, 5, 3, 3, 0, 0.0, HALF).bias == (push, push)
+    assert env._leaning_error(0, 7, 5, 3, 3, 0.0, HALF).bias == (push, push)
     # A neighbour on -x wins over the +x wall.
     env.observed_m[0, 6, 5:8] = 0.3
-    assert env._leaning_error(0, 7, 5, 3, 3, 0, 0.0, HALF).bias[0] == -push
+    assert env._leaning_error(0, 7, 5, 3, 3, 0.0, HALF).bias[0] == -push
     off = PhysicsPacking(PackingConfig(stability='none'),
                          physics=PhysicsOptions(slide_any_side=False))
     off.reset(seed=0, options={'sequence': _sequence()})
     off.observed_m[0] = 0.0
-    assert off._leaning_error(0, 7, 3, 3, 3, 0, 0.0, HALF).bias == (0.0, 0.0)
+    assert off._leaning_error(0, 7, 3, 3, 3, 0.0, HALF).bias == (0.0, 0.0)
     env.close()
     off.close()
 
@@ -144,11 +144,11 @@ def test_the_cleared_release_keeps_the_clearance_from_the_walls_as_the_agent_nod
     env.observed_m[0] = 0.0
     # A box filling its cells in the corner: the 1 cm lean into the walls is moved to stand
     # the clearance off them (the agent node's release_offset); the yaw error stays.
-    model = env._leaning_error(0, 0, 0, 3, 3, 0, 0.0, HALF)
+    model = env._leaning_error(0, 0, 0, 3, 3, 0.0, HALF)
     assert model.bias == pytest.approx((0.004, 0.004))
     assert model.yaw_sigma == env.physics.placement_error.yaw_sigma
     # Open floor all round: as planned.
-    assert env._leaning_error(0, 3, 3, 3, 3, 0, 0.0, HALF).bias == (0.0, 0.0)
+    assert env._leaning_error(0, 3, 3, 3, 3, 0.0, HALF).bias == (0.0, 0.0)
     env.close()
 
 

@@ -25,8 +25,7 @@ from bpp_sim.physics.cell import Cell, CellConfig, RELEASE_SLACK
 from bpp_sim.physics.containers import ContainerGeometry
 from bpp_sim.physics.observer import HEIGHT_ROUNDING, HeightmapObserver, release_reach_cells
 from bpp_sim.physics.parcels import DEFAULT_DENSITY, ParcelSpec
-from bpp_sim.physics.placement import (PlacementErrorModel, release_lean, release_offset,
-                                       resting_bottom)
+from bpp_sim.physics.placement import PlacementErrorModel, release_offset, resting_bottom
 from bpp_sim.physics.settling import FALLEN, PLACED, TOPPLED, OutcomeParams, SettleParams
 from bpp_sim.physics.transforms import permutation_rotation, world_extents
 from bpp_sim.physics.world import PhysicsParams
@@ -209,7 +208,7 @@ class PhysicsPacking(StructuredPacking):
         # Where the camera may see the new box's top: the plan grown by the release slack.
         self.observer.expect(c, x, y, dx, dy, bottom + float(ext[2]))
         self.cell.place_direct(spec, c, centre, rotation, self.np_random,
-                               error=self._leaning_error(c, x, y, dx, dy, cand['z'], bottom,
+                               error=self._leaning_error(c, x, y, dx, dy, bottom,
                                                          (ext[0] / 2, ext[1] / 2)))
         report = self.cell.settle()
         self.box_ids[spec.id] = index
@@ -237,31 +236,27 @@ class PhysicsPacking(StructuredPacking):
         (it stands where it was planned) leaves nothing to slide into."""
         return self.observer.partial
 
-    def _leaning_error(self, c: int, x: int, y: int, dx: int, dy: int, z: int,
-                       bottom: float, half: tuple[float, float]) -> PlacementErrorModel:
+    def _leaning_error(self, c: int, x: int, y: int, dx: int, dy: int, bottom: float,
+                       half: tuple[float, float]) -> PlacementErrorModel:
         """The error model with the release leaned toward each of -x, -y where the box is
         planned against a wall or against a neighbour standing above its bottom (seen by the
         camera); with `slide_any_side`, toward +x / +y where it touches something only on that
-        side; toward open floor it is released as planned (`release_lean`, which the agent
+        side; toward open floor it is released as planned (`release_offset`, which the agent
         node uses too). A box leaned into a face squares against it (a corner touching first
         turns the pushed box until its face meets the face): no yaw error then. With
-        release_clearance, released where the agent node sends the arm (release_offset: the
-        lean, then clear of the walls and the observed points), the error model's yaw kept."""
-        push = self.physics.corner_push
+        release_clearance, released where the agent node sends the arm (the lean, then clear
+        of the walls and the observed points), the error model's yaw kept."""
+        push, clearance = self.physics.corner_push, self.physics.release_clearance
         model = self.physics.placement_error
-        if self.physics.release_clearance is not None:
-            bias = release_offset(self.observed_m[c], self.heightmaps[c], self.points[c], x, y,
-                                  dx, dy, z, self.cell_size, half, push,
-                                  self.physics.slide_any_side, self.config.placement_margin,
-                                  self.physics.release_clearance)
-            return replace(model, bias=bias) if bias != (0.0, 0.0) else model
-        if push == 0:
+        if push == 0 and clearance is None:
             return model
-        bias = release_lean(self.observed_m[c], x, y, dx, dy, bottom, self.cell_size, push,
-                            self.physics.slide_any_side)
+        bias = release_offset(self.observed_m[c], self.points[c], x, y, dx, dy, bottom,
+                              self.cell_size, half, push, self.physics.slide_any_side,
+                              self.config.placement_margin, clearance)
         if bias == (0.0, 0.0):
             return model
-        return replace(model, bias=bias, yaw_sigma=0.0)
+        return replace(model, bias=bias) if clearance is not None else \
+            replace(model, bias=bias, yaw_sigma=0.0)
 
     def _settled_footprint(self, index: int) -> tuple[int, int, int, int]:
         """(x, y, dx, dy) cells of a settled box's footprint: the cells it covers more than

@@ -139,18 +139,17 @@ def clear_release(points: np.ndarray | None, centre: tuple[float, float],
     return float(offsets[i]), float(offsets[j]), bool(fewest == 0)
 
 
-def release_offset(observed_m: np.ndarray, cells: np.ndarray, points: np.ndarray | None,
-                   x: int, y: int, dx: int, dy: int, z: int, cell_size: float,
-                   half: tuple[float, float], corner_push: float, slide_any_side: bool,
-                   margin: float, clearance: float | None) -> tuple[float, float]:
-    """(bx, by) m added to the centre of a box planned on cells (x, y, dx, dy) at height z
-    (cells), whose real half extents are `half` (m): leaned by corner_push toward what it is
-    planned against (release_lean, from its resting_bottom); then, with a clearance (None: not
-    cleared), moved to the nearest offset within corner_push + margin / 2 + clearance that
-    keeps it that far from the walls of the grid and from the observed points above its
-    bottom (clear_release). The agent node sends the arm there; the physics env releases there
-    when PhysicsOptions.release_clearance is set."""
-    bottom = resting_bottom(observed_m, cells, x, y, dx, dy, z, cell_size)
+def release_offset(observed_m: np.ndarray, points: np.ndarray | None, x: int, y: int, dx: int,
+                   dy: int, bottom: float, cell_size: float, half: tuple[float, float],
+                   corner_push: float, slide_any_side: bool, margin: float,
+                   clearance: float | None) -> tuple[float, float]:
+    """(bx, by) m added to the centre of a box planned on cells (x, y, dx, dy) resting at
+    `bottom` (m, its resting_bottom), whose real half extents are `half` (m): leaned by
+    corner_push toward what it is planned against (release_lean); then, with a clearance
+    (None: not cleared), moved to the nearest offset within corner_push + margin / 2 +
+    clearance that keeps it that far from the walls of the grid and from the observed points
+    above its bottom (clear_release). The agent node sends the arm there; the physics env
+    releases there."""
     lean = release_lean(observed_m, x, y, dx, dy, bottom, cell_size, corner_push,
                         slide_any_side)
     if clearance is None:
