@@ -46,6 +46,10 @@ TOOL = 'suction tool'
 # Heights (m) up to this in a heightmap are the floor (a depth camera's noise), no stack.
 NOISE_FLOOR = 0.015
 PARCEL = 'held parcel'
+# PyBullet keeps at most this many shapes of a createCollisionShapeArray call and silently
+# drops the rest (bullet3 issue 2185: MAX_COMPOUND_COLLISION_SHAPES), so a compound of more
+# parts is built as several bodies of at most this many.
+MAX_COMPOUND_SHAPES = 16
 
 
 @dataclass(frozen=True)
@@ -189,7 +193,7 @@ class PlanningScene:
         self.tool = pb.createMultiBody(0.0, shape, physicsClientId=c)
         self._parcels: dict[tuple[float, float, float], int] = {}
         self.obstacles: dict[int, str] = {}
-        self._stack_bodies: dict[int, int] = {}     # container -> its stack body
+        self._stack_bodies: dict[int, list[int]] = {}   # container -> its stack's bodies
         self._stack_boxes: dict[int, list] = {}
         self._stack_cell: dict[int, float] = {}
         self._build_static()
@@ -207,18 +211,32 @@ class PlanningScene:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def _static_body(self, name: str, halves: list, centres: list,
-                     base: np.ndarray | None = None) -> int:
+    def _compound_bodies(self, name: str, kinds: list, halves: list, radii: list,
+                         lengths: list, centres: list, orientations: list,
+                         base: np.ndarray | None = None) -> list[int]:
+        """Static bodies of these shapes (frames relative to `base`), at most
+        MAX_COMPOUND_SHAPES shapes each, every one an obstacle called `name`."""
         c = self.client
         if base is None:
             base = np.eye(4)
-        col = pb.createCollisionShapeArray([pb.GEOM_BOX] * len(halves), halfExtents=halves,
-                                           collisionFramePositions=centres, physicsClientId=c)
         quat = _quat_from_matrix(base[:3, :3])
-        body = pb.createMultiBody(0.0, col, basePosition=base[:3, 3].tolist(),
-                                  baseOrientation=quat, physicsClientId=c)
-        self.obstacles[body] = name
-        return body
+        bodies = []
+        for i in range(0, len(kinds), MAX_COMPOUND_SHAPES):
+            part = slice(i, i + MAX_COMPOUND_SHAPES)
+            col = pb.createCollisionShapeArray(
+                kinds[part], radii=radii[part], halfExtents=halves[part],
+                lengths=lengths[part], collisionFramePositions=centres[part],
+                collisionFrameOrientations=orientations[part], physicsClientId=c)
+            body = pb.createMultiBody(0.0, col, basePosition=base[:3, 3].tolist(),
+                                      baseOrientation=quat, physicsClientId=c)
+            self.obstacles[body] = name
+            bodies.append(body)
+        return bodies
+
+    def _remove_bodies(self, bodies: list[int]) -> None:
+        for body in bodies:
+            pb.removeBody(body, physicsClientId=self.client)
+            del self.obstacles[body]
 
     def _build_static(self) -> None:
         """One static body of the cell (every container's floor and walls, the conveyor, the
@@ -256,19 +274,13 @@ class PlanningScene:
         height = top - lay.floor_z
         self._parts.append(('pedestal', np.array([px, py, lay.floor_z + height / 2]), np.eye(3),
                             np.array([radius, height / 2]), True))
-        c = self.client
-        kinds = [pb.GEOM_CYLINDER if cyl else pb.GEOM_BOX for *_, cyl in self._parts]
-        col = pb.createCollisionShapeArray(
-            kinds, radii=[float(h[0]) if cyl else 0.0 for *_, h, cyl in self._parts],
-            halfExtents=[h.tolist() if not cyl else [0.0, 0.0, 0.0]
-                         for *_, h, cyl in self._parts],
-            lengths=[2.0 * float(h[1]) if cyl else 0.0 for *_, h, cyl in self._parts],
-            collisionFramePositions=[p[1].tolist() for p in self._parts],
-            collisionFrameOrientations=[_quat_from_matrix(p[2]) for p in self._parts],
-            physicsClientId=c)
-        body = pb.createMultiBody(0.0, col, physicsClientId=c)
-        self.obstacles[body] = 'cell'
-        self._cell_body = body
+        self._cell_bodies = set(self._compound_bodies(
+            'cell', [pb.GEOM_CYLINDER if cyl else pb.GEOM_BOX for *_, cyl in self._parts],
+            [h.tolist() if not cyl else [0.0, 0.0, 0.0] for *_, h, cyl in self._parts],
+            [float(h[0]) if cyl else 0.0 for *_, h, cyl in self._parts],
+            [2.0 * float(h[1]) if cyl else 0.0 for *_, h, cyl in self._parts],
+            [p[1].tolist() for p in self._parts],
+            [_quat_from_matrix(p[2]) for p in self._parts]))
 
     def _part_name(self, point: np.ndarray) -> str:
         """The part of the cell body nearest a point (base frame)."""
@@ -291,11 +303,7 @@ class PlanningScene:
         over the heightmap's rows). None: that container is empty. Returns the number of
         boxes the stack became."""
         k = self.layout._index(container)
-        c = self.client
-        old = self._stack_bodies.pop(k, None)
-        if old is not None:
-            pb.removeBody(old, physicsClientId=c)
-            del self.obstacles[old]
+        self._remove_bodies(self._stack_bodies.pop(k, []))
         self._stack_boxes[k] = []
         if heightmap_m is None or np.size(heightmap_m) == 0:
             return 0
@@ -321,9 +329,10 @@ class PlanningScene:
                             b[:, 4] / 2], axis=1)
         self._stack_boxes[k] = boxes
         self._stack_cell[k] = cell
-        self._stack_bodies[k] = self._static_body(f'container_{k} stack', halves.tolist(),
-                                                  centres.tolist(),
-                                                  self.layout.base_from_container(k))
+        n = len(boxes)
+        self._stack_bodies[k] = self._compound_bodies(
+            f'container_{k} stack', [pb.GEOM_BOX] * n, halves.tolist(), [0.0] * n, [0.0] * n,
+            centres.tolist(), [[0.0, 0.0, 0.0, 1.0]] * n, self.layout.base_from_container(k))
         return len(boxes)
 
     def set_stacks(self, heightmaps, cell: float | None = None) -> int:
@@ -348,10 +357,10 @@ class PlanningScene:
 
     def _name(self, body: int, point: np.ndarray) -> str:
         name = self.obstacles.get(body, f'body {body}')
-        if body == self._cell_body:
+        if body in self._cell_bodies:
             name = self._part_name(point)
         for k, stack in self._stack_bodies.items():
-            if body != stack:
+            if body not in stack:
                 continue
             p = np.linalg.inv(self.layout.base_from_container(k)) @ np.append(point, 1.0)
             x, y = (p[:2] / self._stack_cell[k]).astype(int)
@@ -411,7 +420,7 @@ class PlanningScene:
                                                    physicsClientId=c)
                 bodies.append((held[m], PARCEL, cfg.clearance if m == 1 else 0.0))
             hit = None
-            stacks = set(self._stack_bodies.values())
+            stacks = {b for bodies in self._stack_bodies.values() for b in bodies}
             for body, label, need in bodies:
                 for obstacle in obstacles:
                     if m == 2 and body == held[2] and obstacle in stacks:

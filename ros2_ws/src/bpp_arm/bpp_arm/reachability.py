@@ -164,10 +164,11 @@ def _stacks_key(heightmaps_m) -> tuple:
 
 def _key(layout: CellLayout, robot: str, config: CollisionConfig, cell: float,
          height_step: float, band_step: float) -> str:
-    # The map has no stack: only what the links and the tool clear matters.
+    # The map has no stack: only what the links and the tool clear matters. The last item is
+    # the map's format version (7: built with every part of a cell of more than 16 parts).
     scene = {k: v for k, v in asdict(config).items() if not k.startswith('stack')}
     text = json.dumps([asdict(layout), robot, scene, cell, height_step, band_step,
-                       list(MAP_BRANCHES), 6],
+                       list(MAP_BRANCHES), 7],
                       sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 

@@ -4,6 +4,8 @@ alternatives (bpp_arm.planning) in the cell's two-container layout."""
 import numpy as np
 import pytest
 
+import pybullet as pb
+
 from bpp_arm.collision import MOVING_LINKS, PARCEL, PlanningScene, stack_boxes, TOOL
 from bpp_arm.layout import CellLayout
 from bpp_arm.planning import (CollisionError, parcel_modes, PHASES, PickPlaceConfig,
@@ -51,6 +53,51 @@ def test_the_scene_holds_every_container_the_conveyor_and_the_pedestal(scene):
     # The wall of each container next to the arm is the one facing the base.
     # Every frame's y points toward the arm (bpp_arm.layout): its y+ wall.
     assert scene._arm_side == {'container_0 wall y+', 'container_1 wall y+'}
+
+
+def _obstacles_at(scene, points) -> list[set[str]]:
+    """The scene's obstacles touching a 1 mm ball at each point (base frame)."""
+    c = scene.client
+    ball = pb.createMultiBody(0.0, pb.createCollisionShape(pb.GEOM_SPHERE, radius=0.001,
+                                                           physicsClientId=c),
+                              physicsClientId=c)
+    found = []
+    try:
+        for point in points:
+            pb.resetBasePositionAndOrientation(ball, list(point), [0, 0, 0, 1],
+                                               physicsClientId=c)
+            found.append({scene.obstacles[body] for body in scene.obstacles
+                          if pb.getClosestPoints(ball, body, 0.0, physicsClientId=c)})
+    finally:
+        pb.removeBody(ball, physicsClientId=c)
+    return found
+
+
+def test_every_box_of_a_stack_of_many_is_an_obstacle(scene):
+    # PyBullet keeps only 16 shapes of one compound: a stack of 40 boxes (a staircase) must
+    # still have every step in the scene.
+    heights = np.zeros((120, 80))
+    for x in range(40):
+        heights[2 + 2 * x:4 + 2 * x, 10:30] = 0.05 + 0.015 * x
+    scene.set_stack(heights, 0.01, 0)
+    boxes = scene._stack_boxes[0]
+    assert len(boxes) > 32
+    # A point 1 cm under each box's top, in its middle (container 0's frame -> base).
+    inside = [((x0 + x1) / 2 * 0.01, (y0 + y1) / 2 * 0.01, top - 0.01)
+              for x0, y0, x1, y1, top in boxes]
+    found = _obstacles_at(scene, LAYOUT.container_to_base(np.array(inside), 0))
+    scene.set_stacks(None)
+    assert all('container_0 stack' in f for f in found), \
+        [b for b, f in zip(boxes, found) if 'container_0 stack' not in f]
+
+
+def test_every_part_of_a_three_container_cell_is_an_obstacle():
+    layout = CellLayout.for_cell(3, container_size=(0.6, 0.4, 0.4))
+    with PlanningScene(layout) as s:
+        assert len(s._parts) > 16
+        found = _obstacles_at(s, [part[1] for part in s._parts])
+    assert all(f == {'cell'} for f in found), \
+        [part[0] for part, f in zip(s._parts, found) if f != {'cell'}]
 
 
 @pytest.mark.parametrize('k', [0, 1])
