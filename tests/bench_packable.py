@@ -4,7 +4,9 @@ same unseen metric cuts in the structured environment of the cell's container (1
 decided as the agent node decides, with the robot-packable mask and refine loop
 (bpp_sim.robot_packable with bpp_arm.reachability, as `robot_packable` true) and without.
 Every parcel is decided in turn; one that fits nowhere goes to the reject lane (the demo's
-protocol). Prints per sequence and min / median / max over them: utilization with and
+protocol). When the arm reaches none of the extreme points, the extreme points of the region
+it reaches are offered (`reachable_extremes`; `--no-extremes`: the reject lane). Prints per
+sequence and min / median / max over them: utilization with and
 without, the difference, the decision time (candidates, mask, policy and every swept check,
 process CPU and wall) and the swept checks per decision.
 
@@ -29,7 +31,7 @@ from bpp_arm.reachability import PlaceChecker
 from bpp_sim.packing.candidates import heightmap_candidates, heightmaps_after
 from bpp_sim.packing.container import ContainerSpec
 from bpp_sim.packing.datasets import metric_cut
-from bpp_sim.robot_packable import REFINE_TRIES, reach_mask, select
+from bpp_sim.robot_packable import reach_mask, reachable_extremes, REFINE_TRIES, select
 
 SIZE, CELL, MARGIN, RELEASE = (1.2, 0.8, 0.8), 0.01, 0.02, 0.01
 SETTING = dict(orientations='yaw', rule='com', generator='extreme', support_ratio=0.8,
@@ -38,12 +40,12 @@ LOOKAHEAD = 5
 
 
 def run(seed: int, policy, checker: PlaceChecker | None, quick_check: bool = True,
-        agreement: dict | None = None) -> dict:
+        agreement: dict | None = None, extremes: bool = True) -> dict:
     spec = ContainerSpec.from_metres(SIZE, CELL)
     seq = metric_cut(seed)
     cells = np.zeros((1,) + spec.shape, dtype=np.int32)
     policy.reset()
-    volume, cpu, wall, checks, looks = 0.0, [], [], [], []
+    volume, cpu, wall, checks, looks, fallback = 0.0, [], [], [], [], [0]
     sizes = [spec.box_cells(b.size, MARGIN) for b in seq.boxes]
     for n, b in enumerate(seq.boxes):
         t0, c0 = time.perf_counter(), time.process_time()
@@ -84,8 +86,13 @@ def run(seed: int, policy, checker: PlaceChecker | None, quick_check: bool = Tru
         action = None
         if mask.any():
             if checker is not None:
-                mask = reach_mask(checker, cands, mask, CELL, b.size[2], RELEASE,
-                                  SETTING['orientations'], heights)
+                def reach(cs, m):
+                    return reach_mask(checker, cs, m, CELL, b.size[2], RELEASE,
+                                      SETTING['orientations'], heights)
+                mask = reach(cands, mask)
+                if not mask.any() and extremes:
+                    cands, mask = reachable_extremes(cells, box, spec.height, reach, **SETTING)
+                    fallback[0] += 1
             if mask.any():
                 nxt = np.array(sizes[n + 1:n + 1 + LOOKAHEAD], dtype=np.float32).reshape(-1, 3)
                 obs = {'heightmaps': cells.astype(np.float32),
@@ -102,7 +109,7 @@ def run(seed: int, policy, checker: PlaceChecker | None, quick_check: bool = Tru
             volume += float(np.prod(b.size))
     return {'utilization': volume / float(np.prod(SIZE)), 'cpu_ms': 1e3 * np.array(cpu),
             'wall_ms': 1e3 * np.array(wall), 'checks': np.array(checks),
-            'looks': np.array(looks)}
+            'looks': np.array(looks), 'extremes': fallback[0]}
 
 
 def mmm(values) -> str:
@@ -116,6 +123,10 @@ def main() -> None:
     ap.add_argument('--seeds', default='1000000-1000019')
     ap.add_argument('--no-quick', action='store_true',
                     help='without the quick descend check before the swept one')
+    ap.add_argument('--no-extremes', action='store_true',
+                    help='when the mask leaves none of the extreme points, the box goes to the '
+                         'reject lane (default: the extreme points of the region the arm '
+                         'reaches are offered, bpp_sim.robot_packable.reachable_extremes)')
     ap.add_argument('--profile', action='store_true',
                     help='run the masked episodes under cProfile and print where their time '
                          'went (the functions by cumulative time)')
@@ -131,7 +142,7 @@ def main() -> None:
                                                   orientations='yaw', candidates='extreme')
     policy = make_policy(args.policy, **kwargs)
     checker = PlaceChecker(CellLayout.for_cell(1, SIZE))
-    rows, cpu, wall, checks, looks = [], [], [], [], []
+    rows, cpu, wall, checks, looks, extremes = [], [], [], [], [], 0
     agreement = {} if args.agreement else None
     profiler = None
     if args.profile:
@@ -142,7 +153,8 @@ def main() -> None:
             free = run(s, policy, None)
             if profiler is not None:
                 profiler.enable()
-            packable = run(s, policy, checker, not args.no_quick, agreement)
+            packable = run(s, policy, checker, not args.no_quick, agreement,
+                           not args.no_extremes)
             if profiler is not None:
                 profiler.disable()
             rows.append((s, free['utilization'], packable['utilization']))
@@ -150,6 +162,7 @@ def main() -> None:
             wall.append(packable['wall_ms'])
             checks.append(packable['checks'])
             looks.append(packable['looks'])
+            extremes += packable['extremes']
             chose = (packable['checks'] + packable['looks']) > 0
             print(f'{s}: utilization {free["utilization"]:.3f} without the mask, '
                   f'{packable["utilization"]:.3f} with it; {int(chose.sum())} of '
@@ -171,7 +184,8 @@ def main() -> None:
     print(f'swept checks per decision: median {np.median(checks):.0f}, mean {checks.mean():.2f}'
           f', max {checks.max()}; quick descend looks: mean {looks.mean():.2f}, max '
           f'{looks.max()}; decisions with neither (nothing feasible and reachable): '
-          f'{int(((checks + looks) == 0).sum())}')
+          f'{int(((checks + looks) == 0).sum())}; decisions offered the reachable extreme '
+          f'points (the extreme points all out of reach): {extremes}')
     if profiler is not None:
         import pstats
         pstats.Stats(profiler).sort_stats('cumulative').print_stats(25)

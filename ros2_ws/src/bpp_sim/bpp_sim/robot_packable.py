@@ -7,6 +7,12 @@ Two layers, both from bpp_arm.reachability:
    straight descend against the observed stacks as the planning scene grows them: candidates
    the arm cannot reach without a link or tool collision with the cell, or whose tool would
    meet a neighbour, are masked before the policy sees them.
+   When the mask leaves none of the generator's candidates, `reachable_extremes` offers the
+   extreme points of the region the arm reaches instead: every position the rules allow and
+   the arm reaches, kept where it is blocked toward -x and -y (by a higher neighbour, a wall,
+   or a position the arm cannot reach). The generator's points assume a robot that reaches
+   everywhere; these are its points for this arm (an empty container's origin corner may be
+   out of the arm's reach low, the place beside it a few centimetres in is not).
 2. `select`: the policy picks among the rest; its choice is first looked at quickly
    (`quick(index)`, optional: the straight descend against the observed stacks), then
    planned in full against them (`check(index)`: None when the plan clears, else the
@@ -22,8 +28,11 @@ from typing import Callable
 
 import numpy as np
 
-from bpp_sim.packing.candidates import Candidates, ORIENTATIONS
+from bpp_sim.packing.candidates import Candidates, heightmap_candidates, ORIENTATIONS
 
+# At most this many reachable extreme points are offered (the lowest first): they are scored
+# by the policy like any candidate set.
+MAX_REACHABLE_EXTREMES = 256
 # How many of the policy's choices are planned in full before the box counts as unplaceable.
 REFINE_TRIES = 5
 # How many choices a quick look (select's `quick`) may refuse before the rest go to the full
@@ -63,6 +72,55 @@ def reach_mask(checker, cands: Candidates, mask: np.ndarray, cell: float,
                                  top[idx])
     out[idx] = ok
     return out
+
+
+Reach = Callable[[Candidates, np.ndarray], np.ndarray]
+
+
+def reachable_extremes(heightmaps: np.ndarray, box: tuple[int, int, int],
+                       container_height: int, reach: Reach,
+                       limit: int = MAX_REACHABLE_EXTREMES, **setting
+                       ) -> tuple[Candidates, np.ndarray]:
+    """Candidates at the extreme points of the region the arm reaches, with their mask.
+
+    Every grid position of `box` (cells) the rules of `setting` (heightmap_candidates'
+    keywords, the generator's own ignored) allow is passed to `reach` (candidates, mask ->
+    mask: what the arm reaches, e.g. `reach_mask`); of those it keeps, the ones blocked toward
+    -x and toward -y (the neighbour there is a wall, rests higher, or is not kept) are
+    returned, at most `limit`, the lowest first, in generation order within a height."""
+    setting = {k: v for k, v in setting.items()
+               if k not in ('generator', 'max_candidates', 'snap', 'snap_onto')}
+    grid, mask = heightmap_candidates(heightmaps, box, container_height, generator='grid',
+                                      **setting)
+    n = grid.count
+    if n == 0 or not mask[:n].any():
+        return Candidates.empty(0), np.zeros(0, dtype=bool)
+    ok = np.zeros(len(mask), dtype=bool)
+    ok[:n] = np.asarray(reach(grid, mask), dtype=bool)[:n] & mask[:n]
+    keep = np.zeros(n, dtype=bool)
+    hms = np.asarray(heightmaps)
+    shape = hms.shape[-2:]
+    # One (container, orientation) at a time: its positions on the container's grid.
+    part = grid.container[:n].astype(np.int64) * 64 + grid.orientation[:n]
+    for key in np.unique(part[ok[:n]]):
+        idx = np.flatnonzero(part == key)
+        x, y, z = grid.x[idx], grid.y[idx], grid.z[idx]
+        reached = np.zeros(shape, dtype=bool)
+        zmap = np.full(shape, np.iinfo(np.int32).max, dtype=np.int64)
+        reached[x, y] = ok[idx]
+        zmap[x, y] = z
+        px, py = np.maximum(x - 1, 0), np.maximum(y - 1, 0)
+        blocked_x = (x == 0) | ~reached[px, y] | (zmap[px, y] > z)
+        blocked_y = (y == 0) | ~reached[x, py] | (zmap[x, py] > z)
+        keep[idx] = ok[idx] & blocked_x & blocked_y
+    chosen = np.flatnonzero(keep)
+    chosen = chosen[np.argsort(grid.z[chosen], kind='stable')][:limit]
+    chosen.sort()
+    out = Candidates.empty(len(chosen))
+    for name in ('container', 'x', 'y', 'z', 'orientation', 'size'):
+        getattr(out, name)[:] = getattr(grid, name)[chosen]
+    out.count = len(chosen)
+    return out, np.ones(len(chosen), dtype=bool)
 
 
 def select(policy, obs: dict, info: dict, check: Callable[[int], str | None] | None,

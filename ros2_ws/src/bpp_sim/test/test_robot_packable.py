@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from bpp_sim.packing.candidates import Candidates
-from bpp_sim.robot_packable import candidate_tcp, reach_mask, select
+from bpp_sim.robot_packable import candidate_tcp, reach_mask, reachable_extremes, select
 
 reachability = pytest.importorskip('bpp_arm.reachability')
 layout_mod = pytest.importorskip('bpp_arm.layout')
@@ -144,3 +144,47 @@ def test_the_quick_look_refuses_a_descend_over_a_tall_stack(checker):
     assert why is not None and 'stack' in why
     assert checker.descend_check(1, np.array([0.6, 0.15, 0.05]), (0.2, 0.2, 0.1), 0,
                                  [None, None]) is None
+
+
+def _reach_where(ok):
+    """A reach function: the arm reaches a candidate where ok(x, y) (cells)."""
+    return lambda cands, mask: mask & ok(cands.x, cands.y)
+
+
+def test_reachable_extremes_are_the_corners_of_the_region_the_arm_reaches():
+    hm = np.zeros((1, 20, 10), dtype=np.int32)
+    setting = dict(orientations='none', rule='com', generator='extreme', support_ratio=0.8)
+    # The origin corner is out of reach, x >= 5 and y >= 3 is not: the region's corner.
+    reach = _reach_where(lambda x, y: (x >= 5) & (y >= 3))
+    cands, mask = reachable_extremes(hm, (4, 3, 2), 10, reach, **setting)
+    assert [(cands.at(i)['x'], cands.at(i)['y']) for i in np.flatnonzero(mask)] == [(5, 3)]
+    # A stack in the corner: the box beside it on the floor and on top of it are both corners
+    # of what the arm reaches (x >= 2), the lowest first.
+    hm[0, :6, :5] = 4
+    cands, mask = reachable_extremes(hm, (4, 3, 2), 10, _reach_where(lambda x, y: x >= 2),
+                                     **setting)
+    got = [(cands.at(i)['x'], cands.at(i)['y'], cands.at(i)['z']) for i in range(cands.count)]
+    assert mask.all() and (2, 0, 4) in got and (6, 0, 0) in got and (2, 5, 0) in got
+    assert all(x >= 2 for x, _, _ in got)
+    # Nothing reached: nothing offered.
+    cands, mask = reachable_extremes(hm, (4, 3, 2), 10, _reach_where(lambda x, y: x < 0),
+                                     **setting)
+    assert cands.count == 0 and not mask.any()
+
+
+def test_reachable_extremes_in_the_cell_offer_what_the_map_reaches(checker):
+    # A 0.12 x 0.23 x 0.26 m parcel into the cell's empty container: the one extreme point is
+    # the origin corner, which the arm does not reach low; the region's corners it does.
+    from bpp_sim.packing.candidates import heightmap_candidates
+    hm = np.zeros((2, 120, 80), dtype=np.int32)
+    box = (14, 25, 26)     # cells, with a 2 cm margin
+    setting = dict(orientations='yaw', rule='com', generator='extreme', support_ratio=0.8)
+    cands, mask = heightmap_candidates(hm[:1], box, 80, **setting)
+
+    def reach(cs, m):
+        return reach_mask(checker, cs, m, 0.01, 0.26, 0.01, 'yaw', [hm[0] * 0.01])
+    assert mask.any() and not reach(cands, mask).any()
+    ext, ext_mask = reachable_extremes(hm[:1], box, 80, reach, **setting)
+    assert ext_mask.sum() >= 1
+    assert reach(ext, ext_mask).all()
+    assert (ext.z[:ext.count] == 0).all()      # on the floor, the lowest first
