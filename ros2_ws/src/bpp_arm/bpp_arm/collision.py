@@ -372,6 +372,16 @@ class PlanningScene:
             return name + ' (arm side)'
         return name
 
+    def top_z(self) -> float:
+        """The highest point of every container's walls and stack as the scene holds it
+        (base z, m)."""
+        lay = self.layout
+        z = max(lay.wall_top_z(k) for k in range(lay.n_containers))
+        for k, boxes in self._stack_boxes.items():
+            if boxes:
+                z = max(z, lay.container_poses[k][2] + max(b[4] for b in boxes))
+        return float(z)
+
     # -- queries -----------------------------------------------------------------------------
 
     def set_joints(self, q: np.ndarray) -> None:

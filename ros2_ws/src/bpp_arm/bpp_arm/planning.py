@@ -394,10 +394,11 @@ def plan_pick_and_place(pick_tcp, place_tcp, yaw: float, *, pick_yaw: float = 0.
     tries its alternatives (the wrist turned by pi, descending on `cycle_branches`, higher
     transfers, a via point, the other IK branches) until one clears; when none does,
     a CollisionError names the link, the obstacle and the phase. Raises PlanningError before
-    anything moves. The first joint move (from q_start toward the pick) is not checked when
-    q_start is itself in collision or check_first_move is false (a failed goal left the arm
-    where it stopped). max_alternatives: how many plans at most (a quick check of a
-    candidate tries fewer). cycle_branches: IK
+    anything moves. A q_start itself in collision (a failed goal left the arm touching
+    something) is left straight up first, the TCP to the clearance above every container's
+    walls and stack, checked from its first clear sample on; with check_first_move false the
+    first joint move (from q_start toward the pick) is not checked instead. max_alternatives:
+    how many plans at most (a quick check of a candidate tries fewer). cycle_branches: IK
     branches on which the whole cycle (the approach's line, pick, lift, transfer, descend) is
     tried right after the turned wrist, the branch changes then falling in the approach and
     the retreat, without the parcel (default: the first plan's pick branch with its wrist
@@ -448,11 +449,24 @@ def plan_pick_and_place(pick_tcp, place_tcp, yaw: float, *, pick_yaw: float = 0.
         plan.planning_time = time.perf_counter() - started
         return plan
 
+    start_clear = scene.check(q0[None]) is None
+    if check_first_move and not start_clear:
+        # A start in collision (a failed goal left the arm touching something, low in a
+        # container): straight up out of it first, the way it came down, then the plan.
+        escape = _escape(q0, scene, cfg, limits, ctx.names)
+        rest = plan_pick_and_place(
+            pick, place, yaw, pick_yaw=pick_yaw, box_height=box_height,
+            obstacle_top_z=obstacle_top_z, obstacles=obstacles, parcel_radius=parcel_radius,
+            q_start=escape.positions[-1], q_end=q_final, config=cfg, scene=scene,
+            box_size=size, max_alternatives=max_alternatives, cycle_branches=cycle_branches,
+            place_branch=place_branch)
+        plan = _after(escape, rest, q0)
+        plan.planning_time = time.perf_counter() - started
+        return plan
     tried: list[tuple[_Variant, str]] = []
     collisions = []
-    # A start in collision (a failed goal left the arm touching something): the first joint
-    # move, out of it toward the pick, is not checked; everything after it is.
-    start_clear = check_first_move and scene.check(q0[None]) is None
+    # check_first_move false: the first joint move, out of the start toward the pick, is not
+    # checked; everything after it is.
     for variant in ctx.alternatives(first, scene):
         if len(tried) >= max_alternatives:
             break
@@ -462,7 +476,7 @@ def plan_pick_and_place(pick_tcp, place_tcp, yaw: float, *, pick_yaw: float = 0.
             tried.append((variant, str(exc)))
             continue
         skip = 0
-        if not start_clear:
+        if not check_first_move:
             skip = int(np.searchsorted(plan.trajectory.t, ctx.first_move_duration))
         hit = scene.check(plan.trajectory.positions[skip:], size,
                           parcel_modes(plan)[skip:])
@@ -483,6 +497,49 @@ def plan_pick_and_place(pick_tcp, place_tcp, yaw: float, *, pick_yaw: float = 0.
         + '; '.join(f'[{v.describe()}] {why}' for v, why in tried[1:4])
         + (' ...' if len(tried) > 4 else ''), hit.body, hit.obstacle, phase,
         [(v.describe(), why) for v, why in tried])
+
+
+def _escape(q0: np.ndarray, scene, cfg: PickPlaceConfig, limits: MotionLimits,
+            names: list[str]) -> SampledTrajectory:
+    """Straight up from a start in collision until the TCP is the clearance above every
+    container's walls and stack, checked from its first sample clear of the scene on (before
+    that the arm is leaving what it touches)."""
+    to_line, up, _ = _straight_up(q0, scene.top_z() + cfg.clearance, cfg, limits, names)
+    escape = concatenate([('approach', to_line), ('approach', up)])
+    q = escape.positions
+    first = next((i for i in range(0, len(q), 4) if scene.check(q[i:i + 1]) is None), None)
+    if first is None:
+        hit = scene.check(q[-1:])
+        raise CollisionError(
+            f'the arm starts in collision and going straight up does not clear it: the '
+            f'{hit.body} still meets the {hit.obstacle} at the top', hit.body, hit.obstacle,
+            'approach', [])
+    hit = scene.check(q[first:])
+    if hit is not None:
+        raise CollisionError(
+            f'the arm starts in collision and going straight up out of it the {hit.body} '
+            f'hits the {hit.obstacle} ({hit.describe()})', hit.body, hit.obstacle, 'approach',
+            [])
+    return escape
+
+
+def _after(escape: SampledTrajectory, plan: PickPlacePlan, q0: np.ndarray) -> PickPlacePlan:
+    """The plan preceded by the escape, both in its approach phase."""
+    d = escape.duration
+    rest = plan.trajectory
+    trajectory = SampledTrajectory(
+        list(rest.joint_names), np.concatenate([escape.t, rest.t[1:] + d]),
+        np.concatenate([escape.positions, rest.positions[1:]]),
+        np.concatenate([escape.velocities, rest.velocities[1:]]),
+        np.concatenate([escape.accelerations, rest.accelerations[1:]]))
+    phases = [(name, 0.0 if i == 0 else start + d, end + d)
+              for i, (name, start, end) in enumerate(plan.phases)]
+    trajectory.segments = list(phases)
+    return replace(plan, trajectory=trajectory, phases=phases,
+                   suction_on_time=plan.suction_on_time + d,
+                   suction_off_time=plan.suction_off_time + d,
+                   waypoints={**plan.waypoints, 'start': q0, 'escaped': escape.positions[-1]},
+                   variant=f'straight up out of a collision first, then {plan.variant}')
 
 
 def parcel_modes(plan: PickPlacePlan) -> np.ndarray:
@@ -719,6 +776,24 @@ class _Context:
             variant=v.describe())
 
 
+def _straight_up(q_now: np.ndarray, top_z: float, cfg: PickPlaceConfig,
+                 limits: MotionLimits, names: list[str]
+                 ) -> tuple[SampledTrajectory, SampledTrajectory, float]:
+    """From the measured joints q_now, tool down at their TCP position and yaw: a small joint
+    move onto the straight line (it takes out what a contact tilted), the line straight up to
+    top_z (at least approach_height up), and the TCP's height at its top."""
+    pose = forward(q_now, cfg.robot)
+    tcp = pose[:3, 3] + cfg.tcp_offset * pose[:3, 2]
+    yaw = math.atan2(pose[1, 0], pose[0, 0])
+    top = np.array([tcp[0], tcp[1], max(float(top_z), tcp[2] + cfg.approach_height)])
+    up = _line('retreat', tcp, top, yaw, q_now, cfg, limits, exact_start=False)
+    try:
+        to_line = time_joint_motion(q_now, up.positions[0], limits, cfg.sample_dt, names)
+    except TimingError as exc:
+        raise PlanningError(f'straight up: {exc}') from None
+    return to_line, up, float(top[2])
+
+
 def plan_retreat(q_now: np.ndarray, transfer_tcp_z: float, q_end: np.ndarray,
                  config: PickPlaceConfig | None = None) -> PickPlacePlan:
     """The rest of a cycle after the parcel touched down early (released where it stopped):
@@ -733,13 +808,8 @@ def plan_retreat(q_now: np.ndarray, transfer_tcp_z: float, q_end: np.ndarray,
     for label, q in (('q_now', q0), ('q_end', q_final)):
         if q.shape != (6,) or not np.all(np.isfinite(q)):
             raise PlanningError(f'{label} must be 6 finite joint positions, got {q!r}')
-    pose = forward(q0, cfg.robot)
-    tcp = pose[:3, 3] + cfg.tcp_offset * pose[:3, 2]
-    yaw = math.atan2(pose[1, 0], pose[0, 0])
-    top = np.array([tcp[0], tcp[1], max(float(transfer_tcp_z), tcp[2] + cfg.approach_height)])
-    up = _line('retreat', tcp, top, yaw, q0, cfg, limits, exact_start=False)
+    to_line, up, top_z = _straight_up(q0, transfer_tcp_z, cfg, limits, names)
     try:
-        to_line = time_joint_motion(q0, up.positions[0], limits, cfg.sample_dt, names)
         to_end = time_joint_motion(up.positions[-1], q_final, limits, cfg.sample_dt, names)
     except TimingError as exc:
         raise PlanningError(f'retreat: {exc}') from None
@@ -752,6 +822,6 @@ def plan_retreat(q_now: np.ndarray, transfer_tcp_z: float, q_end: np.ndarray,
                             + '; '.join(report.violations))
     return PickPlacePlan(trajectory=trajectory, phases=phases, suction_on_time=math.inf,
                          suction_off_time=math.inf, robot=cfg.robot, tcp_offset=cfg.tcp_offset,
-                         transfer_tcp_z=float(top[2]),
+                         transfer_tcp_z=top_z,
                          waypoints={'start': q0, 'above_place': up.positions[-1],
                                     'end': q_final})

@@ -139,6 +139,41 @@ def test_no_plan_is_a_collision_error_naming_link_and_obstacle(scene):
     assert any('container_0 wall y+ (arm side)' in why for _, why in err.value.tried)
 
 
+def test_a_start_in_collision_goes_straight_up_out_of_it_first(scene):
+    # Where a failed goal can leave the arm: set down low in a pit of a 0.4 m stack (the
+    # stack all round the box's footprint), the wrist inside the stack.
+    from bpp_arm.kinematics import forward
+    scene.set_stacks(None)
+    size, centre = (0.2, 0.2, 0.1), (0.6, 0.4, 0.05)
+    down = _plan(centre, size, scene=scene)
+    t_end = dict((n, e) for n, _, e in down.phases)['descend']
+    q_low = down.trajectory.positions[np.searchsorted(down.trajectory.t, t_end)]
+    heights = np.full((120, 80), 0.4)
+    heights[50:70, 30:50] = 0.0
+    scene.set_stack(heights, 0.01, 0)
+    try:
+        assert scene.check(q_low[None]) is not None          # it starts in collision
+        top, obstacles = LAYOUT.transfer_obstacles(0, [heights, None])
+        plan = plan_pick_and_place(
+            LAYOUT.pick_tcp(0.2), LAYOUT.place_tcp(np.array([0.2, 0.2, 0.5]), 0.21, 0), 0.0,
+            box_height=0.2, obstacle_top_z=top, obstacles=obstacles, parcel_radius=0.15,
+            q_start=q_low, q_end=LAYOUT.ready_q(), config=CFG, scene=scene,
+            box_size=(0.2, 0.2, 0.2))
+        q = plan.trajectory.positions
+        assert plan.variant.startswith('straight up') and np.allclose(q[0], q_low)
+        # The TCP rises at the place's x, y until it is above the stack, and from the first
+        # sample clear of the scene on nothing touches anything.
+        pose = forward(q, 'ur10')
+        tcp = pose[:, :3, 3] + LAYOUT.tcp_offset * pose[:, :3, 2]
+        above = int(np.argmax(tcp[:, 2] > scene.top_z()))
+        assert above > 0 and np.abs(tcp[:above, :2] - tcp[0, :2]).max() < 0.005
+        first = next(i for i in range(len(q)) if scene.check(q[i:i + 1]) is None)
+        assert scene.check(q[first:], (0.2, 0.2, 0.2), parcel_modes(plan)[first:]) is None
+        assert plan.suction_on_time > plan.phases[0][1] and plan.phases[0][0] == 'approach'
+    finally:
+        scene.set_stacks(None)
+
+
 def test_no_plan_over_a_tall_stack_names_the_stack(scene):
     heights = np.zeros((120, 80))
     heights[:, 35:] = 0.6        # the arm's side of container 1 (its y+ half)
