@@ -37,7 +37,7 @@ import numpy as np
 import pybullet as pb
 
 from bpp_arm.kinematics import forward, JOINT_NAMES
-from bpp_arm.layout import CellLayout
+from bpp_arm.layout import CellLayout, TOOL_RADIUS
 
 # The arm links that move (base_link stands on the pedestal).
 MOVING_LINKS: tuple[str, ...] = ('shoulder_link', 'upper_arm_link', 'forearm_link',
@@ -59,7 +59,7 @@ class CollisionConfig:
     # Least distance (m) between a link, the tool or the held parcel and the scene.
     clearance: float = 0.01
     # The suction tool: a cylinder of this radius (m) from tool0 to the cup face.
-    tool_radius: float = 0.03
+    tool_radius: float = TOOL_RADIUS
     # The held parcel in its last approach is checked this much (m) smaller on every side
     # (it goes down beside its neighbours), with no clearance.
     place_slack: float = 0.015

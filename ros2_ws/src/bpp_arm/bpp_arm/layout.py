@@ -47,8 +47,12 @@ from bpp_arm.kinematics import (HOME, inverse_batch, nearest_within_limits, robo
                                 tool_down_pose)
 from bpp_arm.planning import Obstacle
 
-# Suction cup face along tool0's z (m) of the cell's tool.
+# Suction cup face along tool0's z (m) of the cell's tool, and the tool's radius (m): a
+# cylinder from the flange to the cup face, in the planner's scene and in the simulated cell.
 DEFAULT_TCP_OFFSET = 0.10
+TOOL_RADIUS = 0.03
+# The ready pose's cup face this far (m) above the tallest parcel the container takes.
+READY_CLEARANCE = 0.05
 # IK branch of the ready pose (kinematics.inverse_batch numbering): elbow up, wrist 2 at
 # -pi/2 like HOME. Of the eight it reaches the most of the default container (99.5% of the
 # cells x heights, tool down), and as much of its mirror on the -y side; the planner then
@@ -402,9 +406,13 @@ class CellLayout:
         frames['world'] = world_pose_in_base()
         return frames
 
-    def ready_q(self, robot: str = 'ur10', height: float = 0.25) -> np.ndarray:
+    def ready_q(self, robot: str = 'ur10', height: float | None = None) -> np.ndarray:
         """Joint positions with the TCP `height` above the pick station, tool down: where each
-        cycle starts and ends (the arm waits there for the next parcel)."""
+        cycle starts and ends (the arm waits there for the next parcel). Default: the
+        container's height and READY_CLEARANCE above the belt, so the tool waits clear of the
+        tallest parcel the cell can pack when it rides into the station."""
+        if height is None:
+            height = self.container_size[2] + READY_CLEARANCE
         tcp = np.asarray(self.pick_station, float) + np.array([0.0, 0.0, height])
         pose = tool_down_pose(tcp, self.pick_yaw)
         pose[:3, 3] = tcp - self.tcp_offset * pose[:3, 2]
@@ -412,7 +420,8 @@ class CellLayout:
         q = nearest_within_limits(sols[0, READY_BRANCH], HOME, robot) \
             if valid[0, READY_BRANCH] else None
         if q is None:
-            raise ValueError(f'the pick station {self.pick_station} is out of reach')
+            raise ValueError(f'the ready pose, the TCP {height:.2f} m above the pick station '
+                             f'{self.pick_station}, is out of reach')
         return q
 
     def workspace_points(self, cell: float = 0.1) -> np.ndarray:

@@ -10,6 +10,10 @@ UR10 meshes (visual and collision shapes are a few centimetres off; masses are t
 
 Frames of the file: the root link is `world` (fixed to `base_link`); the UR DH base frame `base`
 is `base_link` turned by pi about z; `tool0` is the flange frame of the real driver.
+
+`tool=(length, radius)` adds the suction tool as a link of the arm (`suction_tool`, fixed to
+tool0): a cylinder from the flange to the cup face along tool0's z, so a simulation's tool
+collides like the arm's links (the planner's scene models the same cylinder).
 """
 
 from __future__ import annotations
@@ -32,6 +36,9 @@ _PACKAGE_URL = 'package://example-robot-data/'
 # the UR10e variant keeps that split with the UR10e shoulder and elbow offsets (ur_description).
 _UR10E_SHOULDER_OFFSET = 0.176
 _UR10E_ELBOW_OFFSET = 0.137
+
+
+TOOL_LINK = 'suction_tool'
 
 
 class URDFError(RuntimeError):
@@ -84,8 +91,33 @@ def _ur10e_text(ur10_text: str) -> str:
     return '<?xml version="1.0" encoding="utf-8"?>\n' + ET.tostring(root, encoding='unicode')
 
 
-def ur10_urdf_path(variant: str = 'ur10') -> str:
-    """Path of a PyBullet-loadable URDF of the arm (`ur10` or `ur10e`), cached on first call.
+def _with_tool(text: str, length: float, radius: float) -> str:
+    """The URDF with the suction tool as a link fixed to tool0: a cylinder of `radius` from
+    the flange to the cup face `length` along tool0's z."""
+    if not (length > 0 and radius > 0):
+        raise URDFError(f'the tool needs a length and a radius > 0 m, got {length}, {radius}')
+    root = ET.fromstring(text)
+    mass = 0.5   # kg: a suction gripper's
+    inertia = mass * (3 * radius ** 2 + length ** 2) / 12
+    cylinder = f'<cylinder radius="{radius!r}" length="{length!r}"/>'
+    link = ET.fromstring(
+        f'<link name="{TOOL_LINK}"><inertial><mass value="{mass}"/>'
+        f'<origin xyz="0 0 {length / 2!r}"/><inertia ixx="{inertia!r}" ixy="0" ixz="0" '
+        f'iyy="{inertia!r}" iyz="0" izz="{mass * radius ** 2 / 2!r}"/></inertial>'
+        f'<visual><origin xyz="0 0 {length / 2!r}"/><geometry>{cylinder}</geometry></visual>'
+        f'<collision><origin xyz="0 0 {length / 2!r}"/><geometry>{cylinder}</geometry>'
+        f'</collision></link>')
+    joint = ET.fromstring(
+        f'<joint name="tool0-{TOOL_LINK}_fixed_joint" type="fixed"><parent link="tool0"/>'
+        f'<child link="{TOOL_LINK}"/><origin xyz="0 0 0" rpy="0 0 0"/></joint>')
+    root.append(link)
+    root.append(joint)
+    return '<?xml version="1.0" encoding="utf-8"?>\n' + ET.tostring(root, encoding='unicode')
+
+
+def ur10_urdf_path(variant: str = 'ur10', tool: tuple[float, float] | None = None) -> str:
+    """Path of a PyBullet-loadable URDF of the arm (`ur10` or `ur10e`), cached on first call;
+    tool: (length, radius) m of the suction tool added as a link (`TOOL_LINK`).
 
     Raises URDFError when example-robot-data is missing or the variant is unknown.
     """
@@ -95,6 +127,8 @@ def ur10_urdf_path(variant: str = 'ur10') -> str:
     text = source.read_text(encoding='utf-8').replace(_PACKAGE_URL, str(share) + '/')
     if variant == 'ur10e':
         text = _ur10e_text(text)
+    if tool is not None:
+        text = _with_tool(text, float(tool[0]), float(tool[1]))
     # The name carries a digest of the content, so a moved venv or a new package version gets
     # its own file and an existing one never needs rewriting.
     digest = hashlib.sha256(text.encode('utf-8')).hexdigest()[:12]

@@ -225,7 +225,7 @@ def test_an_arm_that_enters_the_descend_already_lagging_has_failed_not_touched_d
     """A starved monitor loop sees a stuck arm first in the descend: that is a failure."""
     start, end = next((s, e) for name, s, e in plan.phases if name == 'descend')
     tracker = ExecutionTracker(plan, contact_tolerance=0.05)
-    q_stuck, _ = plan.trajectory.state_at(0.6)
+    q_stuck, _ = plan.trajectory.state_at(0.1)
     first = tracker.update(0.02, 1.0, q_stuck)              # still on the plan
     assert not first.failure
     late = tracker.update(0.5 * (start + end) - 0.02, 1.0, q_stuck)   # the next look: descend

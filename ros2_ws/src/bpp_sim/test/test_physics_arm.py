@@ -274,3 +274,30 @@ def test_a_heavy_parcel_stays_on_its_grasp_through_the_transfer(cell):
     assert grip is not None and slip < 0.008
     assert cell.set_suction(False) == 'heavy'
     cell.remove_parcel('heavy')
+
+
+def test_the_suction_tool_collides_and_the_ready_pose_clears_the_tallest_parcel():
+    from bpp_arm.urdf import TOOL_LINK
+    c = Cell(CellConfig(with_arm=True))
+    try:
+        layout = layout_mod.CellLayout()
+        assert c.arm.link_names[c.arm.tool] == TOOL_LINK
+        # The tallest parcel the container takes rides into the station under the waiting arm.
+        tall = layout.container_size[2] - 0.01
+        c.feed_conveyor([ParcelSpec.from_size('tall', (0.3, 0.3, tall))])
+        c.step(12.0)
+        assert c.at_pick_station() == 'tall'
+        assert not c.arm_contacts()
+        names, q, _ = c.joint_states()
+        np.testing.assert_allclose(q, layout.ready_q(), atol=0.01)
+        # The tool is a body: held 5 cm into the parcel's top, it is pushed off it (a ghost
+        # tool would stay inside), and the parcel on the belt is not counted as a contact.
+        pick = layout.ready_q(height=tall - 0.05)
+        c.arm.reset_joints(pick)
+        c.step(0.3)
+        tcp, _ = c.arm.tcp_pose()
+        _, pos, _ = c.box_poses(['tall'], conveyor=True)
+        assert tcp[2] - (pos[0][2] + tall / 2) > -0.01 or \
+            np.hypot(*(tcp[:2] - pos[0][:2])) > 0.1
+    finally:
+        c.close()

@@ -415,10 +415,10 @@ class Cell:
         return box_id
 
     def arm_contacts(self) -> set[tuple[str, str]]:
-        """What the arm's links (the suction tool is wrist 3's end) touch now among the
+        """What the arm's links (and the suction tool, `suction_tool`) touch now among the
         containers' walls, the parcels filed in a container, the conveyor and the pedestal,
-        as (link, obstacle) pairs; the held parcel and the parcels on the belt are not
-        counted (the held one touches the cup by design)."""
+        as (link, obstacle) pairs; the held parcel, the parcels on the belt and the cup on
+        the parcel it let go last are not counted (they touch the cup by design)."""
         self._need_arm()
         c = self.world.client
         names = {b: f'container_{k}' for k, b in enumerate(self.container_bodies)}
@@ -430,7 +430,10 @@ class Cell:
         out = set()
         for pt in pb.getContactPoints(bodyA=self.arm.body, physicsClientId=c):
             # The contact manifolds also hold points still apart (up to Bullet's contact
-            # breaking threshold, about 2 cm): only touching or penetrating ones count.
+            # breaking threshold, about 2 cm): only touching or penetrating ones count. The
+            # cup on the top of the parcel it just let go is the release, not a collision.
+            if pt[3] == self.arm.tool and pt[2] == self.arm.released:
+                continue
             if pt[2] in names and pt[8] <= CONTACT_DISTANCE:
                 out.add((self.arm.link_names.get(pt[3], f'link {pt[3]}'), names[pt[2]]))
         return out

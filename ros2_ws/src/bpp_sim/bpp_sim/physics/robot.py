@@ -15,7 +15,8 @@ from __future__ import annotations
 import numpy as np
 import pybullet as pb
 
-from bpp_arm.layout import BASE_IN_WORLD, DEFAULT_TCP_OFFSET, PEDESTAL_GAP, PEDESTAL_RADIUS
+from bpp_arm.layout import (BASE_IN_WORLD, DEFAULT_TCP_OFFSET, PEDESTAL_GAP, PEDESTAL_RADIUS,
+                            TOOL_RADIUS)
 from bpp_sim.physics.transforms import rotation_matrices
 from bpp_sim.physics.world import World
 
@@ -44,7 +45,7 @@ class UR10Arm:
                  base_yaw: float = BASE_YAW, tcp_offset: float = TCP_OFFSET,
                  variant: str = 'ur10', collisions: bool = True) -> None:
         from bpp_arm.kinematics import robot_params
-        from bpp_arm.urdf import ur10_urdf_path
+        from bpp_arm.urdf import TOOL_LINK, ur10_urdf_path
         self.world = world
         self.tcp_offset = tcp_offset
         self.base_position = np.asarray(base_position, dtype=float)
@@ -52,7 +53,8 @@ class UR10Arm:
         # base_link is base turned by pi about z. Where the URDF's root stands, for a mirror
         # of this arm (e.g. a depth-render process): urdf_path at base_position, base_quat.
         self.base_quat = np.asarray(pb.getQuaternionFromEuler([0.0, 0.0, base_yaw + np.pi]))
-        self.urdf_path = ur10_urdf_path(variant)
+        # The suction tool is a link of the arm: it collides like the others.
+        self.urdf_path = ur10_urdf_path(variant, tool=(tcp_offset, TOOL_RADIUS))
         self.body = pb.loadURDF(self.urdf_path, list(base_position), self.base_quat.tolist(),
                                 useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE,
                                 physicsClientId=c)
@@ -67,6 +69,7 @@ class UR10Arm:
             raise RuntimeError(f'the UR10 URDF has no joint(s) {missing}')
         self.joints = [names[n] for n in JOINT_NAMES]
         self.tool0 = links['tool0']
+        self.tool = links[TOOL_LINK]
         self.link_names = {i: n for n, i in links.items()}
         self.link_names[-1] = 'base_link'
         # The servos never exceed the joint speed limits (a PD catching up would).
@@ -79,6 +82,7 @@ class UR10Arm:
         self._pedestal(c)
         self.suction_constraint: int | None = None
         self.held: int | None = None
+        self.released: int | None = None   # the parcel the cup let go last
         self.reset_joints(ready_q())
 
     def _pedestal(self, c: int) -> None:
@@ -136,9 +140,14 @@ class UR10Arm:
         c = self.world.client
         if not on:
             released = self.held
+            # The cup still touches the top of the parcel it let go, by design, until it lifts.
+            self.released = released if released is not None else self.released
             if self.suction_constraint is not None:
                 pb.removeConstraint(self.suction_constraint, physicsClientId=c)
                 self.world.set_holding(False)
+                if self.collisions:
+                    pb.setCollisionFilterPair(self.body, released, self.tool, -1, 1,
+                                              physicsClientId=c)
             self.suction_constraint, self.held = None, None
             return released
         if self.held is not None:
@@ -160,6 +169,9 @@ class UR10Arm:
                 pb.changeConstraint(self.suction_constraint, maxForce=2000.0,
                                     physicsClientId=c)
                 self.world.set_holding(True)   # a stiff grip: World.held_solver_iterations
+                # The cup holds it by its top face: no contact between the two.
+                pb.setCollisionFilterPair(self.body, body, self.tool, -1, 0,
+                                          physicsClientId=c)
                 self.held = body
                 return body
         return None
