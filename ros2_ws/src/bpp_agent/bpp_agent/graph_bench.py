@@ -14,6 +14,10 @@ and stopped here): its outcome must be the idle run's, parcel for parcel.
 runs to make: `sync`, `max`, `load` (the sync rerun beside the CPU-bound processes).
 `--sequences N` takes N seeds from UNSEEN_SEED0.
 
+The direct-mode env has no arm to plan: the graph runs here with the links as ghosts and
+without the robot-packable mask (`TWIN_PARAMS`, unless `--param` sets them), so both choose
+among the same placements and the bench measures the graph's fidelity, not robot-packability.
+
 Printed: wall time, real-time factor (in all and while the arm moves), placed / reject lane /
 toppled / fell / arm failed, utilization; direct-mode utilization min / median / max and the
 graph's difference; then per mode, over the sequences, that difference's min / median / max and
@@ -33,6 +37,9 @@ from typing import Sequence
 
 import numpy as np
 
+# The graph's settings that make it the direct env's twin (it has no arm planning).
+TWIN_PARAMS: dict[str, dict] = {'agent_node': {'robot_packable': False},
+                                'cell_node': {'arm_collisions': False}}
 # Sequence seeds: the demo's, then two of the evaluation range (never used in training).
 SEEDS = (7, 1_000_001, 1_000_002)
 PHYSICS_SEEDS = (0, 1, 2)
@@ -123,6 +130,13 @@ def _sequence(seed: int, out: Path, boxes: int | None = None) -> Path:
     path = out / f'metric_cut_{seed}.json'
     seqio.save(seq, path)
     return path
+
+
+def twin_params(params: dict[str, dict] | None) -> dict[str, dict]:
+    """TWIN_PARAMS under the given node parameters (those win)."""
+    params = params or {}
+    return {node: {**TWIN_PARAMS.get(node, {}), **params.get(node, {})}
+            for node in sorted(set(TWIN_PARAMS) | set(params))}
 
 
 def parse_node_params(items: Sequence[str]) -> dict[str, dict]:
@@ -281,6 +295,7 @@ def bench(quick: bool = False, seeds: Sequence[int] | None = None,
     else:
         physics_seeds = PHYSICS_SEEDS[:1] if quick else PHYSICS_SEEDS
     graph_modes = [m for m in ('sync', 'max') if m in modes]
+    params = twin_params(params)
     reused = direct_from_file(direct_from, seeds, physics_seeds) if direct_from else None
     twin = direct_physics(direct_release, params)
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'

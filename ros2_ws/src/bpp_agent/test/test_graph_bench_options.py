@@ -117,3 +117,13 @@ def test_the_arm_twin_releases_as_the_agent_sets_the_arm_up():
         graph_bench.ARM_JITTER > 0
     with pytest.raises(ValueError, match='unknown direct release'):
         graph_bench.direct_physics('exact')
+
+
+def test_the_graph_runs_as_the_direct_env_s_twin_unless_told_otherwise():
+    assert graph_bench.twin_params(None) == {'agent_node': {'robot_packable': False},
+                                             'cell_node': {'arm_collisions': False}}
+    given = graph_bench.twin_params({'agent_node': {'robot_packable': True, 'corner_push': 0.01},
+                                     'arm_node': {'tracking_tolerance': 0.3}})
+    assert given['agent_node'] == {'robot_packable': True, 'corner_push': 0.01}
+    assert given['cell_node'] == {'arm_collisions': False}
+    assert given['arm_node'] == {'tracking_tolerance': 0.3}
