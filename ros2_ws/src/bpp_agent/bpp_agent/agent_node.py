@@ -578,12 +578,8 @@ class AgentNode(Node):
                     self.change_refused != box.id and self._request_change(
                         box.id, fullest, f'{box.id} fits in no open container'):
                 return
-            self.ledger.arrival(None)
-            self._reject(box.id, PlacementOutcome.REJECTED_NO_FIT,
-                         f'no feasible placement for {box_cells} cells in any container '
-                         f'(rule {self.rule})')
-            self.decision_pub.publish(Float64(data=(time.perf_counter() - start) * 1e3))
-            return
+            return self._no_fit(box.id, start, f'no feasible placement for {box_cells} cells '
+                                f'in any container (rule {self.rule})')
         check = quick = None
         if self.checker is not None:
             split['candidates'] = time.perf_counter()
@@ -604,12 +600,9 @@ class AgentNode(Node):
             check = lambda i: self._plannable(cands, i, size_m, heights_m, pick)  # noqa: E731
             quick = lambda i: self._descend_clear(cands, i, size_m, heights_m)  # noqa: E731
             if not mask.any():
-                self.ledger.arrival(None)
-                self._reject(box.id, PlacementOutcome.REJECTED_NO_FIT,
-                             f'no robot-packable placement for {box_cells} cells (the arm '
-                             f'reaches none of the feasible ones without a collision)')
-                self.decision_pub.publish(Float64(data=(time.perf_counter() - start) * 1e3))
-                return
+                return self._no_fit(box.id, start, f'no robot-packable placement for '
+                                    f'{box_cells} cells (the arm reaches none of the '
+                                    f'feasible ones without a collision)')
         next_boxes = self.next_box_cells(q.boxes[1:])
         obs = {'heightmaps': cells.astype(np.float32),
                'box': np.asarray(box_cells, dtype=np.float32), 'next_boxes': next_boxes}
@@ -621,12 +614,9 @@ class AgentNode(Node):
                                         'container_ids': list(self.ledger.ids)},
                                        check, self.refine_tries, quick=quick)
         if action is None:
-            self.ledger.arrival(None)
-            self._reject(box.id, PlacementOutcome.REJECTED_NO_FIT,
-                         f'no robot-packable placement: {len(failed)} choices could not be '
-                         f'planned; first: {failed[0] if failed else "none"}')
-            self.decision_pub.publish(Float64(data=(time.perf_counter() - start) * 1e3))
-            return
+            return self._no_fit(box.id, start, f'no robot-packable placement: {len(failed)} '
+                                f'choices could not be planned; first: '
+                                f'{failed[0] if failed else "none"}')
         c = cands.at(action)
         self.ledger.arrival(int(c['container']))
         self.placed_volume[box.id] = size_m[0] * size_m[1] * size_m[2]
@@ -766,6 +756,13 @@ class AgentNode(Node):
         self.last_feedback = None
         self.get_logger().error(f'{self.current}: arm failed: {reason}')
         self._reject(self.current, PlacementOutcome.ARM_FAILED, reason)
+
+    def _no_fit(self, box_id: str, start: float, reason: str) -> None:
+        """The box goes to the reject lane as fitting nowhere; the decision's time (from
+        `start`, perf_counter s) is published as every decision's is."""
+        self.ledger.arrival(None)
+        self._reject(box_id, PlacementOutcome.REJECTED_NO_FIT, reason)
+        self.decision_pub.publish(Float64(data=(time.perf_counter() - start) * 1e3))
 
     def _reject(self, box_id: str, status: int, reason: str) -> None:
         """Tell the cell this box will not be placed; its outcome then comes from the cell."""

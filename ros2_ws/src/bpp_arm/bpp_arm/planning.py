@@ -184,6 +184,18 @@ def _phased(parts: list[tuple[str, SampledTrajectory]]
     return trajectory, phases
 
 
+def _timed(parts: list[tuple[str, SampledTrajectory]], limits: MotionLimits, what: str
+           ) -> tuple[SampledTrajectory, list[tuple[str, float, float]]]:
+    """The parts end to end (`_phased`), refused with a PlanningError when the joined
+    trajectory breaks the limits."""
+    trajectory, phases = _phased(parts)
+    report = check_limits(trajectory, limits)
+    if not report.ok:
+        raise PlanningError(f'the timed {what} breaks the limits: '
+                            + '; '.join(report.violations))
+    return trajectory, phases
+
+
 def _line(name: str, start_tcp: np.ndarray, end_tcp: np.ndarray, yaw: float,
           q_start: np.ndarray, cfg: PickPlaceConfig, limits: MotionLimits,
           exact_start: bool = True, branch: int | None = None) -> SampledTrajectory:
@@ -760,11 +772,7 @@ class _Context:
                  ('lift', lift), ('transfer', transfer), ('descend', descend),
                  ('release', hold(q_place, cfg.release_dwell, names)),
                  ('retreat', retreat_line), ('retreat', to_end)]
-        trajectory, phases = _phased(parts)
-        report = check_limits(trajectory, limits)
-        if not report.ok:
-            raise PlanningError('the timed plan breaks the limits: '
-                                + '; '.join(report.violations))
+        trajectory, phases = _timed(parts, limits, 'plan')
         timing = {name: (start, end) for name, start, end in phases}
         return PickPlacePlan(
             trajectory=trajectory, phases=phases, suction_on_time=timing['pick'][0],
@@ -815,11 +823,7 @@ def plan_retreat(q_now: np.ndarray, transfer_tcp_z: float, q_end: np.ndarray,
         raise PlanningError(f'retreat: {exc}') from None
     parts = [('release', hold(q0, cfg.release_dwell, names)), ('release', to_line),
              ('retreat', up), ('retreat', to_end)]
-    trajectory, phases = _phased(parts)
-    report = check_limits(trajectory, limits)
-    if not report.ok:
-        raise PlanningError('the timed retreat breaks the limits: '
-                            + '; '.join(report.violations))
+    trajectory, phases = _timed(parts, limits, 'retreat')
     return PickPlacePlan(trajectory=trajectory, phases=phases, suction_on_time=math.inf,
                          suction_off_time=math.inf, robot=cfg.robot, tcp_offset=cfg.tcp_offset,
                          transfer_tcp_z=top_z,
