@@ -30,8 +30,8 @@ import numpy as np
 
 from bpp_sim.packing.candidates import Candidates, heightmap_candidates, ORIENTATIONS
 
-# At most this many reachable extreme points are offered (the lowest first): they are scored
-# by the policy like any candidate set.
+# At most this many reachable extreme points are offered (the lowest kept): the policy scores
+# them like any candidate set.
 MAX_REACHABLE_EXTREMES = 256
 # How many of the policy's choices are planned in full before the box counts as unplaceable.
 REFINE_TRIES = 5
@@ -87,7 +87,7 @@ def reachable_extremes(heightmaps: np.ndarray, box: tuple[int, int, int],
     keywords, the generator's own ignored) allow is passed to `reach` (candidates, mask ->
     mask: what the arm reaches, e.g. `reach_mask`); of those it keeps, the ones blocked toward
     -x and toward -y (the neighbour there is a wall, rests higher, or is not kept) are
-    returned, at most `limit`, the lowest first, in generation order within a height."""
+    returned in generation order: at most `limit` of them, the lowest kept."""
     setting = {k: v for k, v in setting.items()
                if k not in ('generator', 'max_candidates', 'snap', 'snap_onto')}
     grid, mask = heightmap_candidates(heightmaps, box, container_height, generator='grid',
