@@ -308,7 +308,6 @@ class CellRuntime:
         from bpp_sim.physics.containers import ContainerGeometry
         from bpp_sim.physics.conveyor import ConveyorParams
         from bpp_sim.physics.render_process import DepthRenderer
-        from bpp_sim.physics.robot import ready_q
 
         p = self.params
         length, width, height = self.container_size
@@ -328,7 +327,7 @@ class CellRuntime:
         # As the UR controller: a trajectory over the UR10's position or speed limits is
         # refused with the reason.
         self.tracker = TrajectoryTracker(self.cell.arm_joint_names, MotionLimits.for_robot())
-        self.tracker.hold(ready_q(), self.cell.world.sim_time)
+        self.tracker.hold(self.cell.arm.ready, self.cell.world.sim_time)
         self.station_box: str | None = None   # at (or on its way to) the pick station
         # The station box's (centre, quat) at the step it arrived there: its pick pose.
         self.station_pose: tuple[np.ndarray, np.ndarray] | None = None

@@ -301,3 +301,25 @@ def test_the_suction_tool_collides_and_the_ready_pose_clears_the_tallest_parcel(
             np.hypot(*(tcp[:2] - pos[0][:2])) > 0.1
     finally:
         c.close()
+
+
+def test_the_arm_waits_over_the_tallest_parcel_of_its_own_containers():
+    from bpp_sim.physics.containers import ContainerGeometry
+    c = Cell(CellConfig(with_arm=True, n_containers=3,
+                        container=ContainerGeometry(0.6, 0.4, 0.4)))
+    try:
+        small = layout_mod.CellLayout.for_cell(3, (0.6, 0.4, 0.4)).ready_q()
+        np.testing.assert_allclose(c.arm.ready, small, atol=1e-9)
+        _, q, _ = c.joint_states()
+        np.testing.assert_allclose(q, small, atol=1e-3)
+        tcp, _ = c.arm.tcp_pose()
+        # The cup 5 cm over a 0.4 m parcel on the belt, lower than over the default's 0.8 m.
+        assert not np.allclose(small, layout_mod.CellLayout().ready_q(), atol=0.05)
+        belt = tcp[2] - 0.45
+        big = Cell(CellConfig(with_arm=True))
+        try:
+            assert big.arm.tcp_pose()[0][2] - belt == pytest.approx(0.85, abs=1e-3)
+        finally:
+            big.close()
+    finally:
+        c.close()

@@ -120,9 +120,10 @@ class Cell:
     def _build(self) -> None:
         self.container_bodies = [spawn_container(self.world, g) for g in self.containers]
         if self.config.with_arm:
-            from bpp_sim.physics.robot import UR10Arm
+            from bpp_sim.physics.robot import ready_q, UR10Arm
             from bpp_sim.physics.conveyor import Conveyor
-            self.arm = UR10Arm(self.world, collisions=self.config.arm_collisions)
+            self.arm = UR10Arm(self.world, collisions=self.config.arm_collisions,
+                               ready=ready_q(self.containers[0].height))
             self.conveyor = Conveyor(self.world, self.config.conveyor)
             # The cameras' view bodies now, not at the first arm_in_view: a body added to the
             # world changes its broadphase, and so the next steps' numbers, so it must come at

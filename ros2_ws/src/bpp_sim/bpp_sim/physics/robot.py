@@ -34,16 +34,22 @@ POSITION_GAIN = 0.6
 VELOCITY_GAIN = 1.0
 
 
-def ready_q() -> np.ndarray:
-    """Where each cycle starts: bpp_arm.layout's ready pose over the pick station."""
+def ready_q(container_height: float | None = None) -> np.ndarray:
+    """Where each cycle starts: bpp_arm.layout's ready pose over the pick station, the cup
+    above the tallest parcel a container of this inner height takes (default: the cell's)."""
     from bpp_arm.layout import CellLayout
-    return CellLayout().ready_q()
+    layout = CellLayout()
+    if container_height is not None:
+        size = layout.container_size
+        layout = CellLayout(container_size=(size[0], size[1], float(container_height)))
+    return layout.ready_q()
 
 
 class UR10Arm:
     def __init__(self, world: World, base_position: tuple[float, float, float] = BASE_POSITION,
                  base_yaw: float = BASE_YAW, tcp_offset: float = TCP_OFFSET,
-                 variant: str = 'ur10', collisions: bool = True) -> None:
+                 variant: str = 'ur10', collisions: bool = True,
+                 ready: np.ndarray | None = None) -> None:
         from bpp_arm.kinematics import robot_params
         from bpp_arm.urdf import TOOL_LINK, ur10_urdf_path
         self.world = world
@@ -83,7 +89,9 @@ class UR10Arm:
         self.suction_constraint: int | None = None
         self.held: int | None = None
         self.released: int | None = None   # the parcel the cup let go last
-        self.reset_joints(ready_q())
+        # Where it waits between cycles (and starts).
+        self.ready = ready_q() if ready is None else np.asarray(ready, dtype=float)
+        self.reset_joints(self.ready)
 
     def _pedestal(self, c: int) -> None:
         h = float(self.base_position[2])
