@@ -413,6 +413,7 @@ class PlanningScene:
             held[1] = self._parcel(parcel)
             held[2] = self._parcel(tuple(max(s - 2 * cfg.place_slack, 1e-3) for s in parcel))
         obstacles = list(self.obstacles)
+        stacks = {b for bodies in self._stack_bodies.values() for b in bodies}
         tcp = self.layout.tcp_offset
         c = self.client
         for k, i in enumerate(picked.tolist()):
@@ -430,7 +431,6 @@ class PlanningScene:
                                                    physicsClientId=c)
                 bodies.append((held[m], PARCEL, cfg.clearance if m == 1 else 0.0))
             hit = None
-            stacks = {b for bodies in self._stack_bodies.values() for b in bodies}
             for body, label, need in bodies:
                 for obstacle in obstacles:
                     if m == 2 and body == held[2] and obstacle in stacks:

@@ -461,8 +461,7 @@ def plan_pick_and_place(pick_tcp, place_tcp, yaw: float, *, pick_yaw: float = 0.
         plan.planning_time = time.perf_counter() - started
         return plan
 
-    start_clear = scene.check(q0[None]) is None
-    if check_first_move and not start_clear:
+    if check_first_move and scene.check(q0[None]) is not None:
         # A start in collision (a failed goal left the arm touching something, low in a
         # container): straight up out of it first, the way it came down, then the plan.
         escape = _escape(q0, scene, cfg, limits, ctx.names)
@@ -538,12 +537,7 @@ def _escape(q0: np.ndarray, scene, cfg: PickPlaceConfig, limits: MotionLimits,
 def _after(escape: SampledTrajectory, plan: PickPlacePlan, q0: np.ndarray) -> PickPlacePlan:
     """The plan preceded by the escape, both in its approach phase."""
     d = escape.duration
-    rest = plan.trajectory
-    trajectory = SampledTrajectory(
-        list(rest.joint_names), np.concatenate([escape.t, rest.t[1:] + d]),
-        np.concatenate([escape.positions, rest.positions[1:]]),
-        np.concatenate([escape.velocities, rest.velocities[1:]]),
-        np.concatenate([escape.accelerations, rest.accelerations[1:]]))
+    trajectory = concatenate([('approach', escape), ('plan', plan.trajectory)])
     phases = [(name, 0.0 if i == 0 else start + d, end + d)
               for i, (name, start, end) in enumerate(plan.phases)]
     trajectory.segments = list(phases)
