@@ -31,7 +31,7 @@ from bpp_arm.reachability import PlaceChecker
 from bpp_sim.packing.candidates import heightmap_candidates, heightmaps_after
 from bpp_sim.packing.container import ContainerSpec
 from bpp_sim.packing.datasets import metric_cut
-from bpp_sim.robot_packable import reach_mask, reachable_extremes, REFINE_TRIES, select
+from bpp_sim.robot_packable import packable_candidates, reach_mask, REFINE_TRIES, select
 
 SIZE, CELL, MARGIN, RELEASE = (1.2, 0.8, 0.8), 0.01, 0.02, 0.01
 SETTING = dict(orientations='yaw', rule='com', generator='extreme', support_ratio=0.8,
@@ -89,10 +89,9 @@ def run(seed: int, policy, checker: PlaceChecker | None, quick_check: bool = Tru
                 def reach(cs, m):
                     return reach_mask(checker, cs, m, CELL, b.size[2], RELEASE,
                                       SETTING['orientations'], heights)
-                mask = reach(cands, mask)
-                if not mask.any() and extremes:
-                    cands, mask = reachable_extremes(cells, box, spec.height, reach, **SETTING)
-                    fallback[0] += 1
+                cands, mask, fell_back = packable_candidates(cands, mask, reach, cells, box,
+                                                             spec.height, extremes, **SETTING)
+                fallback[0] += fell_back
             if mask.any():
                 nxt = np.array(sizes[n + 1:n + 1 + LOOKAHEAD], dtype=np.float32).reshape(-1, 3)
                 obs = {'heightmaps': cells.astype(np.float32),

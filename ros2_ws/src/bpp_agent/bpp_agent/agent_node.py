@@ -540,8 +540,8 @@ class AgentNode(Node):
 
     def _decide(self, q: BoxQueue) -> None:
         from bpp_sim.packing.candidates import heightmap_candidates, heightmaps_after
-        from bpp_sim.robot_packable import (MAX_REACHABLE_EXTREMES, reach_mask,
-                                            reachable_extremes, select)
+        from bpp_sim.robot_packable import (MAX_REACHABLE_EXTREMES, packable_candidates,
+                                            reach_mask, select)
         from bpp_sim.ros_conversions import heightmap_to_image_msg, pose_msg, yaw_quaternion
 
         start, cpu_start = time.perf_counter(), time.process_time()
@@ -587,15 +587,14 @@ class AgentNode(Node):
             def reach(cs, m):
                 return reach_mask(self.checker, cs, m, self.cell_size, size_m[2],
                                   self.release_height, self.orientations, list(heights_m))
-            mask = reach(cands, mask)
-            if not mask.any():
-                # The arm reaches none of the generator's points: those of the region it
-                # reaches.
-                cands, mask = reachable_extremes(
-                    cells, box_cells, self.spec.height, reach, orientations=self.orientations,
-                    rule=self.rule, support_ratio=self.support_ratio,
-                    tolerance=self.tolerance_cells, support_margin=self.support_margin_cells,
-                    limit=self.max_candidates or MAX_REACHABLE_EXTREMES)
+            # When the arm reaches none of the generator's points: those of the region it
+            # reaches.
+            cands, mask, _ = packable_candidates(
+                cands, mask, reach, cells, box_cells, self.spec.height,
+                limit=self.max_candidates or MAX_REACHABLE_EXTREMES,
+                orientations=self.orientations, rule=self.rule,
+                support_ratio=self.support_ratio, tolerance=self.tolerance_cells,
+                support_margin=self.support_margin_cells)
             pick = self._pick_in_base(q.pick_pose)
             check = lambda i: self._plannable(cands, i, size_m, heights_m, pick)  # noqa: E731
             quick = lambda i: self._descend_clear(cands, i, size_m, heights_m)  # noqa: E731

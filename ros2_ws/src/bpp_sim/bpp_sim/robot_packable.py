@@ -123,6 +123,22 @@ def reachable_extremes(heightmaps: np.ndarray, box: tuple[int, int, int],
     return out, np.ones(len(chosen), dtype=bool)
 
 
+def packable_candidates(cands: Candidates, mask: np.ndarray, reach: Reach,
+                        heightmaps: np.ndarray, box: tuple[int, int, int],
+                        container_height: int, extremes: bool = True,
+                        limit: int = MAX_REACHABLE_EXTREMES, **setting
+                        ) -> tuple[Candidates, np.ndarray, bool]:
+    """(candidates, mask, whether the region's extreme points were offered): `reach` applied
+    to the generator's candidates; when it leaves none (and `extremes`), the region's extreme
+    points instead (`reachable_extremes`, the rules of `setting`)."""
+    mask = reach(cands, mask)
+    if mask.any() or not extremes:
+        return cands, mask, False
+    cands, mask = reachable_extremes(heightmaps, box, container_height, reach, limit,
+                                     **setting)
+    return cands, mask, True
+
+
 def select(policy, obs: dict, info: dict, check: Callable[[int], str | None] | None,
            tries: int = REFINE_TRIES, quick: Callable[[int], str | None] | None = None,
            quick_tries: int = QUICK_TRIES) -> tuple[int | None, float, list[str]]:

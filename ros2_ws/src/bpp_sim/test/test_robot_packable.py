@@ -188,3 +188,23 @@ def test_reachable_extremes_in_the_cell_offer_what_the_map_reaches(checker):
     assert ext_mask.sum() >= 1
     assert reach(ext, ext_mask).all()
     assert (ext.z[:ext.count] == 0).all()      # on the floor, the lowest first
+
+
+def test_packable_candidates_fall_back_to_the_region_only_when_the_arm_reaches_none():
+    from bpp_sim.packing.candidates import heightmap_candidates
+    from bpp_sim.robot_packable import packable_candidates
+    hm = np.zeros((1, 20, 10), dtype=np.int32)
+    setting = dict(orientations='none', rule='com', support_ratio=0.8)
+    cands, mask = heightmap_candidates(hm, (4, 3, 2), 10, generator='extreme', **setting)
+    everywhere = _reach_where(lambda x, y: x >= 0)
+    got, got_mask, fell_back = packable_candidates(cands, mask, everywhere, hm, (4, 3, 2), 10,
+                                                   **setting)
+    assert got is cands and not fell_back and got_mask.any()
+    away = _reach_where(lambda x, y: x >= 5)       # the origin corner is out of reach
+    got, got_mask, fell_back = packable_candidates(cands, mask, away, hm, (4, 3, 2), 10,
+                                                   **setting)
+    assert fell_back and [(got.at(i)['x'], got.at(i)['y']) for i in
+                          np.flatnonzero(got_mask)] == [(5, 0)]
+    got, got_mask, fell_back = packable_candidates(cands, mask, away, hm, (4, 3, 2), 10,
+                                                   extremes=False, **setting)
+    assert got is cands and not fell_back and not got_mask.any()
