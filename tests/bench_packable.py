@@ -126,6 +126,9 @@ def main() -> None:
                     help='when the mask leaves none of the extreme points, the box goes to the '
                          'reject lane (default: the extreme points of the region the arm '
                          'reaches are offered, bpp_sim.robot_packable.reachable_extremes)')
+    ap.add_argument('--tcp-offset', type=float, default=None,
+                    help='the suction tool\'s length, tool0 to the cup face (m; default '
+                         'bpp_arm.layout.DEFAULT_TCP_OFFSET)')
     ap.add_argument('--profile', action='store_true',
                     help='run the masked episodes under cProfile and print where their time '
                          'went (the functions by cumulative time)')
@@ -140,7 +143,8 @@ def main() -> None:
         kwargs['checkpoint'] = resolve_checkpoint(args.policy, None, (120, 80), rule='com',
                                                   orientations='yaw', candidates='extreme')
     policy = make_policy(args.policy, **kwargs)
-    checker = PlaceChecker(CellLayout.for_cell(1, SIZE))
+    fields = {} if args.tcp_offset is None else {'tcp_offset': args.tcp_offset}
+    checker = PlaceChecker(CellLayout.for_cell(1, SIZE, **fields))
     rows, cpu, wall, checks, looks, extremes = [], [], [], [], [], 0
     agreement = {} if args.agreement else None
     profiler = None

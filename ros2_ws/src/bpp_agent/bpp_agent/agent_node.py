@@ -544,7 +544,7 @@ class AgentNode(Node):
                                             reach_mask, select)
         from bpp_sim.ros_conversions import heightmap_to_image_msg, pose_msg, yaw_quaternion
 
-        start, cpu_start = time.perf_counter(), time.process_time()
+        start, cpu_start = time.perf_counter(), time.thread_time()
         box = q.boxes[0]
         size_m = (box.size.x, box.size.y, box.size.z)
         self.current = box.id
@@ -628,7 +628,8 @@ class AgentNode(Node):
             parts.append(f'{name} {(t - last) * 1e3:.0f}')
             last = t
         checks = len(failed) + (1 if self.checker is not None else 0)
-        cpu_ms = (time.process_time() - cpu_start) * 1e3   # the process's, every thread
+        # This thread's: the decision's own work, not the DDS threads' nor other processes'.
+        cpu_ms = (time.thread_time() - cpu_start) * 1e3
         self.decision_pub.publish(Float64(data=decision_ms))
         self.believed_pub.publish(heightmap_to_image_msg(believed, stamp,
                                                          f'container_{c["container"]}'))
@@ -661,7 +662,7 @@ class AgentNode(Node):
         self.get_logger().info(f'{box.id} -> container {c["container"]} cell ({c["x"]}, '
                                f'{c["y"]}, {c["z"]}) lean ({lean[0]:+.3f}, {lean[1]:+.3f}) m '
                                f'yaw {yaw:.2f} score {score:.3f} ({decision_ms:.1f} ms: '
-                               f'{", ".join(parts)}; {checks} swept checks; process CPU '
+                               f'{", ".join(parts)}; {checks} swept checks; thread CPU '
                                f'{cpu_ms:.1f} ms)')
         self.state = EXECUTING
         if not self.arm.server_is_ready():

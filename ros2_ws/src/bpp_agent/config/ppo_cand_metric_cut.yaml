@@ -34,7 +34,9 @@ network:
   context_cells: 16
 train:
   seed: 1
-  total_steps: 3000000
+  # 3,000,000 until 1.53M steps, where the greedy figure had levelled off; shortened then so
+  # the learning rate anneals to 0 by 2.2M (0.49 -> 0.30 of its start at the resume).
+  total_steps: 2200000
   num_envs: 16
   async_envs: false
   num_steps: 64

@@ -63,8 +63,12 @@ class CollisionConfig:
     # The held parcel in its last approach is checked this much (m) smaller on every side
     # (it goes down beside its neighbours), with no clearance.
     place_slack: float = 0.015
-    # Heights of the stack are rounded up to this step (m) before runs are merged into boxes.
+    # Heights of the stack are rounded up to this step (m), and a box of the stack may cover
+    # cells up to stack_merge_tolerance (m) lower than its top (bpp_arm.collision.stack_boxes):
+    # a camera's map reads one flat top a few millimetres apart from cell to cell, and each
+    # box of the scene costs every checked sample a query.
     height_step: float = 0.01
+    stack_merge_tolerance: float = 0.01
     # The stack grown by this many cells on every side and raised by stack_margin (m): a
     # camera's heightmap reads a box's edge cells low (the steep pixels of its sides are
     # dropped) and its top to within about a centimetre, and the arm follows its plan to about
@@ -100,38 +104,63 @@ class Collision:
                 f'({self.point[0]:.2f}, {self.point[1]:.2f}, {self.point[2]:.2f}) m in base)')
 
 
-def stack_boxes(heightmap_m: np.ndarray, cell: float, step: float = 0.01
-                ) -> list[tuple[int, int, int, int, float]]:
-    """The heightmap as boxes (x0, y0, x1, y1 cells, exclusive ends; top m): runs of equal
-    height (rounded up to `step`) along y in each row, merged over consecutive rows where a run
-    repeats. Zero-height cells give no box."""
+def stack_boxes(heightmap_m: np.ndarray, cell: float, step: float = 0.01,
+                tolerance: float = 0.0) -> list[tuple[int, int, int, int, float]]:
+    """The heightmap as boxes (x0, y0, x1, y1 cells, exclusive ends; top m) whose union covers
+    every cell at least as high as it is (rounded up to `step`), and no cell more than
+    `tolerance` higher. Greedy, tallest first: a box grows from the highest cell not yet
+    covered over the cells within `tolerance` below its top, and over cells already covered
+    by a taller box (the boxes may overlap: their union is the obstacle). Zero-height cells
+    give no box. A camera's map of a few flat tops, read a few millimetres apart from cell
+    to cell, so becomes about one box per top instead of one per run of equal cells."""
     h = np.asarray(heightmap_m, dtype=float)
     if h.ndim != 2 or h.size == 0:
         return []
-    q = np.ceil(np.maximum(h, 0.0) / step - 1e-6) if step > 0 else h.copy()
-    boxes: list[list] = []
-    open_runs: dict[tuple[int, int, float], list] = {}
-    for x in range(q.shape[0]):
-        row = q[x]
-        edges = np.flatnonzero(np.diff(row)) + 1
-        starts = np.concatenate([[0], edges])
-        ends = np.concatenate([edges, [row.size]])
-        now: dict[tuple[int, int, float], list] = {}
-        for y0, y1 in zip(starts.tolist(), ends.tolist()):
-            v = float(row[y0])
-            if v <= 0:
-                continue
-            key = (y0, y1, v)
-            run = open_runs.get(key)
-            if run is None:
-                run = [x, y0, x + 1, y1, v]
-                boxes.append(run)
-            else:
-                run[2] = x + 1
-            now[key] = run
-        open_runs = now
     scale = step if step > 0 else 1.0
-    return [(b[0], b[1], b[2], b[3], b[4] * scale) for b in boxes]
+    q = np.ceil(np.maximum(h, 0.0) / step - 1e-6) if step > 0 else h.copy()
+    slack = tolerance / scale + 1e-9
+    n_x, n_y = q.shape
+    remaining = np.where(q > 0, q, -1.0)
+    boxes: list[tuple[int, int, int, int, float]] = []
+    level, acc = None, None
+    while True:
+        flat = int(np.argmax(remaining))
+        top = float(remaining.flat[flat])
+        if top <= 0:
+            break
+        i, j = divmod(flat, n_y)
+        if top != level:
+            # Tallest first: every cell higher than `top` is covered already, so a box at
+            # `top` may take any cell from `top - tolerance` up. Sums of those over any
+            # rectangle in O(1): it grows by a row or a column when all of it is allowed.
+            level = top
+            acc = np.zeros((n_x + 1, n_y + 1), dtype=np.int32)
+            acc[1:, 1:] = ((q >= top - slack) & (q > 0)).cumsum(axis=0).cumsum(axis=1)
+
+        def full(x0: int, y0: int, x1: int, y1: int) -> bool:
+            return int(acc[x1, y1] - acc[x0, y1] - acc[x1, y0] + acc[x0, y0]) == \
+                (x1 - x0) * (y1 - y0)
+
+        def reach(lo: int, hi: int, ok) -> int:
+            """The farthest e in [lo, hi] with ok(e) (ok(lo) holds, ok is monotone)."""
+            while lo < hi:
+                mid = (lo + hi + 1) // 2
+                lo, hi = (mid, hi) if ok(mid) else (lo, mid - 1)
+            return lo
+
+        # Each side as far as it goes at once (a binary search), until none moves.
+        x0, y0, x1, y1 = i, j, i + 1, j + 1
+        while True:
+            box = (x0, y0, x1, y1)
+            x0 = reach(-x0, 0, lambda e: full(-e, y0, x1, y1)) * -1
+            x1 = reach(x1, n_x, lambda e: full(x0, y0, e, y1))
+            y0 = reach(-y0, 0, lambda e: full(x0, -e, x1, y1)) * -1
+            y1 = reach(y1, n_y, lambda e: full(x0, y0, x1, e))
+            if (x0, y0, x1, y1) == box:
+                break
+        remaining[x0:x1, y0:y1] = -1.0
+        boxes.append((x0, y0, x1, y1, top * scale))
+    return boxes
 
 
 def dilate(heightmap: np.ndarray, cells: int) -> np.ndarray:
@@ -214,24 +243,33 @@ class PlanningScene:
     def _compound_bodies(self, name: str, kinds: list, halves: list, radii: list,
                          lengths: list, centres: list, orientations: list,
                          base: np.ndarray | None = None) -> list[int]:
-        """Static bodies of these shapes (frames relative to `base`), at most
-        MAX_COMPOUND_SHAPES shapes each, every one an obstacle called `name`."""
+        """One static body of these shapes (frames relative to `base`), an obstacle called
+        `name`. PyBullet keeps at most MAX_COMPOUND_SHAPES shapes of one compound, so each
+        further group of them is a fixed link of the body: one query per checked sample covers
+        them all."""
         c = self.client
         if base is None:
             base = np.eye(4)
         quat = _quat_from_matrix(base[:3, :3])
-        bodies = []
+        shapes = []
         for i in range(0, len(kinds), MAX_COMPOUND_SHAPES):
             part = slice(i, i + MAX_COMPOUND_SHAPES)
-            col = pb.createCollisionShapeArray(
+            shapes.append(pb.createCollisionShapeArray(
                 kinds[part], radii=radii[part], halfExtents=halves[part],
                 lengths=lengths[part], collisionFramePositions=centres[part],
-                collisionFrameOrientations=orientations[part], physicsClientId=c)
-            body = pb.createMultiBody(0.0, col, basePosition=base[:3, 3].tolist(),
-                                      baseOrientation=quat, physicsClientId=c)
-            self.obstacles[body] = name
-            bodies.append(body)
-        return bodies
+                collisionFrameOrientations=orientations[part], physicsClientId=c))
+        links = len(shapes) - 1
+        origin, identity = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]
+        body = pb.createMultiBody(
+            0.0, shapes[0], basePosition=base[:3, 3].tolist(), baseOrientation=quat,
+            linkMasses=[0.0] * links, linkCollisionShapeIndices=shapes[1:],
+            linkVisualShapeIndices=[-1] * links, linkPositions=[origin] * links,
+            linkOrientations=[identity] * links, linkInertialFramePositions=[origin] * links,
+            linkInertialFrameOrientations=[identity] * links, linkParentIndices=[0] * links,
+            linkJointTypes=[pb.JOINT_FIXED] * links, linkJointAxis=[[0.0, 0.0, 1.0]] * links,
+            physicsClientId=c)
+        self.obstacles[body] = name
+        return [body]
 
     def _remove_bodies(self, bodies: list[int]) -> None:
         for body in bodies:
@@ -319,7 +357,8 @@ class PlanningScene:
         grown = dilate(h, self.config.stack_dilation)
         # Raised where there is a parcel (not the floor's few millimetres of depth noise).
         grown = np.where(grown > NOISE_FLOOR, grown + self.config.stack_margin, 0.0)
-        boxes = stack_boxes(grown, cell, self.config.height_step)
+        boxes = stack_boxes(grown, cell, self.config.height_step,
+                            self.config.stack_merge_tolerance)
         if not boxes:
             return 0
         b = np.asarray(boxes, dtype=float)

@@ -2,6 +2,7 @@
 alternatives (bpp_arm.planning) in the cell's two-container layout."""
 
 import numpy as np
+from hypothesis import given, settings, strategies as st
 import pytest
 
 import pybullet as pb
@@ -36,12 +37,49 @@ def _clear(scene, plan, size):
     return scene.check(plan.trajectory.positions, size, parcel_modes(plan), every=True) is None
 
 
-def test_stack_boxes_merge_runs_into_rectangles():
+def _cover(shape, boxes) -> np.ndarray:
+    """The height of the boxes' union over each cell."""
+    top = np.zeros(shape)
+    for x0, y0, x1, y1, z in boxes:
+        top[x0:x1, y0:y1] = np.maximum(top[x0:x1, y0:y1], z)
+    return top
+
+
+def test_stack_boxes_cover_the_map_with_few_boxes():
     h = np.zeros((6, 5))
     h[1:4, 1:3] = 0.2
     h[4, 0:5] = 0.5
     boxes = stack_boxes(h, 0.1)
-    assert sorted(boxes) == [(1, 1, 4, 3, pytest.approx(0.2)), (4, 0, 5, 5, pytest.approx(0.5))]
+    assert len(boxes) == 2
+    assert _cover(h.shape, boxes) == pytest.approx(h)
+
+
+def test_stack_boxes_take_a_flat_top_read_millimetres_apart_as_one_box():
+    rng = np.random.default_rng(3)
+    h = np.zeros((40, 30))
+    h[5:25, 4:20] = 0.30 + rng.uniform(-0.004, 0.004, (20, 16))
+    exact = stack_boxes(h, 0.01, 0.01)
+    merged = stack_boxes(h, 0.01, 0.01, tolerance=0.01)
+    assert len(merged) == 1 and len(exact) > 1
+    assert merged[0][:4] == (5, 4, 25, 20) and merged[0][4] == pytest.approx(0.31)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.sampled_from([0.0, 0.01, 0.03]))
+def test_stack_boxes_never_leave_a_cell_lower_nor_raise_it_past_the_tolerance(seed, tol):
+    rng = np.random.default_rng(seed)
+    h = np.zeros((24, 18))
+    for _ in range(rng.integers(1, 8)):
+        x, y = rng.integers(0, 20), rng.integers(0, 14)
+        dx, dy = rng.integers(1, 10), rng.integers(1, 10)
+        h[x:x + dx, y:y + dy] = np.maximum(h[x:x + dx, y:y + dy], rng.uniform(0.02, 0.6))
+    h += np.where(h > 0, rng.uniform(0.0, 0.006, h.shape), 0.0)
+    step = 0.01
+    q = np.ceil(h / step - 1e-6) * step
+    top = _cover(h.shape, stack_boxes(h, 0.1, step, tol))
+    assert np.all(top >= q - 1e-9)
+    assert np.all(top <= q + tol + 1e-9)
+    assert np.all(top[q == 0] == 0)
 
 
 def test_the_scene_holds_every_container_the_conveyor_and_the_pedestal(scene):
@@ -78,7 +116,7 @@ def test_every_box_of_a_stack_of_many_is_an_obstacle(scene):
     # still have every step in the scene.
     heights = np.zeros((120, 80))
     for x in range(40):
-        heights[2 + 2 * x:4 + 2 * x, 10:30] = 0.05 + 0.015 * x
+        heights[2 + 2 * x:4 + 2 * x, 10:30] = 0.05 + 0.025 * x
     scene.set_stack(heights, 0.01, 0)
     boxes = scene._stack_boxes[0]
     assert len(boxes) > 32
