@@ -19,6 +19,7 @@ import numpy as np
 
 from bpp_sim.packing.env import PackingConfig, StructuredPacking
 from bpp_sim.packing.sequence import Sequence
+from bpp_sim.robot_packable import select
 
 ENVS = ('structured', 'physics')
 
@@ -55,15 +56,23 @@ def pack_sequence(sequence: Sequence, policy, env_name: str = 'structured',
     obs, info = env.reset(seed=seed, options={'sequence': sequence})
     policy.reset(seed)
     policy_ms, decision_ms = [], []
+    # The physics env in arm mode plans each choice in full before it is taken, as the agent
+    # node does: a choice the arm cannot make is masked and the policy asked again.
+    arm = getattr(env, 'checker', None) is not None
+    check, quick = (env.check_action, env.quick_check) if arm else (None, None)
     done = False
     while not done:
-        if info['action_mask'].any():
+        feasible = info['action_mask'].copy()
+        action = 0   # nothing fits the first box: the env ends the episode
+        if feasible.any():
             start = time.perf_counter()
-            action, _ = policy.select(obs, info)
+            action, _, _ = select(policy, obs, info, check, quick=quick)
             policy_ms.append((time.perf_counter() - start) * 1e3)
             decision_ms.append(policy_ms[-1] + info.get('candidates_ms', 0.0))
-        else:
-            action = 0  # nothing fits the first box: the env ends the episode
+            if action is None:
+                # No choice planned (select masked each one it tried): stepping on the first
+                # of them files the box as the arm's failure.
+                action = int(np.flatnonzero(feasible & ~info['action_mask'])[0])
         obs, _, done, _, info = env.step(action)
     record = env.episode_record()
     record['policy'] = policy.name

@@ -107,3 +107,21 @@ def test_pack_support_margin_refuses_a_placement_the_plain_rule_accepts(tmp_path
     assert main(['pack', '--sequence', str(src), '--policy', 'dbl', '--support-margin', '-1',
                  '--out', str(tmp_path / 'bad.json')]) == 2
     assert 'support_margin must be in [0, 100) cells' in capsys.readouterr().err
+
+
+def test_pack_physics_with_the_arm(tmp_path, capsys):
+    src = tmp_path / 'four.csv'
+    src.write_text('# container: 1.2 0.8 0.8\n# unit: m\nid,l,w,h\n'
+                   'a,0.3,0.2,0.2\nb,0.3,0.25,0.2\nc,0.2,0.2,0.3\nd,0.4,0.3,0.15\n')
+    assert main(['pack', '--sequence', str(src), '--policy', 'dbl', '--stability', 'com',
+                 '--env', 'physics', '--arm', '--out', str(tmp_path / 'p.json')]) == 0
+    rec = json.loads((tmp_path / 'p.json').read_text())
+    assert rec['physics']['mode'] == 'arm' and rec['physics']['arm_contacts'] == []
+    accounted = [p['id'] for p in rec['placements']] + rec['unplaced'] + rec['arm_failed'] + \
+        [b['id'] for b in rec['toppled'] + rec['fallen']]
+    assert sorted(accounted) == ['a', 'b', 'c', 'd']
+    assert len(rec['placements']) == 4
+    # The arm is the physics env's: refused elsewhere, with the reason.
+    assert main(['pack', '--sequence', str(src), '--policy', 'dbl', '--arm',
+                 '--out', str(tmp_path / 'q.json')]) == 2
+    assert '--arm is for --env physics' in capsys.readouterr().err

@@ -51,6 +51,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'bpp_agent.ppo.policy.HOLE_WEIGHT for a position-map checkpoint, '
                              '0 for a candidate-set one; 0: the bare actor)')
     parser.add_argument('--env', default='structured', choices=['structured', 'physics'])
+    parser.add_argument('--arm', action='store_true',
+                        help='--env physics: the simulated UR10 places every box (links and '
+                             'tool colliding, each pick-and-place planned against the observed '
+                             'stacks), and the policy chooses only what the arm can reach: '
+                             'the reachability mask, then each choice planned in full before '
+                             'it is taken (as the agent node does); yaw turns only')
     parser.add_argument('--orientations', choices=list(ORIENTATIONS),
                         help=f'default {d["orientations"]}')
     parser.add_argument('--stability', choices=list(RULE_NAMES),
@@ -164,7 +170,10 @@ def run(args: argparse.Namespace) -> int:
                                n_containers=values['containers'], multi_container=multi,
                                on_unplaceable=values['on_unplaceable'],
                                resolution=values['resolution'],
-                               placement_margin=values['placement_margin'])
+                               placement_margin=values['placement_margin'],
+                               extra={'physics': {'arm': True}} if args.arm else {})
+        if args.arm and args.env != 'physics':
+            raise ValueError('--arm is for --env physics')
         kwargs = {}
         if args.policy in LEARNT:
             from bpp_sim.packing.env import container_spec
@@ -200,7 +209,10 @@ def run(args: argparse.Namespace) -> int:
             f.write('\n')
         utilizations.append(record['utilization'])
         n_un = len(record['unplaced'])
-        print(f'{path} -> {target}: {len(record["placements"])} placed, {n_un} unplaced, '
+        # Every box the physics env lost, by what happened to it.
+        lost = ''.join(f', {len(record[k])} {k.replace("_", " ")}'
+                       for k in ('toppled', 'fallen', 'arm_failed') if record.get(k))
+        print(f'{path} -> {target}: {len(record["placements"])} placed, {n_un} unplaced{lost}, '
               f'utilization {record["utilization"]:.1%}, decision median '
               f'{record["decision_ms"]["median"]:.2f} ms (policy '
               f'{record["policy_ms"]["median"]:.2f} ms)')

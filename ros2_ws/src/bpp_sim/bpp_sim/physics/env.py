@@ -6,9 +6,17 @@ settled; the heightmap the policy sees next, and plans on, is the depth camera's
 The believed heightmap (the observation before the step plus the box as planned) is kept
 beside it and the gap between the two is reported in `info['physics']` every step.
 
+In `arm` mode (PhysicsOptions.arm) the simulated UR10 places each box instead: it waits at the
+pick station, the pick-and-place is planned by bpp_arm against the observed stacks (links, tool
+and held parcel collision-checked) and followed at the physics step, as the node graph's cell
+does, without ROS. The action mask then holds only what the arm can reach
+(`robot_packable`), and `quick_check` and `check_action` look at a candidate, then plan it in
+full, before it is chosen (the agent node's refine step; `bpp_agent.runner.pack_sequence` uses
+them).
+
 Every box ends in the episode record once: `placements` (upright, inside; settled pose),
-`toppled`, `fallen` or `unplaced`. A box that is knocked over later is re-filed: the record
-holds its final state. `utilization` counts only the boxes of `placements`.
+`toppled`, `fallen`, `unplaced` or (arm mode) `arm_failed`. A box that is knocked over later
+is re-filed: the record holds its final state. `utilization` counts only the boxes of `placements`.
 """
 
 from __future__ import annotations
@@ -18,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from bpp_sim.packing.candidates import ORIENTATIONS
+from bpp_sim.packing.candidates import Candidates, ORIENTATIONS
 from bpp_sim.packing.env import PackingConfig, StructuredPacking
 from bpp_sim.physics.camera import CameraParams
 from bpp_sim.physics.cell import Cell, CellConfig, RELEASE_SLACK
@@ -29,6 +37,12 @@ from bpp_sim.physics.placement import PlacementErrorModel, release_offset, resti
 from bpp_sim.physics.settling import FALLEN, PLACED, TOPPLED, OutcomeParams, SettleParams
 from bpp_sim.physics.transforms import permutation_rotation, world_extents
 from bpp_sim.physics.world import PhysicsParams
+
+ARM_FAILED = 'arm_failed'
+# Arm mode: the release height above the surface (m) and the release clearance when
+# PhysicsOptions.release_clearance is None: the agent node's defaults.
+ARM_RELEASE_HEIGHT = 0.01
+ARM_RELEASE_CLEARANCE = 0.004
 
 
 @dataclass(frozen=True)
@@ -74,6 +88,17 @@ class PhysicsOptions:
     # use them).
     floor_visual: bool = False
     with_arm: bool = False
+    # Place every box with the simulated UR10 (links and tool colliding): planned by bpp_arm
+    # against the observed stacks from the arm's joint state, picked at the pick station,
+    # released at the agent node's release centre (the lean, clear of walls and neighbours by
+    # release_clearance, default the node's), followed at the physics step. The placement
+    # error is then the arm's own: its tracking, the cup's release, the neighbours it slides
+    # against. Yaw turns only (the cup holds the parcel's top). Implies with_arm.
+    arm: bool = False
+    # Arm mode: the action mask leaves out what the arm cannot reach without a collision (the
+    # reachability map and the tool's descend, bpp_sim.robot_packable.reach_mask; when that
+    # leaves nothing, the extreme points of the region it reaches).
+    robot_packable: bool = True
 
     def __post_init__(self) -> None:
         if not self.unit_cell_size > 0:
@@ -110,7 +135,7 @@ class PhysicsOptions:
 class PhysicsPacking(StructuredPacking):
     """StructuredPacking whose placements are simulated and whose state is seen by camera."""
 
-    OUTCOMES = ('placed', 'unplaced', 'fallen', 'toppled')
+    OUTCOMES = ('placed', 'unplaced', 'fallen', 'toppled', ARM_FAILED)
 
     def __init__(self, config: PackingConfig | None = None,
                  physics: PhysicsOptions | None = None) -> None:
@@ -122,7 +147,11 @@ class PhysicsPacking(StructuredPacking):
         if physics is None:
             physics = PhysicsOptions.from_dict(dict(self.config.extra.get('physics', {})))
         self.physics = physics
+        if physics.arm and self.config.orientations not in ('none', 'yaw'):
+            raise ValueError(f"arm mode turns parcels about z only: orientations must be 'none' "
+                             f"or 'yaw', got {self.config.orientations!r}")
         self.cell: Cell | None = None
+        self.checker = None   # arm mode: bpp_arm.reachability.PlaceChecker of the cell
         self._cell_key: tuple | None = None
 
     # ----------------------------------------------------------------- set-up
@@ -148,16 +177,28 @@ class PhysicsPacking(StructuredPacking):
         key = (inner, self.config.n_containers)
         if self.cell is not None and self._cell_key == key:
             return
-        if self.cell is not None:
-            self.cell.close()
+        self._close_cell()
         p = self.physics
         geom = ContainerGeometry(*inner, wall_thickness=p.wall_thickness)
         cfg = CellConfig(n_containers=self.config.n_containers, container=geom,
                          camera=p.camera, physics=p.physics, settle=p.settle,
                          outcome=p.outcome, placement_error=p.placement_error,
-                         floor_visual=p.floor_visual, with_arm=p.with_arm)
+                         floor_visual=p.floor_visual, with_arm=p.with_arm or p.arm)
         self.cell = Cell(cfg, gui=p.gui)
+        if p.arm:
+            from bpp_arm.layout import CellLayout
+            from bpp_arm.reachability import PlaceChecker
+            self.checker = PlaceChecker(CellLayout.for_cell(
+                self.config.n_containers, inner, wall_thickness=p.wall_thickness))
         self._cell_key = key
+
+    def _close_cell(self) -> None:
+        if self.cell is not None:
+            self.cell.close()
+            self.cell = None
+        if self.checker is not None:
+            self.checker.close()
+            self.checker = None
 
     def _reset_state(self) -> None:
         super()._reset_state()
@@ -168,6 +209,8 @@ class PhysicsPacking(StructuredPacking):
         self.physical: dict[int, dict] = {}
         self.last_physics: dict[str, Any] = {}
         self._noise_rng = np.random.default_rng(self.np_random.integers(2**63))
+        self._plans: dict[tuple[int, int], Any] = {}   # arm mode: (box, action) -> plan
+        self.arm_contacts: list[dict] = []
         # How far a box the camera sees move may have gone into hidden cells: the release's
         # slack (the lean plus the sideways slide of Cell.place_direct), not a whole box.
         self._reach_cells = release_reach_cells(self.cell_size, self.physics.corner_push,
@@ -182,9 +225,7 @@ class PhysicsPacking(StructuredPacking):
             self._observe_container(c)
 
     def close(self) -> None:
-        if self.cell is not None:
-            self.cell.close()
-            self.cell = None
+        self._close_cell()
         super().close()
 
     # ------------------------------------------------------------- execution
@@ -205,12 +246,32 @@ class PhysicsPacking(StructuredPacking):
         believed = self.heightmaps[c].copy()
         believed[x:x + dx, y:y + dy] = cand['z'] + dz
         spec = self.parcel_specs[index]
-        # Where the camera may see the new box's top: the plan grown by the release slack.
-        self.observer.expect(c, x, y, dx, dy, bottom + float(ext[2]))
-        self.cell.place_direct(spec, c, centre, rotation, self.np_random,
-                               error=self._leaning_error(c, x, y, dx, dy, bottom,
-                                                         (ext[0] / 2, ext[1] / 2)))
-        report = self.cell.settle()
+        if self.physics.arm:
+            plan = self._arm_plan(index, cand)
+            if isinstance(plan, str):
+                return self._arm_failed(index, c, plan)
+            # Where the camera may see the new box's top: the plan grown by the release slack.
+            self.observer.expect(c, x, y, dx, dy, bottom + float(ext[2]))
+            self.cell.spawn_at_pick(spec)
+            # The cup turns the parcel about z: a swapped footprint is a quarter turn (the
+            # permutation's rotation would turn it over, which a box's shape allows).
+            yaw = np.pi / 2 if perm[0] == 1 else 0.0
+            run = self.cell.execute_plan(spec.id, plan, c, self._release_centre(index, cand),
+                                         yaw)
+            report = run['settle']
+            contacts = [f'{link} - {obstacle}' for link, obstacle in run['arm_contacts']]
+            if contacts:
+                self.arm_contacts.append({'id': spec.id, 'contacts': contacts})
+            if run['grasped'] != spec.id:
+                self.cell.remove_parcel(spec.id)
+                return self._arm_failed(index, c, f'the cup did not grasp {spec.id}')
+        else:
+            # Where the camera may see the new box's top: the plan grown by the release slack.
+            self.observer.expect(c, x, y, dx, dy, bottom + float(ext[2]))
+            self.cell.place_direct(spec, c, centre, rotation, self.np_random,
+                                   error=self._leaning_error(c, x, y, dx, dy, bottom,
+                                                             (ext[0] / 2, ext[1] / 2)))
+            report = self.cell.settle()
         self.box_ids[spec.id] = index
         changed = self._refresh_outcomes()
         status = self.physical[index]['status']
@@ -226,6 +287,102 @@ class PhysicsPacking(StructuredPacking):
         self.believed[c] = believed
         self.last_physics = self._step_report(c, index, report, changed)
         return rec
+
+    # -------------------------------------------------------------- arm mode
+
+    def _compute_candidates(self) -> None:
+        super()._compute_candidates()
+        self._plans = {}
+        if not (self.physics.arm and self.physics.robot_packable) or not self._mask.any():
+            return
+        from bpp_sim.packing.candidates import HEIGHTMAP_RULES
+        from bpp_sim.robot_packable import packable_candidates, reach_mask
+        cfg = self.config
+        heights = list(self.observed_m)
+        box_h = float(self.metric_sizes[self.index][2])
+
+        def reach(cands, mask):
+            return reach_mask(self.checker, cands, mask, self.cell_size, box_h,
+                              ARM_RELEASE_HEIGHT, cfg.orientations, heights)
+        # The region's extreme points are judged on the heightmap alone: not for `stack`.
+        cands, mask, _ = packable_candidates(
+            self._cands, self._mask, reach, self.heightmaps[:len(self._open_containers())],
+            self.cells[self.index], cfg.container_size[2],
+            extremes=cfg.stability in HEIGHTMAP_RULES, limit=self.n_actions,
+            orientations=cfg.orientations, rule=cfg.stability, support_ratio=cfg.support_ratio,
+            tolerance=self.tolerance, support_margin=cfg.support_margin)
+        if len(cands) != self.n_actions:   # the region's extreme points: padded to the space
+            padded = Candidates.empty(self.n_actions)
+            for name in ('container', 'x', 'y', 'z', 'orientation', 'size'):
+                getattr(padded, name)[:len(cands)] = getattr(cands, name)
+            padded.count = cands.count
+            full = np.zeros(self.n_actions, dtype=bool)
+            full[:len(mask)] = mask
+            cands, mask = padded, full
+        self._cands, self._mask = cands, mask
+
+    def check_action(self, action: int) -> str | None:
+        """Arm mode: None when the pick-and-place to candidate `action` of the current box
+        plans clear of the cell and the observed stacks, from the arm's joint state; else
+        why not. The plan is kept for `step`."""
+        if not self.physics.arm:
+            return None
+        plan = self._arm_plan(self.index, self._cands.at(int(action)))
+        return plan if isinstance(plan, str) else None
+
+    def quick_check(self, action: int) -> str | None:
+        """Arm mode: the agent node's quick look before the full plan (the straight descend to
+        candidate `action` against the observed stacks on the map's branches): None when one
+        clears, else why not."""
+        if not self.physics.arm:
+            return None
+        cand = self._cands.at(int(action))
+        perm = ORIENTATIONS[self.config.orientations][cand['orientation']]
+        return self.checker.descend_check(
+            int(cand['container']), self._release_centre(self.index, cand),
+            tuple(float(v) for v in self.metric_sizes[self.index]), int(perm[0] == 1),
+            list(self.observed_m), ARM_RELEASE_HEIGHT)
+
+    def _release_centre(self, index: int, cand: dict) -> np.ndarray:
+        """Where the arm sends the box centre (container frame, m): centred on its cells,
+        leaned and cleared as the agent node sends it, resting on the observed surface."""
+        c, x, y = cand['container'], cand['x'], cand['y']
+        dx, dy, _ = (int(s) for s in cand['size'])
+        perm = ORIENTATIONS[self.config.orientations][cand['orientation']]
+        ext = np.abs(permutation_rotation(perm)) @ self.metric_sizes[index]
+        bottom = resting_bottom(self.observed_m[c], self.heightmaps[c], x, y, dx, dy,
+                                cand['z'], self.cell_size)
+        clearance = self.physics.release_clearance
+        bx, by = release_offset(self.observed_m[c], self.points[c], x, y, dx, dy, bottom,
+                                self.cell_size, (ext[0] / 2, ext[1] / 2),
+                                self.physics.corner_push, self.physics.slide_any_side,
+                                self.config.placement_margin,
+                                ARM_RELEASE_CLEARANCE if clearance is None else clearance)
+        return np.array([(x + dx / 2) * self.cell_size + bx, (y + dy / 2) * self.cell_size + by,
+                         bottom + ext[2] / 2])
+
+    def _arm_plan(self, index: int, cand: dict):
+        """The PickPlacePlan for box `index` to `cand` (cached per box and candidate), or the
+        PlanningError's message."""
+        from bpp_arm.planning import PlanningError
+        key = (index, int(cand['x']), int(cand['y']), int(cand['z']), int(cand['container']),
+               int(cand['orientation']))
+        if key not in self._plans:
+            perm = ORIENTATIONS[self.config.orientations][cand['orientation']]
+            _, q, _ = self.cell.joint_states()
+            try:
+                self._plans[key] = self.checker.plan(
+                    int(cand['container']), self._release_centre(index, cand),
+                    tuple(float(v) for v in self.metric_sizes[index]), int(perm[0] == 1),
+                    list(self.observed_m), ARM_RELEASE_HEIGHT, q_start=np.asarray(q))
+            except PlanningError as exc:
+                self._plans[key] = str(exc)
+        return self._plans[key]
+
+    def _arm_failed(self, index: int, container: int, why: str) -> dict:
+        self.last_physics = {'status': ARM_FAILED, 'reason': why}
+        self._observe_container(container)
+        return self._record(index, ARM_FAILED)
 
     def _snap_cells(self) -> int:
         """The observed map's edge cells may be partly free: snap within the tolerance."""
@@ -373,11 +530,16 @@ class PhysicsPacking(StructuredPacking):
         out['unplaced'] = [b.id for i, b in enumerate(seq.boxes)
                            if self.outcomes.get(i, {}).get('status') == 'unplaced']
         out['utilization'] = self.utilization()
-        out['physics'] = {'env': 'physics', 'mode': 'direct', 'cell_size_m': self.cell_size,
+        out['physics'] = {'env': 'physics', 'mode': 'arm' if self.physics.arm else 'direct',
+                          'cell_size_m': self.cell_size,
                           'pose_frame': 'container (box centre)', 'boxes': boxes,
                           'counts': {s: sum(b['status'] == s for b in boxes)
                                      for s in (PLACED, TOPPLED, FALLEN)},
                           'displaced': sum(b['displaced'] for b in boxes)}
+        if self.physics.arm:
+            # Each contact of an arm link or the tool with the cell or a parcel, per box.
+            out['physics']['arm_contacts'] = list(self.arm_contacts)
+            out['physics']['counts'][ARM_FAILED] = len(out.get(ARM_FAILED, []))
         return out
 
 

@@ -1,0 +1,97 @@
+"""The physics env in arm mode: the simulated UR10 places every box, planned against the
+observed stacks, and the mask holds only what the arm can reach."""
+
+import numpy as np
+import pytest
+
+pytest.importorskip('bpp_arm.reachability')
+
+from bpp_sim.packing.env import PackingConfig  # noqa: E402
+from bpp_sim.packing.sequence import Box, Sequence  # noqa: E402
+from bpp_sim.physics.env import ARM_FAILED, PhysicsPacking  # noqa: E402
+from bpp_sim.robot_packable import reach_mask  # noqa: E402
+
+
+def _env(seq, arm=True, **config):
+    setting = dict(stability='com', orientations='yaw', candidates='extreme',
+                   on_unplaceable='skip')
+    setting.update(config)
+    return PhysicsPacking(PackingConfig(**setting, extra={'physics': {'arm': arm}})
+                          .for_sequence(seq))
+
+
+def test_the_arm_places_every_box_without_a_contact():
+    sizes = [(0.3, 0.2, 0.2), (0.3, 0.25, 0.2), (0.2, 0.2, 0.3), (0.4, 0.3, 0.15),
+             (0.25, 0.2, 0.25)]
+    seq = Sequence((1.2, 0.8, 0.8), [Box(f'b{i}', s) for i, s in enumerate(sizes)], unit='m')
+    env = _env(seq)
+    try:
+        _, info = env.reset(seed=0, options={'sequence': seq})
+        done, checked = False, 0
+        while not done:
+            # Deepest-bottom-left among the candidates that plan (the agent node's refine).
+            ok = np.flatnonzero(info['action_mask'])
+            order = ok[np.lexsort((info['candidates'].y[ok], info['candidates'].x[ok],
+                                   info['candidates'].z[ok]))]
+            action = next(int(a) for a in order if env.check_action(int(a)) is None)
+            checked += 1
+            _, _, done, _, info = env.step(action)
+        rec = env.episode_record()
+    finally:
+        env.close()
+    assert rec['physics']['mode'] == 'arm'
+    assert rec['physics']['arm_contacts'] == []
+    assert len(rec['placements']) == len(sizes) == checked
+    assert not rec['toppled'] and not rec['fallen'] and not rec[ARM_FAILED]
+    for box in rec['physics']['boxes']:
+        assert box['status'] == 'placed' and box['displacement_m'] < 0.02, box
+
+
+def test_the_mask_leaves_out_what_the_arm_cannot_reach():
+    # Every grid position of a small box in the empty container: the arm reaches the floor
+    # low almost everywhere, but not in the corners by the arm (docs/arm.md).
+    seq = Sequence((1.2, 0.8, 0.8), [Box('s', (0.15, 0.15, 0.1))], unit='m')
+    masks = {}
+    for arm in (False, True):
+        env = _env(seq, arm=arm, candidates='grid')
+        try:
+            _, info = env.reset(seed=0, options={'sequence': seq})
+            masks[arm] = info['action_mask'].copy()
+            if arm:
+                cands = info['candidates']
+                expected = reach_mask(env.checker, cands, masks[False], env.cell_size, 0.1,
+                                      0.01, 'yaw', list(env.observed_m))
+        finally:
+            env.close()
+    assert masks[True].sum() < masks[False].sum()
+    assert not (masks[True] & ~masks[False]).any()
+    assert np.array_equal(masks[True], expected)
+
+
+def test_arm_mode_refuses_turning_a_parcel_over():
+    seq = Sequence((1.2, 0.8, 0.8), [Box('s', (0.15, 0.15, 0.1))], unit='m')
+    with pytest.raises(ValueError, match='about z only'):
+        _env(seq, orientations='all')
+
+
+def test_a_choice_that_does_not_plan_is_filed_as_the_arm_failing():
+    seq = Sequence((1.2, 0.8, 0.8), [Box('s', (0.2, 0.2, 0.2)), Box('t', (0.2, 0.2, 0.2))],
+                   unit='m')
+    env = _env(seq)
+    try:
+        _, info = env.reset(seed=0, options={'sequence': seq})
+        action = int(np.flatnonzero(info['action_mask'])[0])
+        key = next(iter(env._plans), None)
+        assert key is None
+        # Pretend the planner refused it: the cached reason is what step files.
+        cand = info['candidates'].at(action)
+        env._plans[(0, int(cand['x']), int(cand['y']), int(cand['z']),
+                    int(cand['container']), int(cand['orientation']))] = 'no plan (test)'
+        assert env.check_action(action) == 'no plan (test)'
+        _, _, done, _, info = env.step(action)
+        assert info['outcome']['status'] == ARM_FAILED and not done
+        assert env.cell.on_conveyor == {} and 's' not in env.cell.parcels
+        rec_status = env.outcomes[0]['status']
+    finally:
+        env.close()
+    assert rec_status == ARM_FAILED

@@ -1,0 +1,101 @@
+"""What robot-packability costs in physics: the same policy on the same unseen metric cuts in
+the physics env placed as today's `bpp pack --env physics` places (each box released above its
+target: no arm, no mask) and placed by the simulated UR10 (`--arm`: links and tool colliding,
+the reachability mask, every choice planned in full before it is taken). The agent node's
+setting: the cell's 1.2 x 0.8 x 0.8 m container at 1 cm, `com`, yaw, extreme points, 2 cm
+placement margin, the reject lane for a box that fits nowhere. Prints per sequence and min /
+median / max over them: utilization both ways and the difference, toppled + fallen, the arm's
+failures and link contacts, the decision time.
+
+    source env.sh && python3 tests/bench_arm_physics.py [--policy dqn|dbl|ppo] [--seeds A-B]
+
+Not a test (no assertions): a measurement. No rclpy, no DDS.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from bpp_agent.policy import LEARNT, make_policy, resolve_checkpoint
+from bpp_agent.runner import make_env, pack_sequence
+from bpp_sim.packing import datasets
+from bpp_sim.packing.env import PackingConfig
+
+# A box that fits nowhere (or nowhere the arm reaches) goes to the reject lane and the next
+# one comes, as in the cell (`on_unplaceable='skip'`).
+SETTING = dict(stability='com', orientations='yaw', candidates='extreme',
+               placement_margin=0.02, on_unplaceable='skip')
+
+
+def mmm(values) -> str:
+    v = np.asarray(values, dtype=float)
+    return f'min {v.min():.3f} / median {np.median(v):.3f} / max {v.max():.3f}'
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument('--policy', default='dqn')
+    ap.add_argument('--seeds', default='1000000-1000019')
+    args = ap.parse_args()
+    a, _, b = args.seeds.partition('-')
+    seeds = list(range(int(a), int(b or a) + 1))
+    kwargs = {}
+    if args.policy in LEARNT:
+        kwargs['checkpoint'] = resolve_checkpoint(args.policy, None, (120, 80), rule='com',
+                                                  orientations='yaw', candidates='extreme')
+    policy = make_policy(args.policy, **kwargs)
+    rows = []
+    envs = {}
+    try:
+        for s in seeds:
+            seq = datasets.generate('metric-cut', s)
+            row = {'seed': s}
+            for mode, extra in (('direct', {}), ('arm', {'physics': {'arm': True}})):
+                cfg = PackingConfig(**SETTING, extra=extra).for_sequence(seq)
+                if mode not in envs:
+                    envs[mode] = make_env('physics', cfg)
+                start = time.perf_counter()
+                rec = pack_sequence(seq, policy, 'physics', cfg, seed=0, env=envs[mode])
+                counts = rec['physics']['counts']
+                row[mode] = {
+                    'utilization': rec['utilization'],
+                    'bad': counts['toppled'] + counts['fallen'],
+                    'arm_failed': counts.get('arm_failed', 0),
+                    'contacts': sum(len(c['contacts'])
+                                    for c in rec['physics'].get('arm_contacts', [])),
+                    'placed': counts['placed'],
+                    'decision_ms': rec['decision_ms']['median'],
+                    'wall_s': time.perf_counter() - start}
+            rows.append(row)
+            d, m = row['direct'], row['arm']
+            print(f'{s}: direct {d["utilization"]:.3f} ({d["placed"]} placed, {d["bad"]} '
+                  f'toppled or fallen); arm {m["utilization"]:.3f} ({m["placed"]} placed, '
+                  f'{m["bad"]} toppled or fallen, {m["arm_failed"]} arm failed, '
+                  f'{m["contacts"]} link contacts; decision median {m["decision_ms"]:.1f} ms, '
+                  f'{m["wall_s"]:.0f} s)', flush=True)
+    finally:
+        for env in envs.values():
+            env.close()
+    du = np.array([r['direct']['utilization'] for r in rows])
+    au = np.array([r['arm']['utilization'] for r in rows])
+    print(f'policy {args.policy}, {len(rows)} sequences (seeds {seeds[0]}-{seeds[-1]}), physics')
+    print(f'utilization, placed without the arm: {mmm(du)}; mean {du.mean():.4f}')
+    print(f'utilization, placed by the arm:      {mmm(au)}; mean {au.mean():.4f}')
+    print(f'arm - without (points):              {mmm(100 * (au - du))}; mean '
+          f'{100 * (au - du).mean():+.2f}')
+    for mode in ('direct', 'arm'):
+        placed = sum(r[mode]['placed'] + r[mode]['bad'] for r in rows)
+        bad = sum(r[mode]['bad'] for r in rows)
+        print(f'{mode}: toppled or fallen {bad} of {placed} released; arm failed '
+              f'{sum(r[mode]["arm_failed"] for r in rows)}; link contacts '
+              f'{sum(r[mode]["contacts"] for r in rows)}')
+    dm = np.array([r['arm']['decision_ms'] for r in rows])
+    print(f'arm mode decision (candidates, mask, policy and full plans), per-sequence median: '
+          f'{mmm(dm)} ms')
+
+
+if __name__ == '__main__':
+    main()
