@@ -39,6 +39,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--policy', default='dqn')
     ap.add_argument('--seeds', default='1000000-1000019')
+    ap.add_argument('--support-margin', type=float, default=0.0, metavar='CELLS',
+                    help='com: the centre of mass at least this far inside the support polygon '
+                         '(PackingConfig.support_margin; the agent node\'s support_margin)')
     args = ap.parse_args()
     a, _, b = args.seeds.partition('-')
     seeds = list(range(int(a), int(b or a) + 1))
@@ -54,7 +57,8 @@ def main() -> None:
             seq = datasets.generate('metric-cut', s)
             row = {'seed': s}
             for mode, extra in (('direct', {}), ('arm', {'physics': {'arm': True}})):
-                cfg = PackingConfig(**SETTING, extra=extra).for_sequence(seq)
+                cfg = PackingConfig(**SETTING, support_margin=args.support_margin,
+                                    extra=extra).for_sequence(seq)
                 if mode not in envs:
                     envs[mode] = make_env('physics', cfg)
                 start = time.perf_counter()
@@ -81,7 +85,8 @@ def main() -> None:
             env.close()
     du = np.array([r['direct']['utilization'] for r in rows])
     au = np.array([r['arm']['utilization'] for r in rows])
-    print(f'policy {args.policy}, {len(rows)} sequences (seeds {seeds[0]}-{seeds[-1]}), physics')
+    print(f'policy {args.policy}, {len(rows)} sequences (seeds {seeds[0]}-{seeds[-1]}), physics, '
+          f'support margin {args.support_margin} cells')
     print(f'utilization, placed without the arm: {mmm(du)}; mean {du.mean():.4f}')
     print(f'utilization, placed by the arm:      {mmm(au)}; mean {au.mean():.4f}')
     print(f'arm - without (points):              {mmm(100 * (au - du))}; mean '
