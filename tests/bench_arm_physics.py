@@ -39,6 +39,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--policy', default='dqn')
     ap.add_argument('--seeds', default='1000000-1000019')
+    ap.add_argument('--checkpoint', help='a learnt policy\'s checkpoint (default: the shipped '
+                                         'one trained for this setting)')
     ap.add_argument('--support-margin', type=float, default=0.0, metavar='CELLS',
                     help='com: the centre of mass at least this far inside the support polygon '
                          '(PackingConfig.support_margin; the agent node\'s support_margin)')
@@ -47,8 +49,11 @@ def main() -> None:
     seeds = list(range(int(a), int(b or a) + 1))
     kwargs = {}
     if args.policy in LEARNT:
-        kwargs['checkpoint'] = resolve_checkpoint(args.policy, None, (120, 80), rule='com',
-                                                  orientations='yaw', candidates='extreme')
+        kwargs['checkpoint'] = resolve_checkpoint(args.policy, args.checkpoint, (120, 80),
+                                                  rule='com', orientations='yaw',
+                                                  candidates='extreme')
+    if args.policy == 'ppo':
+        kwargs['hole_weight'] = 0.0   # the candidate-set actor bare, as evaluated
     policy = make_policy(args.policy, **kwargs)
     rows = []
     envs = {}

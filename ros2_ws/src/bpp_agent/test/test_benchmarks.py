@@ -155,6 +155,7 @@ def test_checkpoint_is_chosen_by_what_it_was_trained_for(tmp_path, capsys):
     assert name('ppo', None, (10, 10), 'pct', 'yaw', 'grid') == 'ppo_map_rs125_setting1.pt'
     assert name('dqn', None, (10, 10), 'stack', 'yaw', 'corners') == 'dqn_rs125_setting1.pt'
     assert name('dqn', None, (120, 80), 'com', 'yaw', 'extreme') == 'dqn_metric_cut.pt'
+    assert name('ppo', None, (120, 80), 'com', 'yaw', 'extreme') == 'ppo_cand_metric_cut.pt'
     assert name('ppo', None, (10, 10)) == 'ppo_map_rs125_setting1.pt'  # unconstrained
     with pytest.raises(CheckpointError) as exc:
         resolve_checkpoint('ppo', None, (10, 10), 'cdrl', 'none', 'grid')
@@ -179,8 +180,11 @@ def test_checkpoint_is_chosen_by_what_it_was_trained_for(tmp_path, capsys):
     with pytest.raises(CheckpointError, match='the actor knows none only, asked yaw'):
         resolve_checkpoint('ppo', cut2, (10, 10), 'stack', 'yaw', 'grid', allow_mismatch=True)
     with pytest.raises(CheckpointError, match='no shipped PPO checkpoint was trained for '
-                                              'grid 120x80'):
-        resolve_checkpoint('ppo', None, (120, 80), allow_mismatch=True)
+                                              'grid 60x40'):
+        resolve_checkpoint('ppo', None, (60, 40), 'com', 'yaw', 'extreme')
+    # The candidate-set actor reads any grid: allowed, it runs on another container.
+    assert name('ppo', None, (60, 40), 'com', 'yaw', 'extreme',
+                allow_mismatch=True) == 'ppo_cand_metric_cut.pt'
     with pytest.raises(FileNotFoundError, match='missing.pt does not exist'):
         resolve_checkpoint('dqn', str(tmp_path / 'missing.pt'), (10, 10))
     with pytest.raises(ValueError, match="policy 'dbl' loads no checkpoint"):

@@ -16,11 +16,15 @@ FORMAT = 'bpp-ppo-1'
 # The shipped checkpoints by the grid they read (config.env.grid).
 SHIPPED_BY_GRID: dict[tuple[int, int], str] = {
     (10, 10): 'ppo_map_rs125_setting1.pt',  # RS-125 setting 1 (config/ppo_map_rs125.yaml)
+    # The cell's container at 1 cm, metric cuts, com, yaw, extreme points, 2 cm margin: the
+    # candidate-set actor (config/ppo_cand_metric_cut.yaml, 2,200,576 steps).
+    (120, 80): 'ppo_cand_metric_cut.pt',
 }
 # Every shipped file and the dataset it was trained on (the CUT-2 one is passed by name).
 SHIPPED_DATASETS: dict[str, str] = {
     'ppo_map_rs125_setting1.pt': 'rs125',
     'ppo_map_cut2.pt': 'cut-2',                # config/ppo_map_cut2.yaml
+    'ppo_cand_metric_cut.pt': 'metric-cut',
 }
 # The files bpp_agent.policy.resolve_checkpoint chooses among, first preferred.
 SHIPPED: tuple[str, ...] = tuple(SHIPPED_DATASETS)
