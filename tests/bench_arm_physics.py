@@ -24,15 +24,12 @@ from bpp_agent.runner import make_env, pack_sequence
 from bpp_sim.packing import datasets
 from bpp_sim.packing.env import PackingConfig
 
+from bench_packable import mmm   # run as tests/bench_arm_physics.py: tests/ is on the path
+
 # A box that fits nowhere (or nowhere the arm reaches) goes to the reject lane and the next
 # one comes, as in the cell (`on_unplaceable='skip'`).
 SETTING = dict(stability='com', orientations='yaw', candidates='extreme',
                placement_margin=0.02, on_unplaceable='skip')
-
-
-def mmm(values) -> str:
-    v = np.asarray(values, dtype=float)
-    return f'min {v.min():.3f} / median {np.median(v):.3f} / max {v.max():.3f}'
 
 
 def main() -> None:
