@@ -304,10 +304,12 @@ def test_each_shipped_ppo_checkpoint_is_what_it_is_listed_as():
     from bpp_agent.dqn.checkpoint import find_shipped
     from bpp_agent.ppo.checkpoint import SHIPPED_BY_GRID, SHIPPED_DATASETS, default_checkpoint
 
+    grids = {name: grid for grid, name in SHIPPED_BY_GRID.items()}
     for grid, name in SHIPPED_BY_GRID.items():
         assert default_checkpoint(grid).name == name
     for name, dataset in SHIPPED_DATASETS.items():
         _, config, meta = load_policy(find_shipped(name))
-        assert config.env.dataset == dataset and tuple(config.env.grid) == (10, 10)
+        assert config.env.dataset == dataset
+        assert tuple(config.env.grid) == grids.get(name, (10, 10))
         assert config.env.lookahead == 0 and config.network.next_boxes == 0  # BPP-1
         assert meta['global_step'] > 0
