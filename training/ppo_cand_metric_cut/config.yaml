@@ -35,7 +35,7 @@ network:
   context_cells: 16
 train:
   seed: 1
-  total_steps: 2200000
+  total_steps: 2800000
   num_envs: 16
   async_envs: false
   num_steps: 64

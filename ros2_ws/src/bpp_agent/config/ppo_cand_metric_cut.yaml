@@ -35,8 +35,9 @@ network:
 train:
   seed: 1
   # 3,000,000 until 1.53M steps, where the greedy figure had levelled off; shortened then so
-  # the learning rate anneals to 0 by 2.2M (0.49 -> 0.30 of its start at the resume).
-  total_steps: 2200000
+  # the learning rate annealed to 0 by 2.2M (0.49 -> 0.30 of its start at the resume); then
+  # 2.8M: a warm restart at 0.21 of the start, annealed to 0 again over 600k steps.
+  total_steps: 2800000
   num_envs: 16
   async_envs: false
   num_steps: 64

@@ -17,7 +17,7 @@ FORMAT = 'bpp-ppo-1'
 SHIPPED_BY_GRID: dict[tuple[int, int], str] = {
     (10, 10): 'ppo_map_rs125_setting1.pt',  # RS-125 setting 1 (config/ppo_map_rs125.yaml)
     # The cell's container at 1 cm, metric cuts, com, yaw, extreme points, 2 cm margin: the
-    # candidate-set actor (config/ppo_cand_metric_cut.yaml, 2,200,576 steps).
+    # candidate-set actor (config/ppo_cand_metric_cut.yaml, 2,800,640 steps).
     (120, 80): 'ppo_cand_metric_cut.pt',
 }
 # Every shipped file and the dataset it was trained on (the CUT-2 one is passed by name).
