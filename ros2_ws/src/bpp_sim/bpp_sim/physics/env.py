@@ -209,7 +209,7 @@ class PhysicsPacking(StructuredPacking):
         self.physical: dict[int, dict] = {}
         self.last_physics: dict[str, Any] = {}
         self._noise_rng = np.random.default_rng(self.np_random.integers(2**63))
-        self._plans: dict[tuple[int, int], Any] = {}   # arm mode: (box, action) -> plan
+        self._plans: dict[tuple, Any] = {}   # arm mode: (box, candidate) -> plan or why not
         self.arm_contacts: list[dict] = []
         # How far a box the camera sees move may have gone into hidden cells: the release's
         # slack (the lean plus the sideways slide of Cell.place_direct), not a whole box.
@@ -353,11 +353,8 @@ class PhysicsPacking(StructuredPacking):
         bottom = resting_bottom(self.observed_m[c], self.heightmaps[c], x, y, dx, dy,
                                 cand['z'], self.cell_size)
         clearance = self.physics.release_clearance
-        bx, by = release_offset(self.observed_m[c], self.points[c], x, y, dx, dy, bottom,
-                                self.cell_size, (ext[0] / 2, ext[1] / 2),
-                                self.physics.corner_push, self.physics.slide_any_side,
-                                self.config.placement_margin,
-                                ARM_RELEASE_CLEARANCE if clearance is None else clearance)
+        bx, by = self._release_bias(c, x, y, dx, dy, bottom, (ext[0] / 2, ext[1] / 2),
+                                    ARM_RELEASE_CLEARANCE if clearance is None else clearance)
         return np.array([(x + dx / 2) * self.cell_size + bx, (y + dy / 2) * self.cell_size + by,
                          bottom + ext[2] / 2])
 
@@ -407,13 +404,21 @@ class PhysicsPacking(StructuredPacking):
         model = self.physics.placement_error
         if push == 0 and clearance is None:
             return model
-        bias = release_offset(self.observed_m[c], self.points[c], x, y, dx, dy, bottom,
-                              self.cell_size, half, push, self.physics.slide_any_side,
-                              self.config.placement_margin, clearance)
+        bias = self._release_bias(c, x, y, dx, dy, bottom, half, clearance)
         if bias == (0.0, 0.0):
             return model
         return replace(model, bias=bias) if clearance is not None else \
             replace(model, bias=bias, yaw_sigma=0.0)
+
+    def _release_bias(self, c: int, x: int, y: int, dx: int, dy: int, bottom: float,
+                      half: tuple[float, float], clearance: float | None
+                      ) -> tuple[float, float]:
+        """The release's (bx, by) offset (m) from the planned centre, as the agent node sends
+        the arm (`release_offset` on the observed map and points)."""
+        return release_offset(self.observed_m[c], self.points[c], x, y, dx, dy, bottom,
+                              self.cell_size, half, self.physics.corner_push,
+                              self.physics.slide_any_side, self.config.placement_margin,
+                              clearance)
 
     def _settled_footprint(self, index: int) -> tuple[int, int, int, int]:
         """(x, y, dx, dy) cells of a settled box's footprint: the cells it covers more than
