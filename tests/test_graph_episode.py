@@ -1,9 +1,10 @@
 """The node graph end to end: conveyor, cell, arm and agent nodes as separate processes.
 
 One short episode over loopback DDS in a domain of its own (the graph's supervisor sets it),
-the agent on the shipped DQN for the 1.2 x 0.8 m container: every box is accounted for exactly
-once (an invalid one included), the utilization matches the placed boxes, the placements file
-and the MCAP bag are valid, and the bag shows the DQN's placements. A node that dies stops the rest
+the agent on the cell's default policy (the shipped PPO for the 1.2 x 0.8 m container, as
+`bpp demo` chooses it): every box is accounted for exactly once (an invalid one included), the
+utilization matches the placed boxes, the placements file and the MCAP bag are valid, and the
+bag shows the PPO's placements. A node that dies stops the rest
 and the supervisor says which and why.
 """
 
@@ -19,6 +20,7 @@ import pytest
 pytest.importorskip('rclpy')
 pytest.importorskip('pybullet')
 
+from bpp_agent.cli.demo import choose_policy  # noqa: E402
 from bpp_agent.graph import DemoConfig, GraphError, run_graph  # noqa: E402
 from bpp_agent.recording import bag_summary  # noqa: E402
 from domains import domain  # noqa: E402
@@ -43,8 +45,10 @@ def episode(tmp_path_factory):
     seq = out / 'sequence.json'
     seq.write_text(json.dumps({'container': {'size': list(CONTAINER)}, 'unit': 'm',
                                'boxes': BOXES}))
-    cfg = DemoConfig(out_dir=out / 'run', sequence_file=seq, policy='dqn',
-                     domain_id=_domain(), timeout_s=240.0, container_size=CONTAINER)
+    policy, checkpoint = choose_policy(None, '', (120, 80))
+    cfg = DemoConfig(out_dir=out / 'run', sequence_file=seq, policy=policy,
+                     checkpoint=checkpoint, domain_id=_domain(), timeout_s=240.0,
+                     container_size=CONTAINER)
     summary = run_graph(cfg, progress=lambda line: print(line, flush=True))
     return out / 'run', summary
 
@@ -98,7 +102,7 @@ def test_bag_is_valid_mcap_with_the_run_topics(episode):
     assert topics['/cell/placement_outcome']['type'] == 'bpp_msgs/msg/PlacementOutcome'
 
 
-def test_the_shipped_dqn_made_the_placements(episode):
+def test_the_shipped_ppo_made_the_placements(episode):
     from rosbags.rosbag2 import Reader
     from bpp_agent.recording import make_typestore
 
@@ -109,7 +113,7 @@ def test_the_shipped_dqn_made_the_placements(episode):
         placements = [store.deserialize_cdr(raw, conn.msgtype)
                       for conn, _, raw in reader.messages(connections=conns)]
     assert len(placements) == 3
-    assert all(p.policy == 'dqn' and math.isfinite(p.score) for p in placements)
+    assert all(p.policy == 'ppo' and math.isfinite(p.score) for p in placements)
 
 
 def test_a_dead_node_stops_the_graph_with_the_reason(tmp_path):

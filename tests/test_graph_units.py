@@ -490,3 +490,19 @@ def test_demo_refuses_a_cell_it_cannot_build(tmp_path, capsys, args, words):
     assert main(['demo', '--out', str(tmp_path / 'run'), *args]) == 2
     assert words in capsys.readouterr().err
     assert not (tmp_path / 'run' / 'logs').exists()
+
+
+def test_the_launch_file_and_the_agent_node_default_to_the_cells_learnt_policy():
+    # The launch file imports `launch`, which the wheel install lacks: read its defaults.
+    import ast
+    from pathlib import Path
+    from bpp_agent.policy import CELL_POLICY
+
+    launch = Path(__file__).resolve().parents[1] / 'ros2_ws/src/bpp_sim/launch/cell.launch.py'
+    args = next(node for node in ast.walk(ast.parse(launch.read_text()))
+                if isinstance(node, ast.Assign) and getattr(node.targets[0], 'id', '') == 'args')
+    defaults = {k.value: v.elts[0].value for k, v in zip(args.value.keys, args.value.values)}
+    assert defaults['policy'] == CELL_POLICY == 'ppo'
+    node = (Path(__file__).resolve().parents[1]
+            / 'ros2_ws/src/bpp_agent/bpp_agent/agent_node.py').read_text()
+    assert "d('policy', CELL_POLICY," in node and "d('fallback_policy', CELL_FALLBACK," in node

@@ -28,6 +28,7 @@ import os
 import sys
 import time
 
+from bpp_agent.policy import CELL_FALLBACK, CELL_POLICY
 from bpp_arm.ros_main import spin_node
 from bpp_arm.ros_time import time_msg, to_seconds
 from bpp_msgs.action import ExecutePlacement
@@ -93,9 +94,13 @@ class AgentNode(Node):
     def __init__(self) -> None:
         super().__init__('agent_node')
         d = self.declare_parameter
-        d('policy', 'dbl', ParameterDescriptor(
-            description='policy name for bpp_agent.policy.make_policy (dqn, ppo or a '
+        d('policy', CELL_POLICY, ParameterDescriptor(
+            description='policy name for bpp_agent.policy.make_policy (ppo, dqn or a '
                         'heuristic)'))
+        d('fallback_policy', CELL_FALLBACK, ParameterDescriptor(
+            description='heuristic run when policy is learnt, checkpoint is empty and no '
+                        'shipped checkpoint fits this node\'s setting (another container or '
+                        'rule); empty: fail instead'))
         d('checkpoint', '', ParameterDescriptor(
             description='dqn / ppo checkpoint; empty: the shipped one trained for this '
                         'node\'s grid, rule, orientations and generator'))
@@ -273,7 +278,7 @@ class AgentNode(Node):
                                f'{self.spec.height}, rule {self.rule}')
 
     def _configure(self, p) -> None:
-        from bpp_agent.policy import LEARNT, make_policy, resolve_checkpoint
+        from bpp_agent.policy import LEARNT, make_policy, policy_for_setting
         from bpp_sim.packing.container import ContainerSpec
 
         self.cell_size = float(p('cell_size'))
@@ -330,18 +335,20 @@ class AgentNode(Node):
             ChangeRule(on_no_fit=bool(p('change_on_no_fit')),
                        idle_arrivals=int(p('change_idle_arrivals')),
                        fill_level=float(p('change_fill_level'))))
-        kwargs = {}
-        if p('policy') in LEARNT:
-            # The checkpoint trained for this node's grid, rule, orientations and candidates
-            # (an error listing the shipped ones otherwise, unless allow_mismatch).
-            kwargs['checkpoint'] = resolve_checkpoint(
-                p('policy'), p('checkpoint') or None, self.spec.shape, rule=self.rule,
-                orientations=self.orientations, candidates=self.generator,
-                allow_mismatch=bool(p('allow_mismatch')))
-            self.get_logger().info(f'{p("policy")} checkpoint {kwargs["checkpoint"]}')
-        self.policy = make_policy(p('policy'), **kwargs)
+        # The checkpoint trained for this node's grid, rule, orientations and candidates (an
+        # error listing the shipped ones otherwise, unless allow_mismatch or the fallback).
+        name, checkpoint, note = policy_for_setting(
+            p('policy'), p('checkpoint') or None, self.spec.shape,
+            fallback=p('fallback_policy') or None, rule=self.rule,
+            orientations=self.orientations, candidates=self.generator,
+            allow_mismatch=bool(p('allow_mismatch')))
+        if note:
+            self.get_logger().warning(note)
+        elif checkpoint:
+            self.get_logger().info(f'{name} checkpoint {checkpoint}')
+        self.policy = make_policy(name, **({'checkpoint': checkpoint} if checkpoint else {}))
         self.policy.reset()
-        if p('policy') in LEARNT:
+        if name in LEARNT:
             self.policy.require_grid(self.spec.shape)
             trained = self.policy.config.env
             if getattr(trained, 'placement_margin', self.margin) != self.margin:

@@ -2,8 +2,8 @@
 physics env.
 
 For each metric-cut sequence (whole cuts of the 1.2 x 0.8 x 0.8 m container, known optimum 100%)
-it runs the graph as `make demo` does (sync mode, the shipped metric DQN, reject lane; to the end
-of the sequence, as the direct-mode env goes on past every box that fits nowhere), then in
+it runs the graph as `make demo` does (sync mode, the cell's default policy, reject lane; to the
+end of the sequence, as the direct-mode env goes on past every box that fits nowhere), then in
 `max` mode, and packs the same sequence with the same policy and planning in the direct-mode
 physics env (placement-error seeds 0, 1, 2; boxes that fit nowhere skipped, as the reject lane
 does). The first sequence is run once more in sync mode beside two CPU-bound processes (started
@@ -36,6 +36,8 @@ import tempfile
 from typing import Sequence
 
 import numpy as np
+
+from bpp_agent.policy import CELL_POLICY
 
 # The graph's settings that make it the direct env's twin (it has no arm planning).
 TWIN_PARAMS: dict[str, dict] = {'agent_node': {'robot_packable': False},
@@ -179,7 +181,8 @@ def direct_from_file(path: Path, seeds: Sequence[int], physics_seeds: Sequence[i
 
 
 def _graph(path: Path, out: Path, mode: str, load: bool = False,
-           domain_id: int | None = None, params: dict[str, dict] | None = None) -> dict:
+           domain_id: int | None = None, params: dict[str, dict] | None = None,
+           policy: str | None = None) -> dict:
     from bpp_agent.cli.demo import choose_policy
     from bpp_agent.graph import DemoConfig, run_graph
     from bpp_sim.packing.container import ContainerSpec
@@ -187,7 +190,7 @@ def _graph(path: Path, out: Path, mode: str, load: bool = False,
 
     container = tuple(float(c) for c in seqio.load(path).container)
     grid = ContainerSpec.from_metres(container, 0.01).shape
-    policy, checkpoint = choose_policy(None, '', grid)
+    policy, checkpoint = choose_policy(policy, '', grid)
     # The whole sequence, as the direct-mode env packs it (every box that fits nowhere skipped),
     # not the demo's end after ten no-fits in a row: the same protocol on both sides.
     cfg = DemoConfig(out_dir=out, sequence_file=path, policy=policy, checkpoint=checkpoint,
@@ -235,11 +238,13 @@ def direct_physics(release: str, params: dict[str, dict] | None = None) -> dict:
 
 
 def _direct(path: Path, seed: int, physics: dict | None = None,
-            params: dict[str, dict] | None = None) -> tuple[float, int]:
+            params: dict[str, dict] | None = None,
+            policy: str | None = None) -> tuple[float, int]:
     """(utilization, parcels toppled or fallen) of the direct-mode twin on one sequence; it
     plans with the agent node's support_margin when params set one (m; the env's in cells)."""
+    from bpp_agent.cli.demo import choose_policy
     from bpp_agent.graph import AGENT_SETTING
-    from bpp_agent.policy import make_policy, resolve_checkpoint
+    from bpp_agent.policy import make_policy
     from bpp_agent.runner import pack_sequence
     from bpp_sim.packing.env import PackingConfig
     from bpp_sim.packing.sequence import load
@@ -253,11 +258,10 @@ def _direct(path: Path, seed: int, physics: dict | None = None,
                                'support_margin', 0.0)) / 0.01,
                            extra={'physics': dict(physics or {})})
     grid = config.for_sequence(seq).container_size
-    checkpoint = resolve_checkpoint('dqn', None, grid, rule=AGENT_SETTING['rule'],
-                                    orientations=AGENT_SETTING['orientations'],
-                                    candidates=AGENT_SETTING['candidates'])
-    record = pack_sequence(seq, make_policy('dqn', checkpoint=checkpoint), 'physics', config,
-                           seed=seed)
+    # The policy the graph runs (_graph; None: the demo's default for this container).
+    name, checkpoint = choose_policy(policy, '', grid)
+    policy = make_policy(name, **({'checkpoint': checkpoint} if checkpoint else {}))
+    record = pack_sequence(seq, policy, 'physics', config, seed=seed)
     return float(record['utilization']), len(record['toppled']) + len(record['fallen'])
 
 
@@ -277,7 +281,7 @@ def bench(quick: bool = False, seeds: Sequence[int] | None = None,
           physics_seeds: Sequence[int] | None = None, modes: Sequence[str] = MODES,
           domain_id: int | None = None, out_dir: Path | None = None,
           params: dict[str, dict] | None = None, direct_from: Path | None = None,
-          direct_release: str = 'env') -> dict:
+          direct_release: str = 'env', policy: str | None = None) -> dict:
     """Run the graph and the direct-mode env on each sequence; print the table and the summary.
 
     seeds / physics_seeds default to SEEDS / PHYSICS_SEEDS (their first under `quick`);
@@ -285,7 +289,8 @@ def bench(quick: bool = False, seeds: Sequence[int] | None = None,
     the pid); out_dir keeps every run's directory (default: a temporary one, removed); params:
     node parameters for the graph runs ({'agent_node': {'corner_push': 0.01}}); direct_from:
     an earlier run's JSON whose direct-mode figures are taken instead of packing again;
-    direct_release: how the direct-mode twin releases (DIRECT_RELEASES)."""
+    direct_release: how the direct-mode twin releases (DIRECT_RELEASES); policy: what both
+    run (None: the demo's default, bpp_agent.policy.CELL_POLICY)."""
     from bpp_agent.graph import GraphError
     from bpp_sim.packing.sequence import load
 
@@ -311,7 +316,7 @@ def bench(quick: bool = False, seeds: Sequence[int] | None = None,
                 run_dir = tmp / f'{seed}_{mode}'
                 try:
                     runs[mode] = _graph(path, run_dir, mode, domain_id=domain_id,
-                                        params=params)
+                                        params=params, policy=policy)
                 except GraphError as exc:
                     # One failed run (a node that exits, a stall) is reported in its row; the
                     # other sequences still run.
@@ -323,12 +328,13 @@ def bench(quick: bool = False, seeds: Sequence[int] | None = None,
             if reused:
                 direct, upset = reused[seed], None
             else:
-                packed = [_direct(path, s, twin, params) for s in physics_seeds]
+                packed = [_direct(path, s, twin, params, policy) for s in physics_seeds]
                 direct, upset = [u for u, _ in packed], [n for _, n in packed]
             _progress(f'{seed} direct{" (from " + str(direct_from) + ")" if reused else ""}: '
                       + ' / '.join(f'{u:.3f}' for u in direct)
                       + (f' (toppled or fell: {" / ".join(map(str, upset))})' if upset else ''))
-            entry = {'boxes': boxes, 'direct_physics': direct, 'direct_toppled_or_fell': upset,
+            entry = {'boxes': boxes, 'policy': policy or CELL_POLICY, 'direct_physics': direct,
+                     'direct_toppled_or_fell': upset,
                      'physics_seeds': list(physics_seeds), 'params': params or {},
                      'direct_release': ('from ' + str(direct_from)) if reused
                      else direct_release}
@@ -338,7 +344,7 @@ def bench(quick: bool = False, seeds: Sequence[int] | None = None,
             if seed == seeds[0] and 'load' in modes and 'failed' not in runs['sync']:
                 try:
                     loaded = _graph(path, tmp / f'{seed}_sync_loaded', 'sync', load=True,
-                                    domain_id=domain_id, params=params)
+                                    domain_id=domain_id, params=params, policy=policy)
                     entry['sync_under_load'] = {
                         'identical': _same(runs['sync']['outcomes'], loaded['outcomes']),
                         **{k: loaded[k] for k in SUMMARY_KEYS}}

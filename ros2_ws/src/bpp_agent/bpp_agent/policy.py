@@ -59,6 +59,10 @@ def _factory(name: str) -> Callable[..., Policy]:
 
 
 LEARNT = ('dqn', 'ppo')  # the policies that load a checkpoint
+# What the cell runs when no policy is named (bpp demo, the agent node, the launch file): the
+# learnt policy that packs the cell's problem best, and the heuristic run when no shipped
+# checkpoint of it fits the setting (another container size or rule).
+CELL_POLICY, CELL_FALLBACK = 'ppo', 'dbl'
 
 
 class CheckpointError(ValueError):
@@ -208,6 +212,27 @@ def resolve_checkpoint(name: str, checkpoint: str | None, grid: tuple[int, ...],
                               f'{requested.describe()}. Shipped: {listing()}. Pass one with '
                               f'--checkpoint (train it with bpp train){hint}')
     return str(min(ranked)[2])
+
+
+def policy_for_setting(name: str, checkpoint: str | None, grid: tuple[int, ...],
+                       fallback: str | None = None, **setting: Any) -> tuple[str, str, str]:
+    """(policy, checkpoint, note) to run for a setting (resolve_checkpoint's keywords).
+
+    A heuristic runs as it is: (name, '', ''). A learnt policy takes its checkpoint from
+    resolve_checkpoint. When no checkpoint was given and no shipped one fits, `fallback` (a
+    heuristic) runs instead and `note` says why; without a fallback, or when the given
+    checkpoint does not fit, the CheckpointError (or FileNotFoundError) is raised."""
+    if name not in LEARNT:
+        return name, '', ''
+    try:
+        return name, resolve_checkpoint(name, checkpoint, grid, **setting), ''
+    except CheckpointError as exc:
+        if checkpoint or not fallback:
+            raise
+        if fallback in LEARNT:
+            raise ValueError(f'fallback policy {fallback!r} loads a checkpoint too; '
+                             f'name a heuristic') from None
+        return fallback, '', f'no shipped {name} checkpoint fits ({exc}); running {fallback}'
 
 
 def make_policy(name: str, **kwargs: Any) -> Policy:

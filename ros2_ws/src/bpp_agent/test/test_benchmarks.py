@@ -191,6 +191,39 @@ def test_checkpoint_is_chosen_by_what_it_was_trained_for(tmp_path, capsys):
         resolve_checkpoint('dbl', None, (10, 10))
 
 
+def test_the_cell_runs_its_learnt_policy_or_says_why_not(capsys):
+    from bpp_agent.cli import CommandError
+    from bpp_agent.cli.demo import choose_policy
+    from bpp_agent.policy import CELL_POLICY, CheckpointError, policy_for_setting
+
+    cell = {'rule': 'com', 'orientations': 'yaw', 'candidates': 'extreme'}
+    name, path, note = policy_for_setting(CELL_POLICY, None, (120, 80), fallback='dbl', **cell)
+    assert (name, path.rsplit('/', 1)[-1], note) == ('ppo', 'ppo_cand_metric_cut.pt', '')
+    # Another container: the fallback runs, and the note says why.
+    name, path, note = policy_for_setting('ppo', None, (60, 40), fallback='dbl', **cell)
+    assert (name, path) == ('dbl', '') and 'no shipped ppo checkpoint fits' in note
+    assert 'grid 60x40' in note and note.endswith('running dbl')
+    with pytest.raises(CheckpointError, match='grid 60x40'):
+        policy_for_setting('ppo', None, (60, 40), **cell)
+    # A checkpoint the user named that does not fit is an error, fallback or not.
+    shipped = policy_for_setting('ppo', None, (120, 80), **cell)[1]
+    with pytest.raises(CheckpointError, match='rule: trained com, asked stack'):
+        policy_for_setting('ppo', shipped, (120, 80), fallback='dbl', rule='stack',
+                           orientations='yaw', candidates='extreme')
+    with pytest.raises(ValueError, match="fallback policy 'dqn' loads a checkpoint too"):
+        policy_for_setting('ppo', None, (60, 40), fallback='dqn', **cell)
+    assert policy_for_setting('hm', None, (60, 40), fallback='dbl') == ('hm', '', '')
+    # bpp demo: the learnt policy by default; asked for by name, no silent fallback.
+    capsys.readouterr()
+    assert choose_policy(None, '', (120, 80))[0] == 'ppo'
+    assert 'demo: ppo checkpoint' in capsys.readouterr().out
+    assert choose_policy(None, '', (60, 40)) == ('dbl', '')
+    assert 'running dbl' in capsys.readouterr().out
+    with pytest.raises(CommandError, match='no shipped PPO checkpoint was trained for grid 60x40'):
+        choose_policy('ppo', '', (60, 40))
+    assert choose_policy('dqn', '', (120, 80))[1].endswith('dqn_metric_cut.pt')
+
+
 def test_pack_and_eval_say_which_checkpoint_runs(tmp_path, capsys):
     _cdrl_file(tmp_path / 'cut_2.pt', MINI)
     seq = tmp_path / 'seq'

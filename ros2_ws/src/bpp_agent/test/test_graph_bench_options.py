@@ -60,8 +60,12 @@ def test_cli_refuses_bad_graph_options_before_running_anything(capsys):
     assert main(['bench', 'graph', '--sequences', '0']) == 2
     assert main(['bench', 'graph', '--domain-id', '233']) == 2
     assert 'use 0 to 232' in capsys.readouterr().err
+    assert main(['bench', 'graph', '--policy', 'best']) == 2
+    assert '--policy best: unknown; choose from' in capsys.readouterr().err
     # Graph flags without the graph section would be ignored: an error instead.
     assert main(['bench', 'core', '--modes', 'sync']) == 2
+    assert 'add `graph`' in capsys.readouterr().err
+    assert main(['bench', 'core', '--policy', 'dqn']) == 2
     assert 'add `graph`' in capsys.readouterr().err
 
 

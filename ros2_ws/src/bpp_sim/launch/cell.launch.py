@@ -19,7 +19,7 @@ def generate_launch_description() -> LaunchDescription:
         'sequence_file': ('', 'JSON or CSV sequence; empty: generate from dataset and seed'),
         'dataset': ('metric-cut', 'dataset generator used when sequence_file is empty'),
         'seed': ('7', 'seed of the generated sequence'),
-        'policy': ('dqn', 'dqn or ppo (the shipped checkpoint trained for the cell) or a '
+        'policy': ('ppo', 'ppo or dqn (the shipped checkpoint trained for the cell) or a '
                           'heuristic name'),
         'checkpoint': ('', 'learnt policy checkpoint (empty: the shipped one)'),
         'time_scale': ('sync', 'sync (the world waits for the graph; reproducible), max, or '

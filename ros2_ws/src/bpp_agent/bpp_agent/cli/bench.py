@@ -56,6 +56,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                             'box down: where planned, the agent\'s release height and lean) or '
                             'arm-jitter (arm with 0.5 mm of placement error: the seeds\' spread '
                             'is what millimetres alone do)')
+    graph.add_argument('--policy', metavar='NAME',
+                       help='what the graph and the twin run: ppo, dqn or a heuristic '
+                            '(default: the demo\'s, ppo)')
     graph.add_argument('--direct-from', metavar='FILE',
                        help='take the direct-mode figures from an earlier run\'s --json (same '
                             'seeds and placement-error seeds) instead of packing again')
@@ -97,6 +100,12 @@ def graph_options(args: argparse.Namespace) -> dict:
             raise CommandError(str(exc)) from None
     if args.direct_release is not None:
         options['direct_release'] = args.direct_release
+    if args.policy is not None:
+        from bpp_agent.policy import policy_names
+        if args.policy not in policy_names():
+            raise CommandError(f'--policy {args.policy}: unknown; choose from '
+                               f'{", ".join(policy_names())}')
+        options['policy'] = args.policy
     if args.direct_from is not None:
         if not Path(args.direct_from).is_file():
             raise CommandError(f'--direct-from {args.direct_from}: no such file')
@@ -124,8 +133,8 @@ def run(args: argparse.Namespace) -> int:
     if graph and 'graph' not in names:
         # Flags a run would silently ignore are a mistake in the command.
         raise CommandError('--seeds, --sequences, --physics-seeds, --modes, --domain-id, '
-                           '--runs-dir, --param, --direct-release and --direct-from are '
-                           'options of the graph section: add `graph`')
+                           '--runs-dir, --param, --direct-release, --policy and --direct-from '
+                           'are options of the graph section: add `graph`')
     results = {}
     for name in names:
         try:

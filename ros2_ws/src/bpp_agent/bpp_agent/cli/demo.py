@@ -23,7 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f'container (seed {DEFAULT_SEED}, known optimum 100%%) written '
                              f'under --out')
     parser.add_argument('--policy', default=None,
-                        help='dqn, ppo or a heuristic (default: dqn when a shipped checkpoint '
+                        help='ppo, dqn or a heuristic (default: ppo when a shipped checkpoint '
                              'was trained for the cell, else dbl)')
     parser.add_argument('--checkpoint', default='',
                         help='learnt policy checkpoint (default: the shipped one trained for '
@@ -101,22 +101,22 @@ def choose_policy(requested: str | None, checkpoint: str, grid: tuple[int, int]
                   ) -> tuple[str, str]:
     """(policy, checkpoint) to run, decided before any node starts: as asked, a learnt policy
     with the checkpoint trained for the agent node's setting (CommandError naming the shipped
-    ones otherwise); by default dqn when one fits, else dbl."""
+    ones otherwise); by default the cell's learnt policy (CELL_POLICY) when a shipped
+    checkpoint fits, else its heuristic fallback."""
     from bpp_agent.cli import CommandError
     from bpp_agent.graph import AGENT_SETTING
-    from bpp_agent.policy import LEARNT, resolve_checkpoint
+    from bpp_agent.policy import CELL_FALLBACK, CELL_POLICY, policy_for_setting
 
-    name = requested or 'dqn'
-    if name not in LEARNT:
-        return name, ''
     try:
-        path = resolve_checkpoint(name, checkpoint or None, grid, **AGENT_SETTING)
+        name, path, note = policy_for_setting(
+            requested or CELL_POLICY, checkpoint or None, grid,
+            fallback=None if requested else CELL_FALLBACK, **AGENT_SETTING)
     except (ValueError, FileNotFoundError) as exc:   # CheckpointError is a ValueError
-        if requested:
-            raise CommandError(str(exc)) from None
-        print(f'demo: no usable DQN checkpoint ({exc}); using the dbl heuristic instead')
-        return 'dbl', ''
-    print(f'demo: {name} checkpoint {path}')
+        raise CommandError(str(exc)) from None
+    if note:
+        print(f'demo: {note}')
+    elif path:
+        print(f'demo: {name} checkpoint {path}')
     return name, path
 
 
