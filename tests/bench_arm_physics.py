@@ -8,6 +8,7 @@ median / max over them: utilization both ways and the difference, toppled + fall
 failures and link contacts, the decision time.
 
     source env.sh && python3 tests/bench_arm_physics.py [--policy dqn|dbl|ppo] [--seeds A-B]
+        [--modes direct,arm,arm-rigid]
 
 Not a test (no assertions): a measurement. No rclpy, no DDS.
 """
@@ -30,6 +31,9 @@ from bench_packable import mmm   # run as tests/bench_arm_physics.py: tests/ is 
 # one comes, as in the cell (`on_unplaceable='skip'`).
 SETTING = dict(stability='com', orientations='yaw', candidates='extreme',
                placement_margin=0.02, on_unplaceable='skip')
+# How each mode places (PackingConfig.extra).
+MODES = {'direct': {}, 'arm': {'physics': {'arm': True}},
+         'arm-rigid': {'physics': {'arm': True, 'tracked': False}}}
 
 
 def main() -> None:
@@ -38,6 +42,10 @@ def main() -> None:
     ap.add_argument('--seeds', default='1000000-1000019')
     ap.add_argument('--checkpoint', help='a learnt policy\'s checkpoint (default: the shipped '
                                          'one trained for this setting)')
+    ap.add_argument('--modes', default='direct,arm',
+                    help='direct and any of: arm (followed as the arm node follows a plan: '
+                         'touch-down release, tracking failures), arm-rigid (every plan '
+                         'followed to its end)')
     ap.add_argument('--support-margin', type=float, default=0.0, metavar='CELLS',
                     help='com: the centre of mass at least this far inside the support polygon '
                          '(PackingConfig.support_margin; the agent node\'s support_margin)')
@@ -52,56 +60,69 @@ def main() -> None:
     if args.policy == 'ppo':
         kwargs['hole_weight'] = 0.0   # the candidate-set actor bare, as evaluated
     policy = make_policy(args.policy, **kwargs)
+    modes = args.modes.split(',')
+    unknown = [m for m in modes if m not in MODES]
+    if unknown or 'direct' not in modes:
+        ap.error(f'--modes: direct and any of {", ".join(MODES)}; got {args.modes}')
     rows = []
     envs = {}
     try:
         for s in seeds:
             seq = datasets.generate('metric-cut', s)
             row = {'seed': s}
-            for mode, extra in (('direct', {}), ('arm', {'physics': {'arm': True}})):
+            for mode in modes:
                 cfg = PackingConfig(**SETTING, support_margin=args.support_margin,
-                                    extra=extra).for_sequence(seq)
+                                    extra=MODES[mode]).for_sequence(seq)
                 if mode not in envs:
                     envs[mode] = make_env('physics', cfg)
                 start = time.perf_counter()
                 rec = pack_sequence(seq, policy, 'physics', cfg, seed=0, env=envs[mode])
-                counts = rec['physics']['counts']
+                counts, phys = rec['physics']['counts'], rec['physics']
                 row[mode] = {
                     'utilization': rec['utilization'],
                     'bad': counts['toppled'] + counts['fallen'],
                     'arm_failed': counts.get('arm_failed', 0),
-                    'contacts': sum(len(c['contacts'])
-                                    for c in rec['physics'].get('arm_contacts', [])),
+                    'contacts': sum(len(c['contacts']) for c in phys.get('arm_contacts', [])),
+                    'touchdowns': len(phys.get('touchdowns', [])),
+                    'stops': len(phys.get('arm_stops', [])),
                     'placed': counts['placed'],
                     'decision_ms': rec['decision_ms']['median'],
                     'wall_s': time.perf_counter() - start}
             rows.append(row)
-            d, m = row['direct'], row['arm']
-            print(f'{s}: direct {d["utilization"]:.3f} ({d["placed"]} placed, {d["bad"]} '
-                  f'toppled or fallen); arm {m["utilization"]:.3f} ({m["placed"]} placed, '
-                  f'{m["bad"]} toppled or fallen, {m["arm_failed"]} arm failed, '
-                  f'{m["contacts"]} link contacts; decision median {m["decision_ms"]:.1f} ms, '
-                  f'{m["wall_s"]:.0f} s)', flush=True)
+            parts = []
+            for mode in modes:
+                m = row[mode]
+                arm = '' if mode == 'direct' else (
+                    f', {m["arm_failed"]} arm failed, {m["contacts"]} link contacts, '
+                    f'{m["touchdowns"]} touch-downs, {m["stops"]} arm stops; decision median '
+                    f'{m["decision_ms"]:.1f} ms')
+                parts.append(f'{mode} {m["utilization"]:.3f} ({m["placed"]} placed, {m["bad"]} '
+                             f'toppled or fallen{arm}, {m["wall_s"]:.0f} s)')
+            print(f'{s}: ' + '; '.join(parts), flush=True)
     finally:
         for env in envs.values():
             env.close()
-    du = np.array([r['direct']['utilization'] for r in rows])
-    au = np.array([r['arm']['utilization'] for r in rows])
     print(f'policy {args.policy}, {len(rows)} sequences (seeds {seeds[0]}-{seeds[-1]}), physics, '
           f'support margin {args.support_margin} cells')
-    print(f'utilization, placed without the arm: {mmm(du)}; mean {du.mean():.4f}')
-    print(f'utilization, placed by the arm:      {mmm(au)}; mean {au.mean():.4f}')
-    print(f'arm - without (points):              {mmm(100 * (au - du))}; mean '
-          f'{100 * (au - du).mean():+.2f}')
-    for mode in ('direct', 'arm'):
+    du = np.array([r['direct']['utilization'] for r in rows])
+    for mode in modes:
+        u = np.array([r[mode]['utilization'] for r in rows])
+        print(f'utilization, {mode:<10}: {mmm(u)}; mean {u.mean():.4f}')
+        if mode != 'direct':
+            print(f'{mode} - direct (points): {mmm(100 * (u - du))}; mean '
+                  f'{100 * (u - du).mean():+.2f}')
+    for mode in modes:
         placed = sum(r[mode]['placed'] + r[mode]['bad'] for r in rows)
         bad = sum(r[mode]['bad'] for r in rows)
         print(f'{mode}: toppled or fallen {bad} of {placed} released; arm failed '
               f'{sum(r[mode]["arm_failed"] for r in rows)}; link contacts '
-              f'{sum(r[mode]["contacts"] for r in rows)}')
-    dm = np.array([r['arm']['decision_ms'] for r in rows])
-    print(f'arm mode decision (candidates, mask, policy and full plans), per-sequence median: '
-          f'{mmm(dm)} ms')
+              f'{sum(r[mode]["contacts"] for r in rows)}; touch-downs '
+              f'{sum(r[mode]["touchdowns"] for r in rows)}; arm stops '
+              f'{sum(r[mode]["stops"] for r in rows)}')
+        if mode != 'direct':
+            dm = np.array([r[mode]['decision_ms'] for r in rows])
+            print(f'{mode} decision (candidates, mask, policy and full plans), per-sequence '
+                  f'median: {mmm(dm)} ms')
 
 
 if __name__ == '__main__':

@@ -67,7 +67,7 @@ from std_msgs.msg import Float64
 from std_srvs.srv import SetBool
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from bpp_arm.execution import ExecutionTracker
+from bpp_arm.execution import ExecutionSettings, ExecutionTracker
 from bpp_arm.kinematics import robot_params, T_BASE_LINK_BASE
 from bpp_arm.layout import (CellLayout, container_frame_index, container_frames,
                             DEFAULT_CONTAINER_SIZE, MAX_CONTAINERS, pose_matrix)
@@ -77,6 +77,7 @@ from bpp_arm.ros_main import spin_node
 from bpp_arm.ros_time import duration_msg, time_msg, to_seconds
 from bpp_arm.timing import SampledTrajectory
 
+EXECUTION = ExecutionSettings()   # the execution parameters' defaults
 DEFAULT_TRAJECTORY_TOPIC = '/scaled_joint_trajectory_controller/joint_trajectory'
 DEFAULT_SPEED_SCALING_TOPIC = '/speed_scaling_state_broadcaster/speed_scaling'
 
@@ -163,9 +164,9 @@ class ArmNode(Node):
         d('jerk', 1000.0)
         d('velocity_scale', 1.0)
         d('sample_dt', 0.02)
-        d('tracking_tolerance', 0.2)
-        d('lag_window', 0.2)
-        d('settle_tolerance', 0.02)
+        d('tracking_tolerance', EXECUTION.tracking_tolerance)
+        d('lag_window', EXECUTION.lag_window)
+        d('settle_tolerance', EXECUTION.settle_tolerance)
         d('goal_timeout', 0.0)  # 0: twice the planned duration + 5 s
         d('joint_state_timeout', 2.0)
         d('service_timeout', 2.0)
@@ -173,12 +174,9 @@ class ArmNode(Node):
         d('lockstep_topic', '/arm/processed_time')
         d('trajectory_start_topic', '/cell/trajectory_start')
         d('trajectory_lead', 0.1)
-        # A force-guarded place, with the tracking error as the force: in the descend, with the
-        # parcel held, an error above this (rad) is the parcel touching down early (a
-        # neighbour's edge, a surface higher than observed); it is released there and the arm
-        # retreats, where a rigid place would push on to a tracking-error failure. 0: off.
-        d('contact_tolerance', 0.05)
-        d('touchdown_window', 0.05, ParameterDescriptor(
+        # A force-guarded place (bpp_arm.execution.ExecutionSettings says how). 0: off.
+        d('contact_tolerance', EXECUTION.contact_tolerance)
+        d('touchdown_window', EXECUTION.touchdown_window, ParameterDescriptor(
             description='a touch-down (contact_tolerance) counts only with the TCP at most this '
                         'high above the planned place (m): higher up the lag is the parcel '
                         'brushing a wall or a neighbour\'s side on its way down, and letting '
@@ -583,12 +581,11 @@ class ArmNode(Node):
             contact = 0.0   # the parcel is gone: from here a lag is a failure
 
     def _tracker(self, plan, contact: float) -> ExecutionTracker:
-        timeout = float(self._p('goal_timeout')) or None
-        return ExecutionTracker(plan, float(self._p('tracking_tolerance')),
-                                float(self._p('settle_tolerance')), timeout,
-                                self.config.limits(), lag_window=float(self._p('lag_window')),
-                                contact_tolerance=contact,
-                                touchdown_window=float(self._p('touchdown_window')))
+        settings = ExecutionSettings(
+            float(self._p('tracking_tolerance')), float(self._p('settle_tolerance')),
+            float(self._p('lag_window')), contact, float(self._p('touchdown_window')))
+        return settings.tracker(plan, contact > 0, float(self._p('goal_timeout')) or None,
+                                self.config.limits())
 
     def _follow_wall(self, handle, plan, tracker: ExecutionTracker, msg: JointTrajectory,
                      started: float):

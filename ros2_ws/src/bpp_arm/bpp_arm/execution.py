@@ -108,6 +108,8 @@ class ExecutionTracker:
 
     def trajectory_time_at(self, age: float) -> float:
         """Trajectory time `age` seconds (wall clock) before the latest update."""
+        if age <= 0.0:   # measured now (a simulator stepping with the plan): no search
+            return self.trajectory_time
         return float(np.interp(self.wall_time - age, self._history_wall,
                                self._history_trajectory))
 
@@ -189,6 +191,30 @@ class ExecutionTracker:
         progress = self.trajectory_time / plan.duration if plan.duration > 0 else 1.0
         return TrackerStatus('done' if done else phase, float(progress), error, suction, done,
                              failure, contact)
+
+
+@dataclass(frozen=True)
+class ExecutionSettings:
+    """How a plan is followed: the arm node's parameters of the same names, and their
+    defaults; the physics env's arm mode follows its plans with the same ones."""
+    tracking_tolerance: float = 0.2   # rad: beyond it the goal fails
+    settle_tolerance: float = 0.02    # rad: within it at the end the goal is done
+    lag_window: float = 0.2           # s
+    # A force-guarded place, with the tracking error as the force: in the descend, with the
+    # parcel held, an error above this (rad) is the parcel touching down early (a
+    # neighbour's edge, a surface higher than observed); it is released there and the arm
+    # retreats, where a rigid place would push on to a tracking-error failure. 0: off.
+    contact_tolerance: float = 0.05
+    touchdown_window: float = 0.05    # m: see ExecutionTracker
+
+    def tracker(self, plan: PickPlacePlan, contact: bool = True,
+                timeout: float | None = None,
+                limits: MotionLimits | None = None) -> ExecutionTracker:
+        """A tracker for plan; contact False: no touch-down (the parcel is gone)."""
+        return ExecutionTracker(plan, self.tracking_tolerance, self.settle_tolerance, timeout,
+                                limits, lag_window=self.lag_window,
+                                contact_tolerance=self.contact_tolerance if contact else 0.0,
+                                touchdown_window=self.touchdown_window)
 
 
 def descend_time_at_height(plan: PickPlacePlan, height: float, samples: int = 400) -> float:

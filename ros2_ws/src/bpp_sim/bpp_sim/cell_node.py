@@ -62,6 +62,7 @@ from std_srvs.srv import SetBool
 from trajectory_msgs.msg import JointTrajectory
 
 from bpp_sim.cell_runtime import CellRuntime, CellRuntimeParams, Outcome, Plan, STATUSES
+from bpp_sim.physics.cell import JOINT_STATE_PERIOD
 from bpp_sim.sim_time import TimeMode
 
 EVENTS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
@@ -108,7 +109,7 @@ class CellNode(Node):
             description='simulated Hz of /clock (every node with use_sim_time wakes for each; '
                         'joint states and outcomes carry their own stamps)',
             floating_point_range=[FloatingPointRange(from_value=1.0, to_value=1000.0)]))
-        d('joint_state_rate', 100.0, ParameterDescriptor(
+        d('joint_state_rate', 1.0 / JOINT_STATE_PERIOD, ParameterDescriptor(
             description='simulated Hz of /joint_states',
             floating_point_range=[FloatingPointRange(from_value=1.0, to_value=500.0)]))
         d('depth_rate', 0.0, ParameterDescriptor(

@@ -6,6 +6,7 @@ import pytest
 from bpp_sim.physics.cell import Cell, CellConfig
 from bpp_sim.physics.conveyor import ConveyorParams
 from bpp_sim.physics.parcels import ParcelSpec
+from bpp_sim.physics.placement import PlacementErrorModel
 
 layout_mod = pytest.importorskip('bpp_arm.layout')
 planning = pytest.importorskip('bpp_arm.planning')
@@ -323,3 +324,51 @@ def test_the_arm_waits_over_the_tallest_parcel_of_its_own_containers():
             big.close()
     finally:
         c.close()
+
+
+def _place_onto_a_hidden_slab(cell, box_id, execution):
+    """A 0.2 m box planned onto the empty floor where a 5 cm slab nobody saw stands: the
+    parcel meets the slab 4 cm above its planned place (released 1 cm above its rest)."""
+    layout = layout_mod.CellLayout()
+    q0 = layout.ready_q()
+    cell.arm.reset_joints(q0)
+    slab = f'{box_id}-slab'
+    cell.place_direct(ParcelSpec.from_size(slab, (0.4, 0.4, 0.05)), 0,
+                      np.array([0.5, 0.3, 0.025]), 0.0, np.random.default_rng(0),
+                      error=PlacementErrorModel(position_sigma=0.0, yaw_sigma=0.0,
+                                                release_height=0.0))
+    cell.settle()
+    size = (0.3, 0.2, 0.2)
+    cell.spawn_at_pick(ParcelSpec.from_size(box_id, size))
+    cell.step(0.1)
+    centre = np.array([0.5, 0.3, 0.1])   # on the floor, as an empty map says
+    config = planning.PickPlaceConfig(tcp_offset=layout.tcp_offset)
+    plan = planning.plan_pick_and_place(
+        layout.pick_tcp(size[2]), layout.place_tcp(centre, size[2] + 0.01),
+        layout.place_yaw(0.0), box_height=size[2], obstacle_top_z=layout.obstacle_top_z(),
+        q_start=q0, config=config)
+    report = cell.execute_plan(box_id, plan, 0, centre, 0.0, execution, config)
+    return plan, report, slab
+
+
+def test_a_tracked_place_lets_go_on_an_early_touch_down_and_retreats():
+    execution = pytest.importorskip('bpp_arm.execution')
+    settings = execution.ExecutionSettings()
+    cell = Cell(CellConfig(with_arm=True))   # an empty container: nothing but the slab
+    plan, report, slab = _place_onto_a_hidden_slab(cell, 't0', settings)
+    assert report['touchdown'] and report['failure'] == '', report
+    assert report['grasped'] == 't0' and report['settle'] is not None
+    out = cell.outcomes()['t0']
+    assert out['status'] == 'placed', out
+    # It rests on the slab, let go about where it met it; the arm went home.
+    assert cell.parcels['t0'].container == 0
+    _, q, _ = cell.joint_states()
+    np.testing.assert_allclose(q, plan.waypoints['end'], atol=0.02)
+    assert report['max_tracking_error'] < settings.tracking_tolerance
+    cell.remove_parcel('t0')
+    cell.remove_parcel(slab)
+    # Followed blindly, the same place pushes the parcel down into the slab: the arm lags
+    # past the contact tolerance, which the tracked place never lets it do for long.
+    _, rigid, slab = _place_onto_a_hidden_slab(cell, 't1', None)
+    assert not rigid['touchdown'] and rigid['max_tracking_error'] > settings.contact_tolerance
+    cell.close()

@@ -95,3 +95,41 @@ def test_a_choice_that_does_not_plan_is_filed_as_the_arm_failing():
     finally:
         env.close()
     assert rec_status == ARM_FAILED
+
+
+def test_an_arm_that_stops_holding_its_parcel_files_it_and_the_next_box_is_placed(monkeypatch):
+    execution = pytest.importorskip('bpp_arm.execution')
+    seq = Sequence((1.2, 0.8, 0.8), [Box('s', (0.3, 0.2, 0.2)), Box('t', (0.3, 0.2, 0.2))],
+                   unit='m')
+    env = _env(seq)
+
+    class StopsInTheTransfer:
+        """Reports a tracking failure once the parcel is in the cup, as the arm node's
+        tracker does when the arm lags past its tolerance."""
+        def update(self, *args, **kwargs):
+            held = env.cell.held is not None
+            return execution.TrackerStatus('transfer', 0.5, 0.3 if held else 0.0, None, False,
+                                           'tracking error 0.300 rad (test)' if held else '')
+
+    try:
+        _, info = env.reset(seed=0, options={'sequence': seq})
+        with monkeypatch.context() as patch:
+            patch.setattr(execution.ExecutionSettings, 'tracker',
+                          lambda self, plan, contact=True, timeout=None, limits=None:
+                          StopsInTheTransfer())
+            action = int(np.flatnonzero(info['action_mask'])[0])
+            _, _, done, _, info = env.step(action)
+        assert info['outcome']['status'] == ARM_FAILED and not done
+        assert 's' not in env.cell.parcels and env.cell.held is None
+        # The arm stopped where the failure caught it; the next plan starts from there.
+        action = next(int(a) for a in np.flatnonzero(info['action_mask'])
+                      if env.check_action(int(a)) is None)
+        _, _, done, _, info = env.step(action)
+        assert info['outcome']['status'] == 'placed'
+        rec = env.episode_record()
+    finally:
+        env.close()
+    assert rec[ARM_FAILED] == ['s'] and [p['id'] for p in rec['placements']] == ['t']
+    assert [s['id'] for s in rec['physics']['arm_stops']] == ['s']
+    assert 'tracking error 0.300 rad (test)' in rec['physics']['arm_stops'][0]['reason']
+    assert rec['physics']['touchdowns'] == []

@@ -212,6 +212,8 @@ def run(args: argparse.Namespace) -> int:
         # Every box the physics env lost, by what happened to it.
         lost = ''.join(f', {len(record[k])} {k.replace("_", " ")}'
                        for k in ('toppled', 'fallen', 'arm_failed') if record.get(k))
+        touchdowns = len(record.get('physics', {}).get('touchdowns', []))
+        lost += f', {touchdowns} let go on an early touch-down' if touchdowns else ''
         print(f'{path} -> {target}: {len(record["placements"])} placed, {n_un} unplaced{lost}, '
               f'utilization {record["utilization"]:.1%}, decision median '
               f'{record["decision_ms"]["median"]:.2f} ms (policy '

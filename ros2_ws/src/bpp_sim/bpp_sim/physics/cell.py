@@ -29,6 +29,9 @@ from bpp_sim.physics.world import PhysicsParams, World
 # Sideways slide (m) of a release off a neighbour it overlaps: a compliant descent slides
 # along its side by placement error plus a margin (the physics env plans with the same reach).
 RELEASE_SLACK = 0.04
+# Simulated s between the joint states a tracked plan is checked on (Cell.follow): the cell
+# node's joint_state_rate default, 100 Hz, at which the arm node checks them.
+JOINT_STATE_PERIOD = 0.01
 
 
 @dataclass(frozen=True)
@@ -483,11 +486,16 @@ class Cell:
         return rec
 
     def follow(self, trajectory, suction_on_time: float | None = None,
-               suction_off_time: float | None = None) -> dict:
+               suction_off_time: float | None = None, tracker=None) -> dict:
         """Track a sampled joint trajectory (t, positions, velocities, joint_names) with
         position control, one physics step at a time, switching suction at the given times.
         Returns the largest tracking error (rad), the id grasped, if any, and the arm's
-        contacts (`arm_contacts`: each (link, obstacle) pair counted when it begins)."""
+        contacts (`arm_contacts`: each (link, obstacle) pair counted when it begins).
+
+        With a bpp_arm ExecutionTracker, the joints are checked against the plan every
+        JOINT_STATE_PERIOD, as the arm node checks each joint state the cell node publishes: a touch-down stops the trajectory there
+        (`touchdown`: the measured joints), a failure stops it too (`failure`: why), and the
+        arm holds where it is."""
         self._need_arm()
         names = list(trajectory.joint_names)
         order = [names.index(n) for n in self.arm_joint_names]
@@ -496,6 +504,9 @@ class Cell:
         grasped, worst = None, 0.0
         contacts: list[tuple[str, str]] = []
         touching: set[tuple[str, str]] = set()
+        touchdown, failure = None, ''
+        inverse = np.argsort(order)   # the cell's joint order -> the trajectory's (the tracker's)
+        since = 0.0   # s since the tracker last saw the joints
         for k in range(steps):
             t = k * dt
             q, qd = trajectory.state_at(t)
@@ -508,28 +519,68 @@ class Cell:
                 suction_off_time = None
             self._advance_conveyor(dt)
             self.world.step(1)
-            _, measured, _ = self.arm.joint_states()
+            _, measured, velocity = self.arm.joint_states()
             worst = max(worst, float(np.abs(measured - np.asarray(q)[order]).max()))
             now = self.arm_contacts()
             contacts.extend(sorted(now - touching))   # each contact counted when it begins
             touching = now
-        return {'grasped': grasped, 'max_tracking_error': worst, 'steps': steps,
-                'arm_contacts': contacts}
+            since += dt
+            if tracker is not None and since >= JOINT_STATE_PERIOD - 1e-9:
+                status = tracker.update(since, 1.0, measured[inverse], velocity[inverse], 0.0)
+                since = 0.0
+                if status.contact or status.failure:
+                    touchdown = measured[inverse] if status.contact else None
+                    failure = status.failure
+                    self.arm.set_joint_targets(measured)
+                    break
+        return {'grasped': grasped, 'max_tracking_error': worst, 'steps': k + 1,
+                'arm_contacts': contacts, 'touchdown': touchdown, 'failure': failure}
 
     def execute_plan(self, box_id: str, plan, container: int, centre: np.ndarray,
-                     orientation: float | np.ndarray) -> dict:
+                     orientation: float | np.ndarray, execution=None, config=None) -> dict:
         """Arm mode: follow a bpp_arm PickPlacePlan for the parcel waiting at the pick
-        station, then settle; the parcel is filed with its planned pose (container frame)."""
+        station, then settle; the parcel is filed with its planned pose (container frame).
+
+        With bpp_arm ExecutionSettings (`execution`) the cycle is the arm node's: tracked, a
+        parcel that touches down early is let go there and the arm retreats
+        (bpp_arm.planning.plan_retreat with `config`, to the plan's end); a tracking failure
+        stops the arm where it is (`failure` says why). A parcel the arm still holds then is
+        not filed and not settled (`settle` None): the caller takes it out, as the cell does
+        with an arm failure; one already let go is filed and settled."""
         self._need_arm()
         if box_id not in self.on_conveyor:
             raise ValueError(f'parcel {box_id!r} is not on the conveyor')
         self._check_new(self.on_conveyor[box_id][0], container)
-        report = self.follow(plan.trajectory, plan.suction_on_time, plan.suction_off_time)
+        limits = config.limits() if config is not None else None
+        tracker = execution.tracker(plan, limits=limits) if execution is not None else None
+        report = self.follow(plan.trajectory, plan.suction_on_time, plan.suction_off_time,
+                             tracker)
+        if report['touchdown'] is not None:
+            from bpp_arm.planning import plan_retreat, PlanningError
+            self.set_suction(False)
+            try:
+                retreat = plan_retreat(report['touchdown'], plan.transfer_tcp_z,
+                                       plan.waypoints['end'], config)
+                after = self.follow(retreat.trajectory,
+                                    tracker=execution.tracker(retreat, False, limits=limits))
+                report['arm_contacts'] += after['arm_contacts']
+                report['max_tracking_error'] = max(report['max_tracking_error'],
+                                                   after['max_tracking_error'])
+                report['failure'] = after['failure']
+            except PlanningError as exc:
+                report['failure'] = f'released on touch-down, then the retreat could not be ' \
+                                    f'planned: {exc}'
+        report['touchdown'] = report['touchdown'] is not None
+        # A parcel the arm still holds after a failure is not filed: the caller takes it out,
+        # as the cell does with an arm failure. One let go (on time or on a touch-down) is.
+        if report['failure'] and self.held == box_id:
+            report['settle'] = None
+            return report
         self.set_suction(False)
-        planned = np.asarray(orientation, dtype=float)
-        if planned.ndim == 0:
-            planned = rotation_matrices(quat_from_yaw(float(planned)))[0]
         if report['grasped'] == box_id:
+            planned = np.asarray(orientation, dtype=float)
+            if planned.ndim == 0:
+                planned = rotation_matrices(quat_from_yaw(float(planned)))[0]
             self.file_parcel(box_id, container, centre, quat_from_matrix(planned))
         report['settle'] = self.settle(release_height=0.0)
         return report

@@ -99,6 +99,12 @@ class PhysicsOptions:
     # reachability map and the tool's descend, bpp_sim.robot_packable.reach_mask; when that
     # leaves nothing, the extreme points of the region it reaches).
     robot_packable: bool = True
+    # Arm mode: each plan followed as the arm node follows it (bpp_arm.execution's
+    # ExecutionSettings, its defaults): checked against the plan at every step, a parcel that
+    # touches down early (a neighbour's edge, a surface higher than observed) let go there
+    # and the arm retreating, a tracking error past the tolerance stopping the arm. False:
+    # every plan followed to its end, whatever the arm meets.
+    tracked: bool = True
 
     def __post_init__(self) -> None:
         if not self.unit_cell_size > 0:
@@ -211,6 +217,8 @@ class PhysicsPacking(StructuredPacking):
         self._noise_rng = np.random.default_rng(self.np_random.integers(2**63))
         self._plans: dict[tuple, Any] = {}   # arm mode: (box, candidate) -> plan or why not
         self.arm_contacts: list[dict] = []
+        self.touchdowns: list[str] = []      # arm mode: parcels let go on an early touch-down
+        self.arm_stops: list[dict] = []      # arm mode: where the arm stopped, and why
         # How far a box the camera sees move may have gone into hidden cells: the release's
         # slack (the lean plus the sideways slide of Cell.place_direct), not a whole box.
         self._reach_cells = release_reach_cells(self.cell_size, self.physics.corner_push,
@@ -253,15 +261,23 @@ class PhysicsPacking(StructuredPacking):
             # Where the camera may see the new box's top: the plan grown by the release slack.
             self.observer.expect(c, x, y, dx, dy, bottom + float(ext[2]))
             self.cell.spawn_at_pick(spec)
-            # The cup turns the parcel about z: a swapped footprint is a quarter turn (the
-            # permutation's rotation would turn it over, which a box's shape allows).
-            yaw = np.pi / 2 if perm[0] == 1 else 0.0
+            from bpp_arm.execution import ExecutionSettings
+            yaw = np.pi / 2 * self._yaw_index(cand)
             run = self.cell.execute_plan(spec.id, plan, c, self._release_centre(index, cand),
-                                         yaw)
+                                         yaw, ExecutionSettings() if self.physics.tracked
+                                         else None, self.checker.config)
             report = run['settle']
             contacts = [f'{link} - {obstacle}' for link, obstacle in run['arm_contacts']]
             if contacts:
                 self.arm_contacts.append({'id': spec.id, 'contacts': contacts})
+            if run['touchdown']:
+                self.touchdowns.append(spec.id)
+            if run['failure']:
+                self.arm_stops.append({'id': spec.id, 'reason': run['failure']})
+            if report is None:   # the arm stopped holding it: taken out, as the cell does
+                self.cell.remove_parcel(spec.id)
+                self.cell.settle()
+                return self._arm_failed(index, c, f'the arm stopped: {run["failure"]}')
             if run['grasped'] != spec.id:
                 self.cell.remove_parcel(spec.id)
                 return self._arm_failed(index, c, f'the cup did not grasp {spec.id}')
@@ -337,11 +353,16 @@ class PhysicsPacking(StructuredPacking):
         if not self.physics.arm:
             return None
         cand = self._cands.at(int(action))
-        perm = ORIENTATIONS[self.config.orientations][cand['orientation']]
         return self.checker.descend_check(
             int(cand['container']), self._release_centre(self.index, cand),
-            tuple(float(v) for v in self.metric_sizes[self.index]), int(perm[0] == 1),
+            tuple(float(v) for v in self.metric_sizes[self.index]), self._yaw_index(cand),
             list(self.observed_m), ARM_RELEASE_HEIGHT)
+
+    def _yaw_index(self, cand: dict) -> int:
+        """The cup's turn for a candidate: 1 (a quarter turn about z) when its footprint is
+        the box's swapped, else 0. The permutation's own rotation would turn the box over,
+        which its shape allows and the cup does not."""
+        return int(ORIENTATIONS[self.config.orientations][cand['orientation']][0] == 1)
 
     def _release_centre(self, index: int, cand: dict) -> np.ndarray:
         """Where the arm sends the box centre (container frame, m): centred on its cells,
@@ -365,12 +386,11 @@ class PhysicsPacking(StructuredPacking):
         key = (index, int(cand['x']), int(cand['y']), int(cand['z']), int(cand['container']),
                int(cand['orientation']))
         if key not in self._plans:
-            perm = ORIENTATIONS[self.config.orientations][cand['orientation']]
             _, q, _ = self.cell.joint_states()
             try:
                 self._plans[key] = self.checker.plan(
                     int(cand['container']), self._release_centre(index, cand),
-                    tuple(float(v) for v in self.metric_sizes[index]), int(perm[0] == 1),
+                    tuple(float(v) for v in self.metric_sizes[index]), self._yaw_index(cand),
                     list(self.observed_m), ARM_RELEASE_HEIGHT, q_start=np.asarray(q))
             except PlanningError as exc:
                 self._plans[key] = str(exc)
@@ -544,6 +564,8 @@ class PhysicsPacking(StructuredPacking):
         if self.physics.arm:
             # Each contact of an arm link or the tool with the cell or a parcel, per box.
             out['physics']['arm_contacts'] = list(self.arm_contacts)
+            out['physics']['touchdowns'] = list(self.touchdowns)
+            out['physics']['arm_stops'] = list(self.arm_stops)
             out['physics']['counts'][ARM_FAILED] = len(out.get(ARM_FAILED, []))
         return out
 
