@@ -493,9 +493,9 @@ class Cell:
         contacts (`arm_contacts`: each (link, obstacle) pair counted when it begins).
 
         With a bpp_arm ExecutionTracker, the joints are checked against the plan every
-        JOINT_STATE_PERIOD, as the arm node checks each joint state the cell node publishes: a touch-down stops the trajectory there
-        (`touchdown`: the measured joints), a failure stops it too (`failure`: why), and the
-        arm holds where it is."""
+        JOINT_STATE_PERIOD, as the arm node checks each joint state the cell node publishes:
+        a touch-down stops the trajectory there (`touchdown`: the measured joints), a failure
+        stops it too (`failure`: why), and the arm holds where it is."""
         self._need_arm()
         names = list(trajectory.joint_names)
         order = [names.index(n) for n in self.arm_joint_names]
