@@ -5,10 +5,11 @@
 2. Depth render + heightmap time at 320x240 and 640x480 (40 boxes in view).
 3. Blind cells against camera height (a fixed layout with tall boxes near the walls).
 4. Structured vs physics utilization of DBL (per candidate generator, `com` and `stack`) and of
-   each shipped DQN on the same unseen sequences: the ratio and its spread over sequences (min,
-   median, max), toppled / fallen share, false accepts (placements the rule accepted that
-   topple, fall or move > 2 cm), believed-vs-observed height error. Targets: ratio >= 0.97
-   overall and >= 0.92 per sequence, toppled + fallen <= 1%, false accepts <= 2%.
+   each shipped DQN and the cell's PPO on the same unseen sequences: the ratio and its spread
+   over sequences (min, median, max), toppled / fallen share, false accepts (placements the
+   rule accepted that topple, fall or move > 2 cm), believed-vs-observed height error.
+   Targets: ratio >= 0.97 overall and >= 0.92 per sequence, toppled + fallen <= 1%, false
+   accepts <= 2%.
 5. The gap report: for each physics episode that ended before its structured twin, the first
    no-fit box and the observed-vs-believed heightmap difference under its best footprint.
 """
@@ -267,15 +268,17 @@ PER_SEQUENCE_TARGET = 0.92   # physics / structured utilization, every sequence
 FIDELITY_PROBLEMS = (('metric-cut', 'corners'), ('metric-cut', 'extreme'),
                      ('metric-cut', 'grid'), ('rs125', 'corners'))
 FIDELITY_RULES = ('com', 'stack')
-DQN_DATASETS = ('rs125', 'metric-cut')
+# The shipped learnt policies, each on the datasets it has a checkpoint for, as trained.
+LEARNT_DATASETS = (('dqn', 'rs125'), ('dqn', 'metric-cut'), ('ppo', 'metric-cut'))
 
 
-def dqn_planning(sequence) -> tuple[str, dict]:
-    """(rule, PackingConfig fields) the shipped DQN for this sequence's container was trained
-    with, read from its checkpoint."""
-    from bpp_agent.dqn.checkpoint import default_checkpoint, load_policy
+def learnt_planning(name: str, sequence) -> tuple[str, dict]:
+    """(rule, PackingConfig fields) the shipped `name` checkpoint (dqn or ppo) for this
+    sequence's container was trained with, read from the checkpoint."""
+    import importlib
+    module = importlib.import_module(f'bpp_agent.{name}.checkpoint')
     grid = PackingConfig().for_sequence(sequence).container_size[:2]
-    _, config, _ = load_policy(default_checkpoint(grid))
+    _, config, _ = module.load_policy(module.default_checkpoint(grid))
     packing = config.env.planning()
     return packing.pop('stability'), packing
 
@@ -313,16 +316,17 @@ def bench(quick: bool = False) -> dict:
         for rule in FIDELITY_RULES:
             rows.append(compare(dataset, rule, seqs, packing={'candidates': generator},
                                 seeds=seeds))
-    for dataset in () if quick else DQN_DATASETS:
+    for name, dataset in () if quick else LEARNT_DATASETS:
         seqs = _sequences(dataset, n_seq[dataset], seed0=EVAL_SEED0)
-        rule, packing = dqn_planning(seqs[0])
-        rows.append(compare(dataset, rule, seqs, 'dqn', packing=packing,
+        rule, packing = learnt_planning(name, seqs[0])
+        rows.append(compare(dataset, rule, seqs, name, packing=packing,
                             seeds=list(range(EVAL_SEED0, EVAL_SEED0 + len(seqs)))))
     print(f'\nstructured vs physics (default placement error), the same unseen sequences and '
           f'seeds (from {EVAL_SEED0}); DBL per candidate generator and rule, then each shipped '
-          'DQN as trained; ratio = physics / structured mean, then its min / median / max '
-          'over the sequences, <0.92 the sequences below 0.92 and same those packed exactly as '
-          'structured; false-acc = toppled + fallen + displaced > 2 cm, per placement accepted:')
+          'DQN and the cell\'s PPO as trained; ratio = physics / structured mean, then its '
+          'min / median / max over the sequences, <0.92 the sequences below 0.92 and same those '
+          'packed exactly as structured; false-acc = toppled + fallen + displaced > 2 cm, per '
+          'placement accepted:')
     _print_compare(rows)
     print('\nwhy physics episodes ended before their structured twins (the gap report):')
     _print_early_ends(rows)
