@@ -53,6 +53,10 @@ def pack_sequence(sequence: Sequence, policy, env_name: str = 'structured',
     must already match the sequence's container)."""
     if env is None:
         env = make_env(env_name, (config or PackingConfig()).for_sequence(sequence))
+        try:   # an env made here is closed here (the physics cell, the arm's checker)
+            return pack_sequence(sequence, policy, env_name, config, seed, env)
+        finally:
+            env.close()
     obs, info = env.reset(seed=seed, options={'sequence': sequence})
     policy.reset(seed)
     policy_ms, decision_ms = [], []

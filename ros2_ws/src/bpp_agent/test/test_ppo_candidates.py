@@ -186,3 +186,33 @@ def test_tiny_training_run_through_the_ppo_loop_and_resume(tmp_path, monkeypatch
     config.train.total_steps = 320
     again = ppo_train.train(config, tmp_path, resume=True, progress=False)
     assert again['global_step'] == 320 and again['episodes'] > result['episodes']
+
+
+def test_a_run_can_start_from_another_runs_policy(tmp_path, monkeypatch):
+    import torch
+    from bpp_agent.dqn import train as dqn_train
+    from bpp_agent.ppo import train as ppo_train
+    from bpp_agent.ppo.checkpoint import load_policy
+
+    monkeypatch.setattr(dqn_train, 'make_sequence_factory', lambda config: lambda index:
+                        datasets.uniform_boxes(index, 30, 1, 3, container=(5, 5, 5),
+                                               name='tiny'))
+    setting = dict(env={'grid': [5, 5], 'height': 5, 'train_files': 50},
+                   network={'max_candidates': 50},
+                   train={'total_steps': 64, 'num_envs': 4, 'num_steps': 16,
+                          'checkpoint_every_s': 1e9, 'rolling_window': 5})
+    ppo_train.train(_config(**setting), tmp_path / 'first', progress=False)
+    source = str(tmp_path / 'first' / 'latest.pt')
+    # Updates too small to move a weight (a learning rate of 1e-12): the new run's policy is
+    # the source's, not the random start of its seed.
+    warm = _config(**{**setting, 'train': {**setting['train'], 'init_from': source,
+                                           'learning_rate': 1e-12}})
+    ppo_train.train(warm, tmp_path / 'warm', progress=False)
+    a, _, _ = load_policy(source)
+    b, _, _ = load_policy(tmp_path / 'warm' / 'latest.pt')
+    pairs = zip(a.state_dict().values(), b.state_dict().values())
+    assert all(torch.allclose(x, y, atol=1e-6) for x, y in pairs)
+    other = _config(**{**setting, 'network': {'max_candidates': 50, 'd_model': 32},
+                       'train': {**setting['train'], 'init_from': source}})
+    with pytest.raises(ValueError, match='its network .* is not this config'):
+        ppo_train.train(other, tmp_path / 'other', progress=False)

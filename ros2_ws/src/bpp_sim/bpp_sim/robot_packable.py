@@ -30,6 +30,9 @@ import numpy as np
 
 from bpp_sim.packing.candidates import Candidates, heightmap_candidates, ORIENTATIONS
 
+# The parcel's bottom this far above its rest when the cup lets go (m): the agent node's
+# release_height default, which the physics env's arm mode and the masks plan with.
+RELEASE_HEIGHT = 0.01
 # At most this many reachable extreme points are offered (the lowest kept): the policy scores
 # them like any candidate set.
 MAX_REACHABLE_EXTREMES = 256

@@ -208,3 +208,46 @@ def test_packable_candidates_fall_back_to_the_region_only_when_the_arm_reaches_n
     got, got_mask, fell_back = packable_candidates(cands, mask, away, hm, (4, 3, 2), 10,
                                                    extremes=False, **setting)
     assert got is cands and not fell_back and not got_mask.any()
+
+
+def test_the_structured_env_offers_only_what_the_arm_reaches():
+    from bpp_sim.packing.env import PackingConfig, StructuredPacking
+    from bpp_sim.packing.sequence import Box, Sequence
+    # Every grid position of a small box, then a tall stack by the arm: the packable mask is
+    # the plain one AND the reach, judged on the env's own heightmap.
+    seq = Sequence((1.2, 0.8, 0.8), [Box('a', (0.3, 0.3, 0.6)), Box('s', (0.15, 0.15, 0.1))],
+                   unit='m')
+    masks = {}
+    for packable in (False, True):
+        env = StructuredPacking(PackingConfig(stability='com', candidates='grid',
+                                              robot_packable=packable).for_sequence(seq))
+        try:
+            _, info = env.reset(seed=0, options={'sequence': seq})
+            assert (env.checker is not None) == packable
+            first = info['action_mask'].copy()
+            cands = info['candidates']
+            # The tall box in the far corner (x, y = 0): reachable on an empty floor.
+            action = int(np.flatnonzero(first & (cands.x == 0) & (cands.y == 0)
+                                        & (cands.orientation == 0))[0])
+            _, _, _, _, info = env.step(action)
+            masks[packable] = info['action_mask'].copy()
+            if packable:
+                heights = [env.heightmaps[0].astype(float) * 0.01]
+                expected = reach_mask(env.checker, info['candidates'], masks[False], 0.01, 0.1,
+                                      0.01, 'yaw', heights)
+                assert env.check_action(int(np.flatnonzero(masks[True])[0])) is None
+        finally:
+            env.close()
+    assert masks[True].sum() < masks[False].sum()
+    assert not (masks[True] & ~masks[False]).any()
+    assert np.array_equal(masks[True], expected)
+
+
+def test_the_structured_env_refuses_robot_packable_for_a_sequence_in_cells():
+    from bpp_sim.packing.env import PackingConfig, StructuredPacking
+    from bpp_sim.packing.sequence import Box, Sequence
+    seq = Sequence((10, 10, 10), [Box('a', (2, 2, 2))], unit='cells')
+    env = StructuredPacking(PackingConfig(robot_packable=True).for_sequence(seq))
+    with pytest.raises(ValueError, match='robot_packable needs a metric sequence'):
+        env.reset(seed=0, options={'sequence': seq})
+    env.close()

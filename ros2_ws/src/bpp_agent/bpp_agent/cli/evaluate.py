@@ -102,6 +102,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--support-margin', type=float, default=0.0, metavar='CELLS',
                         help='com and stack: every centre of mass at least this far (cells) '
                              'inside its support (default 0: the rules as published)')
+    parser.add_argument('--robot-packable', action='store_true',
+                        help='offer every policy only the placements the cell\'s UR10 reaches '
+                             'without a collision (metric sequences in the cell\'s layout; '
+                             'the agent node\'s mask, on the env\'s heightmap)')
     parser.add_argument('--containers', type=int, metavar='N',
                         help='open containers in the stream protocol (with --multi-container)')
     parser.add_argument('--multi-container', metavar='MODE',
@@ -391,7 +395,8 @@ def run(args: argparse.Namespace) -> int:
     sources = _sources(args, bench)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    env_kwargs = dict(values, support_margin=args.support_margin)
+    env_kwargs = dict(values, support_margin=args.support_margin,
+                      robot_packable=args.robot_packable or None)
     generate_kwargs = {}
     if stream is not None:
         env_kwargs.update(n_containers=stream['containers'], multi_container=stream['mode'],
@@ -460,6 +465,7 @@ def run(args: argparse.Namespace) -> int:
                         'policy_ms_median': float(np.median([r['policy_ms'] for r in rows])),
                         'stability': values['stability'],
                         'support_margin': args.support_margin,
+                        'robot_packable': args.robot_packable,
                         'orientations': values['orientations'],
                         'candidates': values['candidates'],
                         'checkpoint': kwargs.get('checkpoint'), 'mismatch': mismatch,
@@ -484,6 +490,7 @@ def run(args: argparse.Namespace) -> int:
                     'policy_ms_median': float(np.median([r['policy_ms'] for r in rows])),
                     'stability': values['stability'],
                     'support_margin': args.support_margin,
+                    'robot_packable': args.robot_packable,
                     'orientations': values['orientations'],
                     'candidates': values['candidates'],
                     'checkpoint': kwargs.get('checkpoint'), 'mismatch': mismatch,
@@ -574,6 +581,8 @@ def _command(args: argparse.Namespace, values: dict, sources: list, baseline: in
         parts.append(f'--placement-margin {values["placement_margin"]:g}')
     if args.support_margin:
         parts.append(f'--support-margin {args.support_margin:g}')
+    if args.robot_packable:
+        parts.append('--robot-packable')
     if stream is not None:
         parts += [f'--containers {stream["containers"]}',
                   f'--multi-container {stream["mode"]}']

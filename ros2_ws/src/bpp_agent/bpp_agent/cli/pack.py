@@ -67,6 +67,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--support-margin', type=float, default=0.0, metavar='CELLS',
                         help='com and stack: every centre of mass at least this far (cells) '
                              'inside its support (default 0: the rules as published)')
+    parser.add_argument('--robot-packable', action='store_true',
+                        help='offer the policy only the placements the cell\'s UR10 reaches '
+                             'without a collision (metric sequences; on by default with --arm)')
     parser.add_argument('--lookahead', type=int, metavar='K',
                         help=f'boxes visible after the current one (default {d["lookahead"]})')
     parser.add_argument('--candidates', choices=list(GENERATORS),
@@ -163,6 +166,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         config = PackingConfig(stability=values['stability'], support_ratio=args.support_ratio,
                                support_margin=args.support_margin,
+                               robot_packable=args.robot_packable or None,
                                orientations=values['orientations'],
                                lookahead=values['lookahead'],
                                candidates=values['candidates'],

@@ -41,14 +41,20 @@ class EnvSettings:
     # The shaped step reward's (b1 box, b2 holes, b3 levelness, b4 gradient), as the core's
     # PackingConfig.reward_betas; evaluation does not use it (utilization only).
     reward_betas: tuple[float, float, float, float] = DEFAULT_BETAS
+    # Offered only the placements the cell's UR10 reaches without a collision (the core's
+    # PackingConfig.robot_packable; metric datasets in the cell's layout).
+    robot_packable: bool = False
 
     def planning(self) -> dict[str, Any]:
         """The core's PackingConfig fields that decide what the agent is offered (rule,
-        rotations, candidates, margin): what an env must use to run this checkpoint as trained."""
+        rotations, candidates, margin, the arm's reach): what an env must use to run this
+        checkpoint as trained."""
         return {'stability': self.stability, 'orientations': self.orientations,
                 'lookahead': self.lookahead, 'candidates': self.candidates,
                 'max_candidates': self.max_candidates,
-                'placement_margin': self.placement_margin}
+                'placement_margin': self.placement_margin,
+                # Only when on: without it an env keeps its own default (on in arm mode).
+                **({'robot_packable': True} if self.robot_packable else {})}
 
     def check_unseen(self, dataset: str, seeds: range) -> None:
         """ValueError if `seeds` of `dataset` overlap the sequences this run trained on."""

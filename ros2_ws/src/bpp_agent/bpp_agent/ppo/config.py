@@ -44,6 +44,9 @@ class PPOSettings:
     snapshots: bool = True           # keep every checkpoint's policy in snapshots/
     rolling_window: int = 500        # episodes in the rolling utilization (and best.pt)
     torch_threads: int = 1
+    # A fresh run starts from this policy file's network (latest.pt, a shipped checkpoint;
+    # the same network settings), not from random weights; '' : random. --resume ignores it.
+    init_from: str = ''
 
 
 @dataclass

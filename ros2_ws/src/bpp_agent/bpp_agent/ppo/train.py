@@ -161,6 +161,20 @@ def train(config: PPOConfig, out_dir: str | Path, resume: bool = False,
         return _train(config, out, resume, progress, max_wall_s, ray is not None)
 
 
+def _initial_weights(config: PPOConfig, path: str) -> dict:
+    """The network weights of a policy file to start a run from (train.init_from);
+    ValueError when its network is not this config's."""
+    from bpp_agent.ppo.checkpoint import load_policy
+
+    if not Path(path).is_file():
+        raise FileNotFoundError(f'train.init_from {path}: no such policy file')
+    net, trained, _ = load_policy(path)
+    if trained.network != config.network:
+        raise ValueError(f'train.init_from {path}: its network ({trained.network}) is not '
+                         f'this config\'s ({config.network})')
+    return net.state_dict()
+
+
 def _train(config: PPOConfig, out: Path, resume: bool, progress: bool,
            max_wall_s: float | None, use_ray: bool) -> dict[str, Any]:
     t = config.train
@@ -186,6 +200,8 @@ def _train(config: PPOConfig, out: Path, resume: bool, progress: bool,
         global_step, episodes, updates = saved['global_step'], saved['episodes'], saved['updates']
         wall_before = saved['wall_s']
         recent.extend(saved['recent'])
+    elif t.init_from:
+        net.load_state_dict(_initial_weights(config, t.init_from))
     save_config(config, out / 'config.yaml')
 
     log_file, log = open_log(out / 'train.csv', LOG_FIELDS, resume)

@@ -71,6 +71,11 @@ class PackingConfig:
     with age, so the smallest is the oldest).
     reward_betas (b1..b4), std_floor: see bpp_sim.packing.reward.
     dataset / sequence_length: what reset() generates when no sequence is given.
+    robot_packable: the mask keeps only the placements the cell's UR10 reaches without a
+    collision (bpp_sim.robot_packable: the reachability map and the tool's descend against the
+    heightmap the env plans on; when that leaves none, the reachable region's extreme points),
+    as the agent node offers them. None: as the env places, on in the physics env's arm mode
+    and off elsewhere. Metric sequences in the cell's layout only (the reach is in metres).
     """
 
     container_size: tuple[int, int, int] = (10, 10, 10)
@@ -92,6 +97,7 @@ class PackingConfig:
     std_floor: float = DEFAULT_STD_FLOOR
     dataset: str = 'rs125'
     sequence_length: int = 150
+    robot_packable: bool | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -189,6 +195,9 @@ class StructuredPacking(gym.Env):
         self.action_space = gym.spaces.Discrete(self.n_actions)
         self.sequence: Sequence | None = None
         self._done = True
+        # robot_packable: bpp_arm.reachability.PlaceChecker of the cell (built on first use).
+        self.checker = None
+        self._checker_key = None
 
     # ----------------------------------------------------------------- episode
 
@@ -229,6 +238,11 @@ class StructuredPacking(gym.Env):
             self._real_volume = float(np.prod(seq.container))
         else:
             self._real_volume = float(self.spec_grid.volume)
+        if self._robot_packable():
+            if not seq.metric:
+                raise ValueError(f'robot_packable needs a metric sequence (the arm\'s reach is '
+                                 f'in metres); this one is in {seq.unit}')
+            self._ensure_checker(tuple(float(v) for v in seq.container))
 
     def _reset_state(self) -> None:
         cfg = self.config
@@ -366,6 +380,83 @@ class StructuredPacking(gym.Env):
             containers=self._open_containers(), corner_points=points,
             stack_check=stack_check, tolerance=self.tolerance, snap=self._snap_cells(),
             snap_onto=self._snap_onto(), support_margin=cfg.support_margin)
+        if self._robot_packable() and self._mask.any():
+            self._keep_robot_packable()
+
+    # ------------------------------------------------------- robot_packable
+
+    def _robot_packable(self) -> bool:
+        """Whether the mask keeps only what the arm reaches (PackingConfig.robot_packable)."""
+        return bool(self.config.robot_packable)
+
+    def _ensure_checker(self, container_m: tuple[float, float, float]) -> None:
+        """The cell's PlaceChecker for this container size (built once per size)."""
+        key = (self.config.n_containers, container_m)
+        if self.checker is not None and self._checker_key == key:
+            return
+        from bpp_arm.layout import CellLayout
+        from bpp_arm.reachability import PlaceChecker
+        if self.checker is not None:
+            self.checker.close()
+        self.checker = PlaceChecker(CellLayout.for_cell(self.config.n_containers, container_m))
+        self._checker_key = key
+
+    def _reach_heights(self) -> list[np.ndarray]:
+        """Each open container's heightmap (m) the arm's reach is judged on: the env's own."""
+        return [h.astype(float) * self.config.resolution
+                for h in self.heightmaps[:len(self._open_containers())]]
+
+    def _box_height_m(self) -> float:
+        """The current box's height as it arrives (m): the cup holds its top, yaw only."""
+        return float(self.sequence.boxes[self.index].size[2])
+
+    def _keep_robot_packable(self) -> None:
+        """Mask what the arm cannot reach; when nothing is left, offer the extreme points of
+        the region it reaches (padded to the action space)."""
+        from bpp_sim.packing.candidates import HEIGHTMAP_RULES
+        from bpp_sim.robot_packable import packable_candidates, reach_mask, RELEASE_HEIGHT
+        cfg = self.config
+        heights, box_h, cell = self._reach_heights(), self._box_height_m(), self._cell_m()
+
+        def reach(cands, mask):
+            return reach_mask(self.checker, cands, mask, cell, box_h, RELEASE_HEIGHT,
+                              cfg.orientations, heights)
+        # The region's extreme points are judged on the heightmap alone: not for `stack`.
+        cands, mask, _ = packable_candidates(
+            self._cands, self._mask, reach, self.heightmaps[:len(self._open_containers())],
+            self.cells[self.index], cfg.container_size[2],
+            extremes=cfg.stability in HEIGHTMAP_RULES, limit=self.n_actions,
+            orientations=cfg.orientations, rule=cfg.stability, support_ratio=cfg.support_ratio,
+            tolerance=self.tolerance, support_margin=cfg.support_margin)
+        if len(cands) != self.n_actions:   # the region's extreme points: padded to the space
+            padded = Candidates.empty(self.n_actions)
+            for name in ('container', 'x', 'y', 'z', 'orientation', 'size'):
+                getattr(padded, name)[:len(cands)] = getattr(cands, name)
+            padded.count = cands.count
+            full = np.zeros(self.n_actions, dtype=bool)
+            full[:len(mask)] = mask
+            cands, mask = padded, full
+        self._cands, self._mask = cands, mask
+
+    def _cell_m(self) -> float:
+        """Metres per cell of the current sequence."""
+        return self.config.resolution
+
+    def check_action(self, action: int) -> str | None:
+        """Why candidate `action` of the current box cannot be made (None: it can). Boxes
+        land here exactly as planned, so there is nothing to check; where an arm executes
+        (the physics env's arm mode) the pick-and-place is planned in full."""
+        return None
+
+    def quick_check(self, action: int) -> str | None:
+        """A cheaper look before check_action (None: nothing against it)."""
+        return None
+
+    def close(self) -> None:
+        if self.checker is not None:
+            self.checker.close()
+            self.checker = None
+        super().close()
 
     def _snap_cells(self) -> int:
         """Cells a footprint may snap onto a neighbour's edge: none on an exact heightmap

@@ -10,9 +10,9 @@ In `arm` mode (PhysicsOptions.arm) the simulated UR10 places each box instead: i
 pick station, the pick-and-place is planned by bpp_arm against the observed stacks (links, tool
 and held parcel collision-checked) and followed at the physics step, as the node graph's cell
 does, without ROS. The action mask then holds only what the arm can reach
-(`robot_packable`), and `quick_check` and `check_action` look at a candidate, then plan it in
-full, before it is chosen (the agent node's refine step; `bpp_agent.runner.pack_sequence` uses
-them).
+(PackingConfig.robot_packable, on by default in arm mode), and `quick_check` and
+`check_action` look at a candidate, then plan it in full, before it is chosen (the agent
+node's refine step; `bpp_agent.runner.pack_sequence` uses them).
 
 Every box ends in the episode record once: `placements` (upright, inside; settled pose),
 `toppled`, `fallen`, `unplaced` or (arm mode) `arm_failed`. A box that is knocked over later
@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from bpp_sim.packing.candidates import Candidates, ORIENTATIONS
+from bpp_sim.packing.candidates import ORIENTATIONS
 from bpp_sim.packing.env import PackingConfig, StructuredPacking
 from bpp_sim.physics.camera import CameraParams
 from bpp_sim.physics.cell import Cell, CellConfig, RELEASE_SLACK
@@ -37,11 +37,12 @@ from bpp_sim.physics.placement import PlacementErrorModel, release_offset, resti
 from bpp_sim.physics.settling import FALLEN, PLACED, TOPPLED, OutcomeParams, SettleParams
 from bpp_sim.physics.transforms import permutation_rotation, world_extents
 from bpp_sim.physics.world import PhysicsParams
+from bpp_sim.robot_packable import RELEASE_HEIGHT
 
 ARM_FAILED = 'arm_failed'
 # Arm mode: the release height above the surface (m) and the release clearance when
 # PhysicsOptions.release_clearance is None: the agent node's defaults.
-ARM_RELEASE_HEIGHT = 0.01
+ARM_RELEASE_HEIGHT = RELEASE_HEIGHT
 ARM_RELEASE_CLEARANCE = 0.004
 
 
@@ -95,10 +96,6 @@ class PhysicsOptions:
     # error is then the arm's own: its tracking, the cup's release, the neighbours it slides
     # against. Yaw turns only (the cup holds the parcel's top). Implies with_arm.
     arm: bool = False
-    # Arm mode: the action mask leaves out what the arm cannot reach without a collision (the
-    # reachability map and the tool's descend, bpp_sim.robot_packable.reach_mask; when that
-    # leaves nothing, the extreme points of the region it reaches).
-    robot_packable: bool = True
     # Arm mode: each plan followed as the arm node follows it (bpp_arm.execution's
     # ExecutionSettings, its defaults): checked against the plan at every step, a parcel that
     # touches down early (a neighbour's edge, a surface higher than observed) let go there
@@ -157,7 +154,8 @@ class PhysicsPacking(StructuredPacking):
             raise ValueError(f"arm mode turns parcels about z only: orientations must be 'none' "
                              f"or 'yaw', got {self.config.orientations!r}")
         self.cell: Cell | None = None
-        self.checker = None   # arm mode: bpp_arm.reachability.PlaceChecker of the cell
+        # Arm mode or robot_packable: bpp_arm.reachability.PlaceChecker of the cell.
+        self.checker = None
         self._cell_key: tuple | None = None
 
     # ----------------------------------------------------------------- set-up
@@ -191,7 +189,7 @@ class PhysicsPacking(StructuredPacking):
                          outcome=p.outcome, placement_error=p.placement_error,
                          floor_visual=p.floor_visual, with_arm=p.with_arm or p.arm)
         self.cell = Cell(cfg, gui=p.gui)
-        if p.arm:
+        if p.arm or self._robot_packable():
             from bpp_arm.layout import CellLayout
             from bpp_arm.reachability import PlaceChecker
             self.checker = PlaceChecker(CellLayout.for_cell(
@@ -307,35 +305,26 @@ class PhysicsPacking(StructuredPacking):
     # -------------------------------------------------------------- arm mode
 
     def _compute_candidates(self) -> None:
-        super()._compute_candidates()
         self._plans = {}
-        if not (self.physics.arm and self.physics.robot_packable) or not self._mask.any():
-            return
-        from bpp_sim.packing.candidates import HEIGHTMAP_RULES
-        from bpp_sim.robot_packable import packable_candidates, reach_mask
-        cfg = self.config
-        heights = list(self.observed_m)
-        box_h = float(self.metric_sizes[self.index][2])
+        super()._compute_candidates()   # the robot-packable mask on the observed stacks
 
-        def reach(cands, mask):
-            return reach_mask(self.checker, cands, mask, self.cell_size, box_h,
-                              ARM_RELEASE_HEIGHT, cfg.orientations, heights)
-        # The region's extreme points are judged on the heightmap alone: not for `stack`.
-        cands, mask, _ = packable_candidates(
-            self._cands, self._mask, reach, self.heightmaps[:len(self._open_containers())],
-            self.cells[self.index], cfg.container_size[2],
-            extremes=cfg.stability in HEIGHTMAP_RULES, limit=self.n_actions,
-            orientations=cfg.orientations, rule=cfg.stability, support_ratio=cfg.support_ratio,
-            tolerance=self.tolerance, support_margin=cfg.support_margin)
-        if len(cands) != self.n_actions:   # the region's extreme points: padded to the space
-            padded = Candidates.empty(self.n_actions)
-            for name in ('container', 'x', 'y', 'z', 'orientation', 'size'):
-                getattr(padded, name)[:len(cands)] = getattr(cands, name)
-            padded.count = cands.count
-            full = np.zeros(self.n_actions, dtype=bool)
-            full[:len(mask)] = mask
-            cands, mask = padded, full
-        self._cands, self._mask = cands, mask
+    def _robot_packable(self) -> bool:
+        """PackingConfig.robot_packable; None: on in arm mode, off in direct mode."""
+        if self.config.robot_packable is None:
+            return self.physics.arm
+        return bool(self.config.robot_packable)
+
+    def _ensure_checker(self, container_m) -> None:
+        pass   # _build_cell makes the checker with the cell (its wall thickness)
+
+    def _reach_heights(self) -> list[np.ndarray]:
+        return list(self.observed_m)   # what the camera sees, as the agent node plans
+
+    def _box_height_m(self) -> float:
+        return float(self.metric_sizes[self.index][2])
+
+    def _cell_m(self) -> float:
+        return self.cell_size
 
     def check_action(self, action: int) -> str | None:
         """Arm mode: None when the pick-and-place to candidate `action` of the current box
