@@ -2,8 +2,9 @@
 shipped DQN and position-map PPO checkpoints, RS-125 setting 1) and at 120x80 (a 1.2 x 0.8 m
 container at 1 cm cells, metric-cut parcels, the shipped metric DQN), each on the problem its
 checkpoint was trained for; an untrained network where none is shipped. The `ppo-cand` rows
-time the candidate-set PPO network (config/ppo_cand_rs125.yaml's, untrained weights) at 10x10
-on RS-125 setting 1 and at 120x80 on the cell's problem (com, extreme points, 2 cm margin).
+time the candidate-set PPO network at 10x10 on RS-125 setting 1 (config/ppo_cand_rs125.yaml's,
+untrained weights) and at 120x80 on the cell's problem (com, extreme points, 2 cm margin: the
+shipped `ppo_cand_metric_cut.pt`, the demo's policy).
 `env ms` is the core's step after the decision (placing the box, then the next box's
 candidates and mask), which the agent pays too: with `grid` candidates that is every
 position's stability check.
@@ -121,9 +122,13 @@ def bench(quick: bool = False) -> dict:
         results['10x10 ppo-cand']['network'] = cand_label
         results['120x80'] = _decision_times(big, 'metric-cut', range(1 if quick else 5))
         results['120x80']['network'] = big_label
-        cand_big, cand_big_label = _candidate_policy(
-            tmp, (120, 80), 80, dataset='metric-cut', stability='com', candidates='extreme',
-            placement_margin=0.02)
+        try:   # the cell's shipped candidate-set agent, what the demo runs
+            path = ppo_default_checkpoint((120, 80))
+            cand_big, cand_big_label = MapPolicy(str(path)), f'shipped {path.name}'
+        except FileNotFoundError:
+            cand_big, cand_big_label = _candidate_policy(
+                tmp, (120, 80), 80, dataset='metric-cut', stability='com',
+                candidates='extreme', placement_margin=0.02)
         results['120x80 ppo-cand'] = _decision_times(cand_big, 'metric-cut',
                                                      range(1 if quick else 5))
         results['120x80 ppo-cand']['network'] = cand_big_label
