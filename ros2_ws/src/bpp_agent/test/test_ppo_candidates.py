@@ -168,17 +168,25 @@ def test_checkpoint_round_trip_and_policy_on_other_generators_and_grids(tmp_path
     assert feasible[policy.select(obs, info)[0]]
 
 
-def test_tiny_training_run_through_the_ppo_loop_and_resume(tmp_path, monkeypatch):
-    from bpp_agent.dqn import train as dqn_train
-    from bpp_agent.ppo import train as ppo_train
+# A tiny training problem: 5 x 5 x 5 containers of uniform boxes.
+TINY = dict(env={'grid': [5, 5], 'height': 5, 'train_files': 50},
+            network={'max_candidates': 50})
 
+
+@pytest.fixture
+def tiny_sequences(monkeypatch):
+    """Training sequences of the tiny problem instead of the config's dataset."""
+    from bpp_agent.dqn import train as dqn_train
     monkeypatch.setattr(dqn_train, 'make_sequence_factory', lambda config: lambda index:
                         datasets.uniform_boxes(index, 30, 1, 3, container=(5, 5, 5),
                                                name='tiny'))
-    config = _config(env={'grid': [5, 5], 'height': 5, 'train_files': 50},
-                     network={'max_candidates': 50},
-                     train={'total_steps': 256, 'num_envs': 4, 'num_steps': 16,
-                            'checkpoint_every_s': 1e9, 'rolling_window': 5})
+
+
+def test_tiny_training_run_through_the_ppo_loop_and_resume(tmp_path, tiny_sequences):
+    from bpp_agent.ppo import train as ppo_train
+
+    config = _config(**TINY, train={'total_steps': 256, 'num_envs': 4, 'num_steps': 16,
+                                    'checkpoint_every_s': 1e9, 'rolling_window': 5})
     result = ppo_train.train(config, tmp_path, progress=False)
     assert result['global_step'] == 256 and result['episodes'] > 0
     policy = MapPolicy(str(tmp_path / 'latest.pt'))
@@ -188,19 +196,13 @@ def test_tiny_training_run_through_the_ppo_loop_and_resume(tmp_path, monkeypatch
     assert again['global_step'] == 320 and again['episodes'] > result['episodes']
 
 
-def test_a_run_can_start_from_another_runs_policy(tmp_path, monkeypatch):
+def test_a_run_can_start_from_another_runs_policy(tmp_path, tiny_sequences):
     import torch
-    from bpp_agent.dqn import train as dqn_train
     from bpp_agent.ppo import train as ppo_train
     from bpp_agent.ppo.checkpoint import load_policy
 
-    monkeypatch.setattr(dqn_train, 'make_sequence_factory', lambda config: lambda index:
-                        datasets.uniform_boxes(index, 30, 1, 3, container=(5, 5, 5),
-                                               name='tiny'))
-    setting = dict(env={'grid': [5, 5], 'height': 5, 'train_files': 50},
-                   network={'max_candidates': 50},
-                   train={'total_steps': 64, 'num_envs': 4, 'num_steps': 16,
-                          'checkpoint_every_s': 1e9, 'rolling_window': 5})
+    setting = dict(TINY, train={'total_steps': 64, 'num_envs': 4, 'num_steps': 16,
+                                'checkpoint_every_s': 1e9, 'rolling_window': 5})
     ppo_train.train(_config(**setting), tmp_path / 'first', progress=False)
     source = str(tmp_path / 'first' / 'latest.pt')
     # Updates too small to move a weight (a learning rate of 1e-12): the new run's policy is
