@@ -97,10 +97,11 @@ class PhysicsOptions:
     # against. Yaw turns only (the cup holds the parcel's top). Implies with_arm.
     arm: bool = False
     # Arm mode: each plan followed as the arm node follows it (bpp_arm.execution's
-    # ExecutionSettings, its defaults): checked against the plan at every step, a parcel that
-    # touches down early (a neighbour's edge, a surface higher than observed) let go there
-    # and the arm retreating, a tracking error past the tolerance stopping the arm. False:
-    # every plan followed to its end, whatever the arm meets.
+    # ExecutionSettings, its defaults), checked against the plan at the cell node's
+    # joint-state rate (Cell.follow): a parcel that touches down early (a neighbour's edge, a
+    # surface higher than observed) let go there and the arm retreating, a tracking error past
+    # the tolerance stopping the arm. False: every plan followed to its end, whatever the arm
+    # meets.
     tracked: bool = True
 
     def __post_init__(self) -> None:
