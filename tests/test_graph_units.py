@@ -289,7 +289,7 @@ def test_the_agent_leans_the_release_into_the_corner_it_plans_against(params, ga
     os.environ['ROS_DOMAIN_ID'] = str(domain(1))
     # The lean alone: without the arm's mask (a 0.1 m box in the far floor corner is below
     # what the arm reaches there, 0.15 m, and would go to the reject lane).
-    params = {'robot_packable': False, **params}
+    params = {'robot_packable': False, 'policy': 'dbl', **params}
     args = ['--ros-args'] + [a for k, v in params.items()
                              for a in ('-p', f'{k}:={str(v).lower()}')]
     rclpy.init(args=args)
@@ -506,3 +506,27 @@ def test_the_launch_file_and_the_agent_node_default_to_the_cells_learnt_policy()
     node = (Path(__file__).resolve().parents[1]
             / 'ros2_ws/src/bpp_agent/bpp_agent/agent_node.py').read_text()
     assert "d('policy', CELL_POLICY," in node and "d('fallback_policy', CELL_FALLBACK," in node
+
+
+@pytest.mark.parametrize('fallback', ['dbl', "''"])
+def test_the_agent_on_a_container_no_checkpoint_fits_runs_its_fallback_or_says_why(fallback):
+    import os
+
+    import rclpy
+
+    os.environ['ROS_DOMAIN_ID'] = str(domain(1))
+    rclpy.init(args=['--ros-args', '-p', 'container_size:=[0.6, 0.4, 0.4]',
+                     '-p', f'fallback_policy:={fallback}', '-p', 'robot_packable:=false'])
+    try:
+        from bpp_agent.agent_node import AgentNode
+        from bpp_agent.policy import CheckpointError
+
+        if fallback == 'dbl':
+            node = AgentNode()   # the default policy (ppo) has no checkpoint for 60 x 40
+            assert node.policy.name == 'dbl'
+            node.destroy_node()
+        else:
+            with pytest.raises(CheckpointError, match='grid 60x40'):
+                AgentNode()
+    finally:
+        rclpy.try_shutdown()
