@@ -23,6 +23,8 @@ import time
 
 import numpy as np
 
+from bpp_agent.policy import CELL_POLICY
+
 # (package, executable) of each node, in start order: the cell first (it serves the others).
 NODES: dict[str, tuple[str, str]] = {
     'cell_node': ('bpp_sim', 'cell_node'),
@@ -421,7 +423,7 @@ class GraphHandle:
 class DemoConfig:
     out_dir: Path
     sequence_file: Path
-    policy: str = 'dbl'
+    policy: str = CELL_POLICY   # what bpp demo runs without --policy
     checkpoint: str = ''
     domain_id: int | None = None
     timeout_s: float = 1200.0
