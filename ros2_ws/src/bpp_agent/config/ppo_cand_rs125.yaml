@@ -34,7 +34,10 @@ network:
   context_cells: 16
 train:
   seed: 1
-  total_steps: 3000000
+  # 3M at the start; 800k at the resume from 314k steps (the learning rate 0.90 of its start
+  # there), so it anneals to 0 within reach; 600k at 435k (0.46 -> 0.27 of the start), so the
+  # anneal ends within the session that runs it.
+  total_steps: 600000
   num_envs: 16
   async_envs: false
   num_steps: 64

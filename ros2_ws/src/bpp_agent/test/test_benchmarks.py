@@ -152,11 +152,11 @@ def test_checkpoint_is_chosen_by_what_it_was_trained_for(tmp_path, capsys):
         return resolve_checkpoint(*args, **kw).rsplit('/', 1)[-1]
 
     assert name('ppo', None, (10, 10), 'stack', 'none', 'grid') == 'ppo_map_cut2.pt'
-    assert name('ppo', None, (10, 10), 'pct', 'yaw', 'grid') == 'ppo_map_rs125_setting1.pt'
+    assert name('ppo', None, (10, 10), 'pct', 'yaw', 'grid') == 'ppo_cand_rs125_setting1.pt'
     assert name('dqn', None, (10, 10), 'stack', 'yaw', 'corners') == 'dqn_rs125_setting1.pt'
     assert name('dqn', None, (120, 80), 'com', 'yaw', 'extreme') == 'dqn_metric_cut.pt'
     assert name('ppo', None, (120, 80), 'com', 'yaw', 'extreme') == 'ppo_cand_metric_cut.pt'
-    assert name('ppo', None, (10, 10)) == 'ppo_map_rs125_setting1.pt'  # unconstrained
+    assert name('ppo', None, (10, 10)) == 'ppo_cand_rs125_setting1.pt'  # unconstrained
     with pytest.raises(CheckpointError) as exc:
         resolve_checkpoint('ppo', None, (10, 10), 'cdrl', 'none', 'grid')
     msg = str(exc.value)

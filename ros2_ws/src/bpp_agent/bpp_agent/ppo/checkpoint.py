@@ -13,7 +13,9 @@ from bpp_agent.ppo.config import PPOConfig, config_from_dict
 from bpp_agent.ppo.network import PositionMapNet
 
 FORMAT = 'bpp-ppo-1'
-# The shipped checkpoints by the grid they read (config.env.grid).
+# The shipped checkpoints by the grid they read (config.env.grid): what a PPO policy loads
+# when given no file and no setting (the setting-aware choice is policy.resolve_checkpoint's,
+# over SHIPPED).
 SHIPPED_BY_GRID: dict[tuple[int, int], str] = {
     (10, 10): 'ppo_map_rs125_setting1.pt',  # RS-125 setting 1 (config/ppo_map_rs125.yaml)
     # The cell's container at 1 cm, metric cuts, com, yaw, extreme points, 2 cm margin: the
@@ -22,6 +24,9 @@ SHIPPED_BY_GRID: dict[tuple[int, int], str] = {
 }
 # Every shipped file and the dataset it was trained on (the CUT-2 one is passed by name).
 SHIPPED_DATASETS: dict[str, str] = {
+    # RS-125 setting 1, the candidate-set actor (config/ppo_cand_rs125.yaml, 600,064 steps):
+    # listed first, so it is what `--policy ppo` runs for that setting.
+    'ppo_cand_rs125_setting1.pt': 'rs125',
     'ppo_map_rs125_setting1.pt': 'rs125',
     'ppo_map_cut2.pt': 'cut-2',                # config/ppo_map_cut2.yaml
     'ppo_cand_metric_cut.pt': 'metric-cut',
