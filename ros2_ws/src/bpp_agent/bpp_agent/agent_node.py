@@ -34,6 +34,7 @@ from bpp_arm.ros_time import time_msg, to_seconds
 from bpp_msgs.action import ExecutePlacement
 from bpp_msgs.msg import BoxQueue, Placement, PlacementOutcome
 from bpp_msgs.srv import ChangeContainer
+from bpp_sim.robot_packable import RELEASE_HEIGHT
 import numpy as np
 from rclpy.action import ActionClient
 from rclpy.clock import Clock, ClockType
@@ -156,7 +157,7 @@ class AgentNode(Node):
             description='footprints may also reach this far (m) onto a neighbour\'s observed '
                         'edge, rounded down to cells',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=0.1)]))
-        d('release_height', 0.01, ParameterDescriptor(
+        d('release_height', RELEASE_HEIGHT, ParameterDescriptor(
             description='the box is let go this far (m) above where it will rest, so the arm '
                         'never presses it into what is below',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=0.1)]))

@@ -37,7 +37,8 @@ from typing import Sequence
 
 import numpy as np
 
-from bpp_agent.policy import CELL_POLICY
+from bpp_agent.policy import make_policy
+from bpp_sim.robot_packable import RELEASE_HEIGHT
 
 # The graph's settings that make it the direct env's twin (it has no arm planning).
 TWIN_PARAMS: dict[str, dict] = {'agent_node': {'robot_packable': False},
@@ -180,17 +181,24 @@ def direct_from_file(path: Path, seeds: Sequence[int], physics_seeds: Sequence[i
     return out
 
 
-def _graph(path: Path, out: Path, mode: str, load: bool = False,
-           domain_id: int | None = None, params: dict[str, dict] | None = None,
-           policy: str | None = None) -> dict:
+def chosen_policy(path: Path, policy: str | None) -> tuple[str, str]:
+    """(policy, checkpoint) the graph and its twin run on this sequence file: `policy`, or
+    the demo's default, with the checkpoint for the sequence's container (bpp demo's choice)."""
     from bpp_agent.cli.demo import choose_policy
-    from bpp_agent.graph import DemoConfig, run_graph
     from bpp_sim.packing.container import ContainerSpec
     from bpp_sim.packing import sequence as seqio
 
     container = tuple(float(c) for c in seqio.load(path).container)
-    grid = ContainerSpec.from_metres(container, 0.01).shape
-    policy, checkpoint = choose_policy(policy, '', grid)
+    return choose_policy(policy, '', ContainerSpec.from_metres(container, 0.01).shape)
+
+
+def _graph(path: Path, out: Path, mode: str, chosen: tuple[str, str], load: bool = False,
+           domain_id: int | None = None, params: dict[str, dict] | None = None) -> dict:
+    from bpp_agent.graph import DemoConfig, run_graph
+    from bpp_sim.packing import sequence as seqio
+
+    container = tuple(float(c) for c in seqio.load(path).container)
+    policy, checkpoint = chosen
     # The whole sequence, as the direct-mode env packs it (every box that fits nowhere skipped),
     # not the demo's end after ten no-fits in a row: the same protocol on both sides.
     cfg = DemoConfig(out_dir=out, sequence_file=path, policy=policy, checkpoint=checkpoint,
@@ -229,7 +237,8 @@ def direct_physics(release: str, params: dict[str, dict] | None = None) -> dict:
     agent = (params or {}).get('agent_node', {})
     sigma = ARM_JITTER if release == 'arm-jitter' else 0.0
     return {'placement_error': {'position_sigma': sigma, 'yaw_sigma': 0.0,
-                                'release_height': float(agent.get('release_height', 0.01))},
+                                'release_height': float(agent.get('release_height',
+                                                                  RELEASE_HEIGHT))},
             'corner_push': float(agent.get('corner_push', 0.0)),
             'slide_any_side': bool(agent.get('slide_any_side', True)),
             # The agent node's cleared release (its defaults: clear_release, 4 mm).
@@ -237,14 +246,12 @@ def direct_physics(release: str, params: dict[str, dict] | None = None) -> dict:
             if bool(agent.get('clear_release', True)) else None}
 
 
-def _direct(path: Path, seed: int, physics: dict | None = None,
-            params: dict[str, dict] | None = None,
-            policy: str | None = None) -> tuple[float, int]:
-    """(utilization, parcels toppled or fallen) of the direct-mode twin on one sequence; it
-    plans with the agent node's support_margin when params set one (m; the env's in cells)."""
-    from bpp_agent.cli.demo import choose_policy
+def _direct(path: Path, seed: int, chosen: tuple[str, str], physics: dict | None = None,
+            params: dict[str, dict] | None = None) -> tuple[float, int]:
+    """(utilization, parcels toppled or fallen) of the direct-mode twin on one sequence, with
+    the graph's (policy, checkpoint); it plans with the agent node's support_margin when
+    params set one (m; the env's in cells)."""
     from bpp_agent.graph import AGENT_SETTING
-    from bpp_agent.policy import make_policy
     from bpp_agent.runner import pack_sequence
     from bpp_sim.packing.env import PackingConfig
     from bpp_sim.packing.sequence import load
@@ -257,9 +264,7 @@ def _direct(path: Path, seed: int, physics: dict | None = None,
                            support_margin=float((params or {}).get('agent_node', {}).get(
                                'support_margin', 0.0)) / 0.01,
                            extra={'physics': dict(physics or {})})
-    grid = config.for_sequence(seq).container_size
-    # The policy the graph runs (_graph; None: the demo's default for this container).
-    name, checkpoint = choose_policy(policy, '', grid)
+    name, checkpoint = chosen
     policy = make_policy(name, **({'checkpoint': checkpoint} if checkpoint else {}))
     record = pack_sequence(seq, policy, 'physics', config, seed=seed)
     return float(record['utilization']), len(record['toppled']) + len(record['fallen'])
@@ -311,12 +316,13 @@ def bench(quick: bool = False, seeds: Sequence[int] | None = None,
         for seed in seeds:
             path = _sequence(seed, tmp, boxes=8 if quick else None)
             boxes = len(load(path).boxes)
+            chosen = chosen_policy(path, policy)
             runs = {}
             for mode in graph_modes:
                 run_dir = tmp / f'{seed}_{mode}'
                 try:
-                    runs[mode] = _graph(path, run_dir, mode, domain_id=domain_id,
-                                        params=params, policy=policy)
+                    runs[mode] = _graph(path, run_dir, mode, chosen, domain_id=domain_id,
+                                        params=params)
                 except GraphError as exc:
                     # One failed run (a node that exits, a stall) is reported in its row; the
                     # other sequences still run.
@@ -328,12 +334,12 @@ def bench(quick: bool = False, seeds: Sequence[int] | None = None,
             if reused:
                 direct, upset = reused[seed], None
             else:
-                packed = [_direct(path, s, twin, params, policy) for s in physics_seeds]
+                packed = [_direct(path, s, chosen, twin, params) for s in physics_seeds]
                 direct, upset = [u for u, _ in packed], [n for _, n in packed]
             _progress(f'{seed} direct{" (from " + str(direct_from) + ")" if reused else ""}: '
                       + ' / '.join(f'{u:.3f}' for u in direct)
                       + (f' (toppled or fell: {" / ".join(map(str, upset))})' if upset else ''))
-            entry = {'boxes': boxes, 'policy': policy or CELL_POLICY, 'direct_physics': direct,
+            entry = {'boxes': boxes, 'policy': chosen[0], 'direct_physics': direct,
                      'direct_toppled_or_fell': upset,
                      'physics_seeds': list(physics_seeds), 'params': params or {},
                      'direct_release': ('from ' + str(direct_from)) if reused
@@ -343,8 +349,8 @@ def bench(quick: bool = False, seeds: Sequence[int] | None = None,
                 rows.append((seed, boxes, mode, s, direct))
             if seed == seeds[0] and 'load' in modes and 'failed' not in runs['sync']:
                 try:
-                    loaded = _graph(path, tmp / f'{seed}_sync_loaded', 'sync', load=True,
-                                    domain_id=domain_id, params=params, policy=policy)
+                    loaded = _graph(path, tmp / f'{seed}_sync_loaded', 'sync', chosen,
+                                    load=True, domain_id=domain_id, params=params)
                     entry['sync_under_load'] = {
                         'identical': _same(runs['sync']['outcomes'], loaded['outcomes']),
                         **{k: loaded[k] for k in SUMMARY_KEYS}}

@@ -40,9 +40,8 @@ from bpp_sim.physics.world import PhysicsParams
 from bpp_sim.robot_packable import RELEASE_HEIGHT
 
 ARM_FAILED = 'arm_failed'
-# Arm mode: the release height above the surface (m) and the release clearance when
-# PhysicsOptions.release_clearance is None: the agent node's defaults.
-ARM_RELEASE_HEIGHT = RELEASE_HEIGHT
+# Arm mode: the release clearance when PhysicsOptions.release_clearance is None, the agent
+# node's default (the release height is bpp_sim.robot_packable.RELEASE_HEIGHT).
 ARM_RELEASE_CLEARANCE = 0.004
 
 
@@ -346,7 +345,7 @@ class PhysicsPacking(StructuredPacking):
         return self.checker.descend_check(
             int(cand['container']), self._release_centre(self.index, cand),
             tuple(float(v) for v in self.metric_sizes[self.index]), self._yaw_index(cand),
-            list(self.observed_m), ARM_RELEASE_HEIGHT)
+            list(self.observed_m), RELEASE_HEIGHT)
 
     def _yaw_index(self, cand: dict) -> int:
         """The cup's turn for a candidate: 1 (a quarter turn about z) when its footprint is
@@ -381,7 +380,7 @@ class PhysicsPacking(StructuredPacking):
                 self._plans[key] = self.checker.plan(
                     int(cand['container']), self._release_centre(index, cand),
                     tuple(float(v) for v in self.metric_sizes[index]), self._yaw_index(cand),
-                    list(self.observed_m), ARM_RELEASE_HEIGHT, q_start=np.asarray(q))
+                    list(self.observed_m), RELEASE_HEIGHT, q_start=np.asarray(q))
             except PlanningError as exc:
                 self._plans[key] = str(exc)
         return self._plans[key]
