@@ -555,11 +555,13 @@ class Cell:
         tracker = execution.tracker(plan, limits=limits) if execution is not None else None
         report = self.follow(plan.trajectory, plan.suction_on_time, plan.suction_off_time,
                              tracker)
-        if report['touchdown'] is not None:
+        touched_at = report.pop('touchdown')   # the joints where it touched down, or None
+        report['touchdown'] = touched_at is not None
+        if touched_at is not None:
             from bpp_arm.planning import plan_retreat, PlanningError
             self.set_suction(False)
             try:
-                retreat = plan_retreat(report['touchdown'], plan.transfer_tcp_z,
+                retreat = plan_retreat(touched_at, plan.transfer_tcp_z,
                                        plan.waypoints['end'], config)
                 after = self.follow(retreat.trajectory,
                                     tracker=execution.tracker(retreat, False, limits=limits))
@@ -570,7 +572,6 @@ class Cell:
             except PlanningError as exc:
                 report['failure'] = f'released on touch-down, then the retreat could not be ' \
                                     f'planned: {exc}'
-        report['touchdown'] = report['touchdown'] is not None
         # A parcel the arm still holds after a failure is not filed: the caller takes it out,
         # as the cell does with an arm failure. One let go (on time or on a touch-down) is.
         if report['failure'] and self.held == box_id:
