@@ -101,6 +101,22 @@ def test_episode_ends_at_first_unplaceable_box():
     assert rec['utilization'] == pytest.approx(0.6)
 
 
+def test_an_episode_whose_first_box_fits_nowhere_ends_at_its_first_step():
+    # 1.19 m fits the 1.2 m container, not with the 2 cm placement margin: nothing is
+    # placeable at reset, and the usual loop's first step reports the end.
+    seq = Sequence((1.2, 0.8, 0.8), [Box('p0', (1.19, 0.79, 0.3), 5.0),
+                                     Box('p1', (0.2, 0.2, 0.2), 1.0)], unit='m')
+    env = StructuredPacking(PackingConfig(placement_margin=0.02).for_sequence(seq))
+    obs, info = env.reset(options={'sequence': seq})
+    assert not info['action_mask'].any()
+    obs, reward, done, _, info = env.step(0)
+    assert done and reward == 0.0
+    rec = env.episode_record()
+    assert rec['placements'] == [] and rec['unplaced'] == ['p0', 'p1']
+    with pytest.raises(RuntimeError, match='the episode is over; call reset'):
+        env.step(0)
+
+
 def test_sequential_multi_container_opens_next():
     boxes = [Box(f'b{i}', (10, 10, 6)) for i in range(3)]
     env = StructuredPacking(PackingConfig(n_containers=2, multi_container='sequential'))

@@ -212,6 +212,9 @@ class StructuredPacking(gym.Env):
         self._load_sequence(seq)
         self._reset_state()
         self._advance_to_placeable()
+        # An episode over before its first decision (no box placeable) still takes one step,
+        # any action, which reports the end: the loop every caller runs needs no special case.
+        self._ended_at_reset = self._done
         return self._observe(), self._info()
 
     def _load_sequence(self, seq: Sequence) -> None:
@@ -262,16 +265,17 @@ class StructuredPacking(gym.Env):
         self.index = 0
         self.packed_real_volume = 0.0
         self._done = False
+        self._ended_at_reset = False
         self._cands = Candidates.empty(self.n_actions)
         self._mask = np.zeros(self.n_actions, dtype=bool)
         self._candidates_ms = 0.0
 
     def step(self, action: int) -> tuple[dict, float, bool, bool, dict]:
         if self._done:
+            if self._ended_at_reset:   # nothing placeable for the first box: report the end
+                self._ended_at_reset = False
+                return self._observe(), 0.0, True, False, self._info()
             raise RuntimeError('the episode is over; call reset()')
-        if not self._mask.any():  # only when reset found nothing placeable for the first box
-            self._finish()
-            return self._observe(), 0.0, True, False, self._info()
         action = int(action)
         if not 0 <= action < self.n_actions or not self._mask[action]:
             raise ValueError(f'action {action} is not a feasible candidate (see '
