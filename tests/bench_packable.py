@@ -54,29 +54,30 @@ def run(seed: int, policy, checker: PlaceChecker | None, quick_check: bool = Tru
         heights = [cells[0].astype(float) * CELL]
         tried, looked = [0], [0]
 
-        def place(i: int) -> tuple[int, np.ndarray, int]:
+        def place(i: int) -> tuple[int, np.ndarray, int, tuple[float, float]]:
             c = cands.at(i)
             dx, dy, _ = c['size']
             centre = np.array([(c['x'] + dx / 2) * CELL, (c['y'] + dy / 2) * CELL,
                                c['z'] * CELL + b.size[2] / 2])
-            return int(c['container']), centre, int(c['orientation'] != 0)
+            return int(c['container']), centre, int(c['orientation'] != 0), c['grasp']
 
         def check(i: int) -> str | None:
             tried[0] += 1
-            k, centre, yaw = place(i)
+            k, centre, yaw, grasp = place(i)
             try:
-                checker.plan(k, centre, tuple(b.size), yaw, heights, RELEASE)
+                checker.plan(k, centre, tuple(b.size), yaw, heights, RELEASE, grasp=grasp)
             except PlanningError as exc:
                 return str(exc)
             return None
 
         def quick(i: int) -> str | None:
             looked[0] += 1
-            k, centre, yaw = place(i)
-            why = checker.descend_check(k, centre, tuple(b.size), yaw, heights, RELEASE)
+            k, centre, yaw, grasp = place(i)
+            why = checker.descend_check(k, centre, tuple(b.size), yaw, heights, RELEASE,
+                                        grasp=grasp)
             if agreement is not None:   # the full plan of the same choice, for the record
                 try:
-                    checker.plan(k, centre, tuple(b.size), yaw, heights, RELEASE)
+                    checker.plan(k, centre, tuple(b.size), yaw, heights, RELEASE, grasp=grasp)
                     planned = True
                 except PlanningError:
                     planned = False
@@ -88,7 +89,7 @@ def run(seed: int, policy, checker: PlaceChecker | None, quick_check: bool = Tru
             if checker is not None:
                 def reach(cs, m):
                     return reach_mask(checker, cs, m, CELL, b.size[2], RELEASE,
-                                      SETTING['orientations'], heights)
+                                      SETTING['orientations'], heights, box_lw=b.size[:2])
                 cands, mask, fell_back = packable_candidates(cands, mask, reach, cells, box,
                                                              spec.height, extremes, **SETTING)
                 fallback[0] += fell_back

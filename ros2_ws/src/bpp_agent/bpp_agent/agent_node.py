@@ -29,6 +29,7 @@ import sys
 import time
 
 from bpp_agent.policy import CELL_FALLBACK, CELL_POLICY
+from bpp_arm.planning import grasp_in_parcel
 from bpp_arm.ros_main import spin_node
 from bpp_arm.ros_time import time_msg, to_seconds
 from bpp_msgs.action import ExecutePlacement
@@ -498,7 +499,8 @@ class AgentNode(Node):
         why = self.checker.descend_check(int(c['container']),
                                          self._place_centre(cands, index, size_m),
                                          tuple(size_m), int(c['orientation'] != 0),
-                                         list(heights_m), self.release_height)
+                                         list(heights_m), self.release_height,
+                                         grasp=c['grasp'])
         if why is not None:
             self.get_logger().info(f'candidate {index} is not robot-packable: {why}')
         return why
@@ -514,7 +516,7 @@ class AgentNode(Node):
         try:
             self.checker.plan(int(c['container']), centre, tuple(size_m),
                               int(c['orientation'] != 0), list(heights_m),
-                              self.release_height, pick=pick)
+                              self.release_height, pick=pick, grasp=c['grasp'])
         except PlanningError as exc:
             self.get_logger().info(f'candidate {index} is not robot-packable: {exc}')
             return str(exc)
@@ -594,7 +596,8 @@ class AgentNode(Node):
 
             def reach(cs, m):
                 return reach_mask(self.checker, cs, m, self.cell_size, size_m[2],
-                                  self.release_height, self.orientations, list(heights_m))
+                                  self.release_height, self.orientations, list(heights_m),
+                                  box_lw=size_m[:2])
             # When the arm reaches none of the generator's points: those of the region it
             # reaches.
             cands, mask, _ = packable_candidates(
@@ -667,8 +670,10 @@ class AgentNode(Node):
         goal.place_pose.pose = pose_msg((centre[0], centre[1],
                                          c['z'] * cs + real_h + self.release_height))
         goal.place_pose.pose.orientation = yaw_quaternion(yaw)
+        goal.grasp_offset.x, goal.grasp_offset.y = grasp_in_parcel(c['grasp'], yaw)
         self.get_logger().info(f'{box.id} -> container {c["container"]} cell ({c["x"]}, '
                                f'{c["y"]}, {c["z"]}) lean ({lean[0]:+.3f}, {lean[1]:+.3f}) m '
+                               f'grasp ({c["grasp"][0]:+.3f}, {c["grasp"][1]:+.3f}) m '
                                f'yaw {yaw:.2f} score {score:.3f} ({decision_ms:.1f} ms: '
                                f'{", ".join(parts)}; {checks} swept checks; thread CPU '
                                f'{cpu_ms:.1f} ms)')

@@ -457,7 +457,7 @@ class ArmNode(Node):
             obstacle_top_z=top, obstacles=obstacles,
             parcel_radius=0.5 * math.hypot(goal.box.size.x, goal.box.size.y),
             q_start=q_start, q_end=q_end, config=self.config, scene=self.scene,
-            box_size=size)
+            box_size=size, grasp_offset=(goal.grasp_offset.x, goal.grasp_offset.y))
 
     def _now(self) -> float:
         """The node's clock (simulated with use_sim_time), seconds."""

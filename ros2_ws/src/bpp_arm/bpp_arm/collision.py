@@ -428,10 +428,12 @@ class PlanningScene:
                                     physicsClientId=self.client)
 
     def check(self, positions: np.ndarray, parcel: tuple[float, float, float] | None = None,
-              parcel_mode: np.ndarray | None = None, every: bool = False
-              ) -> Collision | None:
+              parcel_mode: np.ndarray | None = None, every: bool = False,
+              grasp_offset: tuple[float, float] = (0.0, 0.0)) -> Collision | None:
         """The first collision along joint positions (N, 6), or None when every checked sample
         clears. parcel: the held parcel's size (m, along tool0 x, y and hanging down z);
+        grasp_offset: where the cup holds it, from its top-face centre in its own frame (m,
+        planning.plan_pick_and_place's);
         parcel_mode (N,): per sample 0 = not held, 1 = held, checked with the clearance,
         2 = held and being lifted off or set down (place_slack smaller, no clearance); default
         all 1. Samples within max_joint_step (every joint) of the last checked one are skipped,
@@ -465,7 +467,10 @@ class PlanningScene:
             bodies = [(self.arm, None, cfg.clearance), (self.tool, TOOL, cfg.clearance)]
             m = int(mode[i])
             if m:
-                centre = pose[:3, 3] + pose[:3, 2] * (tcp + parcel[2] / 2)
+                # The parcel's frame is tool0's with y turned over (tool0 points down): its
+                # centre lies -ox along tool0 x and +oy along tool0 y from the cup.
+                centre = pose[:3, 3] + pose[:3, 2] * (tcp + parcel[2] / 2) \
+                    - grasp_offset[0] * pose[:3, 0] + grasp_offset[1] * pose[:3, 1]
                 pb.resetBasePositionAndOrientation(held[m], centre.tolist(), quat,
                                                    physicsClientId=c)
                 bodies.append((held[m], PARCEL, cfg.clearance if m == 1 else 0.0))

@@ -151,6 +151,21 @@ def _as_point(name: str, value) -> np.ndarray:
     return p
 
 
+def _turn(xy: np.ndarray, yaw: float) -> np.ndarray:
+    """A planar vector turned by yaw about z."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([c * xy[0] - s * xy[1], s * xy[0] + c * xy[1]])
+
+
+def grasp_in_parcel(grasp: Sequence[float], yaw: float) -> tuple[float, float]:
+    """A grasp (the cup's point from the parcel's top-face centre, m) in a frame where the
+    parcel lies at `yaw` (a container's, the parcel placed at that yaw in it) -> in the
+    parcel's own frame: plan_pick_and_place's grasp_offset."""
+    gx, gy = (float(v) for v in grasp)
+    turned = _turn(np.array([gx, gy]), -float(yaw))
+    return (float(turned[0]), float(turned[1]))
+
+
 def _tool0_pose(tcp: np.ndarray, yaw: float, tcp_offset: float) -> np.ndarray:
     """tool0 pose that puts the TCP (tcp_offset along tool z, pointing down) at tcp."""
     pose = tool_down_pose(tcp, yaw)
@@ -387,7 +402,8 @@ def plan_pick_and_place(pick_tcp, place_tcp, yaw: float, *, pick_yaw: float = 0.
                         check_first_move: bool = True,
                         max_alternatives: int = MAX_ALTERNATIVES,
                         cycle_branches: Sequence[int] | None = None,
-                        place_branch: int | None = None) -> PickPlacePlan:
+                        place_branch: int | None = None,
+                        grasp_offset: tuple[float, float] = (0.0, 0.0)) -> PickPlacePlan:
     """Plan and time a pick-and-place in the UR `base` frame.
 
     pick_tcp / place_tcp: TCP positions (m) at the pick (the parcel's top-face centre on the
@@ -416,6 +432,13 @@ def plan_pick_and_place(pick_tcp, place_tcp, yaw: float, *, pick_yaw: float = 0.
     the retreat, without the parcel (default: the first plan's pick branch with its wrist
     flipped; () for none). place_branch: the IK branch known to reach the place (a
     reachability map's): the plans descending on it are tried first.
+
+    grasp_offset: where the cup holds the parcel, from its top-face centre in the parcel's own
+    frame (m; x along the side the yaws measure): the cup picks at that point of the waiting
+    parcel and sets it down with the parcel's centre at place_tcp. A cup off the centre lets
+    the wrist and the tool stay clear of a wall or a taller neighbour that a narrow parcel's
+    centre is too close to. The plans turned the other way round set the cup down at the
+    mirrored point (the parcel ends in the same footprint).
     """
     started = time.perf_counter()
     cfg = config or PickPlaceConfig()
@@ -452,9 +475,12 @@ def plan_pick_and_place(pick_tcp, place_tcp, yaw: float, *, pick_yaw: float = 0.
         if len(size) != 3 or not all(math.isfinite(v) and v >= 0 for v in size):
             raise PlanningError(f'box_size must be 3 sizes >= 0 m, got {box_size!r}')
 
+    grasp = tuple(float(v) for v in grasp_offset)
+    if len(grasp) != 2 or not all(math.isfinite(v) for v in grasp):
+        raise PlanningError(f'grasp_offset must be 2 finite offsets (m), got {grasp_offset!r}')
     ctx = _Context(pick, place, pick_yaw, box_height, obstacle_top_z, obstacles,
                    parcel_radius, q0, q_final, cfg, limits,
-                   robot_params(cfg.robot).joint_names(), cycle_branches, place_branch)
+                   robot_params(cfg.robot).joint_names(), cycle_branches, place_branch, grasp)
     first = ctx.first_variant(yaw)
     if scene is None:
         plan = ctx.build(first)
@@ -470,7 +496,7 @@ def plan_pick_and_place(pick_tcp, place_tcp, yaw: float, *, pick_yaw: float = 0.
             obstacle_top_z=obstacle_top_z, obstacles=obstacles, parcel_radius=parcel_radius,
             q_start=escape.positions[-1], q_end=q_final, config=cfg, scene=scene,
             box_size=size, max_alternatives=max_alternatives, cycle_branches=cycle_branches,
-            place_branch=place_branch)
+            place_branch=place_branch, grasp_offset=grasp)
         plan = _after(escape, rest, q0)
         plan.planning_time = time.perf_counter() - started
         return plan
@@ -490,7 +516,7 @@ def plan_pick_and_place(pick_tcp, place_tcp, yaw: float, *, pick_yaw: float = 0.
         if not check_first_move:
             skip = int(np.searchsorted(plan.trajectory.t, ctx.first_move_duration))
         hit = scene.check(plan.trajectory.positions[skip:], size,
-                          parcel_modes(plan)[skip:])
+                          parcel_modes(plan)[skip:], grasp_offset=grasp)
         if hit is None:
             plan.planning_time = time.perf_counter() - started
             plan.alternatives_tried = len(tried)
@@ -567,10 +593,18 @@ class _Context:
     def __init__(self, pick, place, pick_yaw, box_height, obstacle_top_z, obstacles,
                  parcel_radius, q0, q_final, cfg, limits, names,
                  cycle_branches: Sequence[int] | None = None,
-                 place_branch: int | None = None) -> None:
-        self.pick, self.place, self.pick_yaw = pick, place, pick_yaw
+                 place_branch: int | None = None,
+                 grasp: tuple[float, float] = (0.0, 0.0)) -> None:
+        # The cup's points: at the pick, the parcel's top-face centre plus the grasp offset
+        # turned by the pick yaw; at the place, by each variant's yaw (place_at).
+        self.grasp = np.array(grasp, dtype=float)
+        self.place_centre = place
+        pick = pick + np.append(_turn(self.grasp, pick_yaw), 0.0)
+        self.pick, self.pick_yaw = pick, pick_yaw
         self.box_height, self.obstacle_top_z = box_height, obstacle_top_z
-        self.obstacles, self.parcel_radius = obstacles, parcel_radius
+        # The parcel reaches this far around the cup in x, y.
+        self.obstacles = obstacles
+        self.parcel_radius = parcel_radius + float(np.hypot(*self.grasp))
         self.q0, self.q_final, self.cfg, self.limits = q0, q_final, cfg, limits
         self.names = names
         self.first_move_duration = 0.0
@@ -622,23 +656,29 @@ class _Context:
             self._approaches[branch] = line
         return line
 
+    def place_at(self, yaw: float) -> np.ndarray:
+        """The cup's point at the place with the parcel at `yaw`."""
+        return self.place_centre + np.append(_turn(self.grasp, yaw), 0.0)
+
     def first_variant(self, yaw: float) -> _Variant:
         """The place yaw, either way round: the one with the smaller wrist turn."""
-        cfg, place = self.cfg, self.place
+        cfg = self.cfg
         options = []
         for place_yaw in (yaw, yaw + math.pi):
+            place = self.place_at(place_yaw)
             q = inverse_nearest(_tool0_pose(np.array([place[0], place[1], self.transfer_z]),
                                             place_yaw, cfg.tcp_offset), self.q_lift_guess,
                                 cfg.robot)
             if q is not None:
                 options.append((float(np.abs(q - self.q_lift_guess).max()), place_yaw))
         if not options:
+            place = self.place_at(yaw)
             _ik('place', place, yaw, self.q_lift_guess, cfg)
             _ik('above-place', np.array([place[0], place[1], self.transfer_z]), yaw,
                 self.q_lift_guess, cfg)
         place_yaw = min(options)[1]
         # The place itself, before any timing: its own clear reason when out of reach.
-        _ik('place', place, place_yaw, self.q_lift_guess, cfg)
+        _ik('place', self.place_at(place_yaw), place_yaw, self.q_lift_guess, cfg)
         return _Variant(place_yaw)
 
     def alternatives(self, first: _Variant, scene):
@@ -676,13 +716,13 @@ class _Context:
         for extra in HIGHER_TRANSFERS:
             yield _Variant(first.yaw, extra_height=extra)
         lay = scene.layout
-        k = lay.container_at(self.place)
+        k = lay.container_at(self.place_centre)
         if k is not None:
             mid = lay.container_to_base(np.array([lay.container_size[0] / 2,
                                                   lay.container_size[1] / 2, 0.0]), k)
             via = (float(mid[0]), float(mid[1]), float(self.transfer_z + up))
             yield _Variant(first.yaw, extra_height=up, via=via)
-        sols, valid = inverse_batch(_tool0_pose(self.place, first.yaw,
+        sols, valid = inverse_batch(_tool0_pose(self.place_at(first.yaw), first.yaw,
                                                 self.cfg.tcp_offset)[None], self.cfg.robot)
         for branch in np.flatnonzero(valid[0]).tolist():
             for place_yaw in (first.yaw, other):
@@ -690,7 +730,7 @@ class _Context:
 
     def build(self, v: _Variant, allow_branch_change: bool = False) -> PickPlacePlan:
         cfg, limits, names = self.cfg, self.limits, self.names
-        pick, place, pick_yaw = self.pick, self.place, self.pick_yaw
+        pick, place, pick_yaw = self.pick, self.place_at(v.yaw), self.pick_yaw
         place_yaw = v.yaw
         transfer_z = self.transfer_z + v.extra_height
         approach_line, q_above_pick, q_pick = self.approach_line, self.q_above_pick, self.q_pick

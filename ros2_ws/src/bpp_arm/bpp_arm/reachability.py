@@ -37,8 +37,8 @@ import numpy as np
 from bpp_arm.collision import CollisionConfig, dilate, NOISE_FLOOR, PlanningScene
 from bpp_arm.kinematics import inverse_batch
 from bpp_arm.layout import CellLayout, READY_BRANCH
-from bpp_arm.planning import (_tool0_pose, PickPlaceConfig, PickPlacePlan, plan_pick_and_place,
-                              WRIST_BIT)
+from bpp_arm.planning import (_tool0_pose, grasp_in_parcel, PickPlaceConfig, PickPlacePlan,
+                              plan_pick_and_place, WRIST_BIT)
 
 YAWS = (0.0, math.pi / 2)
 # How many of the planner's alternatives the refine check tries (the arm node tries them
@@ -327,50 +327,59 @@ class PlaceChecker:
 
     def descend_check(self, container: int, centre: np.ndarray,
                       size: tuple[float, float, float], yaw_index: int, heightmaps_m,
-                      release: float = 0.01) -> str | None:
+                      release: float = 0.01, grasp: tuple[float, float] = (0.0, 0.0)
+                      ) -> str | None:
         """A quick look before the full plan: the straight descend to the place (its
         postures every DESCEND_STEP from the place up to above the walls) on each of
-        DESCEND_BRANCHES, either way round, against the scene with every container's stack.
-        None when one of them clears (the full plan may still fail; `plan` then tries the
-        plans descending on that branch first), else why not."""
-        return self._descend(container, centre, size, yaw_index, heightmaps_m, release)[1]
+        DESCEND_BRANCHES, either way round, against the scene with every container's stack;
+        grasp: the cup's point from the parcel's top-face centre in the container's frame
+        (m, robot_packable's). None when one of them clears (the full plan may still fail;
+        `plan` then tries the plans descending on that branch first), else why not."""
+        return self._descend(container, centre, size, yaw_index, heightmaps_m, release,
+                             grasp)[1]
 
     def _descend(self, container: int, centre: np.ndarray, size: tuple[float, float, float],
-                 yaw_index: int, heightmaps_m, release: float) -> tuple[int | None, str | None]:
+                 yaw_index: int, heightmaps_m, release: float,
+                 grasp: tuple[float, float] = (0.0, 0.0)) -> tuple[int | None, str | None]:
         """(the first of DESCEND_BRANCHES whose straight descend clears, None) or (None, why
         not); the last answer is kept for `plan` (the same choice is looked at, then
         planned)."""
         key = (int(container), tuple(np.round(np.asarray(centre, float), 6)),
                tuple(float(v) for v in size), int(yaw_index), float(release),
-               _stacks_key(heightmaps_m))
+               tuple(round(float(v), 6) for v in grasp), _stacks_key(heightmaps_m))
         if self._last_descend is not None and self._last_descend[0] == key:
             return self._last_descend[1]
         answer = self._descend_uncached(container, centre, size, yaw_index, heightmaps_m,
-                                        release)
+                                        release, grasp)
         self._last_descend = (key, answer)
         return answer
 
-    def _descend_uncached(self, container, centre, size, yaw_index, heightmaps_m, release):
+    def _descend_uncached(self, container, centre, size, yaw_index, heightmaps_m, release,
+                          grasp):
         lay = self.layout
         self._set_stacks(heightmaps_m)
         h = float(size[2])
         top = float(centre[2]) + h / 2 + release
         tops = np.arange(top, lay.container_size[2] + self.config.approach_height + 1e-9,
                          DESCEND_STEP)
-        pts = lay.container_to_base(np.stack([np.full_like(tops, centre[0]),
-                                              np.full_like(tops, centre[1]), tops], 1),
+        gx, gy = (float(v) for v in grasp)
+        pts = lay.container_to_base(np.stack([np.full_like(tops, centre[0] + gx),
+                                              np.full_like(tops, centre[1] + gy), tops], 1),
                                     container)
         yaw = lay.place_yaw(YAWS[yaw_index], container)
         first = None
         for b in DESCEND_BRANCHES:
-            for y in (yaw, yaw + math.pi):
+            for turn in (0.0, math.pi):
+                y = yaw + turn
                 poses = np.stack([_tool0_pose(p, y, lay.tcp_offset) for p in pts])
                 sols, valid = inverse_batch(poses, self.robot, branch=int(b))
                 if not valid.all():
                     continue
                 q = np.unwrap(sols[:, 0], axis=0)
                 hit = self.scene.check(q, tuple(float(v) for v in size),
-                                       np.full(len(q), 2, np.int8), every=True)
+                                       np.full(len(q), 2, np.int8), every=True,
+                                       grasp_offset=grasp_in_parcel(
+                                           grasp, YAWS[yaw_index] + turn))
                 if hit is None:
                     return int(b), None
                 first = first or f'the descend on IK branch {b}: {hit.describe()}'
@@ -380,11 +389,13 @@ class PlaceChecker:
              yaw_index: int, heightmaps_m, release: float = 0.01,
              q_start: np.ndarray | None = None,
              max_alternatives: int = CHECK_ALTERNATIVES,
-             pick: tuple[np.ndarray, float] | None = None) -> PickPlacePlan:
+             pick: tuple[np.ndarray, float] | None = None,
+             grasp: tuple[float, float] = (0.0, 0.0)) -> PickPlacePlan:
         """The full pick-and-place of a parcel (size l, w, h as it arrives, m) to a box centre
         (container frame) at yaw index, against the cell and every container's stack
         (heightmaps_m[k], m, or None), as the arm node plans it; pick: the parcel's top-face
-        centre (base, m) and yaw where it waits (default the layout's pick station). Raises
+        centre (base, m) and yaw where it waits (default the layout's pick station); grasp:
+        the cup's point from the top-face centre in the container's frame (m). Raises
         PlanningError."""
         lay = self.layout
         h = float(size[2])
@@ -394,14 +405,18 @@ class PlaceChecker:
         top = np.asarray(centre, float) + np.array([0.0, 0.0, h / 2 + release])
         # The branch whose descend clears the stacks (the ready one first), else the one the
         # map reaches the place on: its plans first.
-        branch = self._descend(container, centre, size, yaw_index, heightmaps_m, release)[0]
+        branch = self._descend(container, centre, size, yaw_index, heightmaps_m, release,
+                               grasp)[0]
         if branch is None:
-            branch = self.map.place_branch(container, top[0], top[1], top[2], yaw_index)
+            branch = self.map.place_branch(container, top[0] + grasp[0], top[1] + grasp[1],
+                                           top[2], yaw_index)
+        yaw = lay.place_yaw(YAWS[yaw_index], container)
         return plan_pick_and_place(
             np.asarray(pick_tcp, float), lay.container_to_base(top, container),
-            lay.place_yaw(YAWS[yaw_index], container), pick_yaw=float(pick_yaw), box_height=h,
+            yaw, pick_yaw=float(pick_yaw), box_height=h,
             obstacle_top_z=top_z, obstacles=obstacles,
             parcel_radius=0.5 * math.hypot(size[0], size[1]),
             q_start=self.ready if q_start is None else q_start, config=self.config,
             scene=self.scene, box_size=tuple(float(s) for s in size),
-            max_alternatives=max_alternatives, place_branch=branch)
+            max_alternatives=max_alternatives, place_branch=branch,
+            grasp_offset=grasp_in_parcel(grasp, YAWS[yaw_index]))

@@ -61,6 +61,31 @@ def test_tcp_passes_through_pick_and_place(plan):
     assert math.isclose(math.cos(2 * (yaw - 0.5)), 1.0, abs_tol=1e-6)
 
 
+@pytest.mark.parametrize('yaw', [0.5, 0.5 + math.pi / 2])
+def test_a_grasp_off_the_centre_sets_the_parcel_centre_on_the_place(yaw):
+    # The cup holds the parcel 4 cm along its x and 2 cm along its y off its top-face centre:
+    # it picks there, and wherever the tool turns (either way round) the parcel's centre ends
+    # on place_tcp.
+    grasp, pick_yaw = (0.04, -0.02), 0.0
+    plan = plan_pick_and_place(PICK, PLACE, yaw, pick_yaw=pick_yaw, box_height=0.2,
+                               obstacle_top_z=-0.05, q_start=LAYOUT.ready_q(), config=CONFIG,
+                               grasp_offset=grasp)
+    tcp, poses = tcp_positions(plan)
+    t = plan.trajectory.t
+
+    def turned(v):
+        return np.array([math.cos(v) * grasp[0] - math.sin(v) * grasp[1],
+                         math.sin(v) * grasp[0] + math.cos(v) * grasp[1], 0.0])
+    at_pick = np.argmin(np.abs(t - plan.suction_on_time))
+    at_place = np.argmin(np.abs(t - plan.suction_off_time))
+    np.testing.assert_allclose(tcp[at_pick], PICK + turned(pick_yaw), atol=1e-4)
+    # The parcel turns with the tool: its yaw at the place is the tool's turn from the pick.
+    tool_yaw = [math.atan2(poses[i, 1, 0], poses[i, 0, 0]) for i in (at_pick, at_place)]
+    parcel_yaw = pick_yaw + tool_yaw[1] - tool_yaw[0]
+    assert math.isclose(math.cos(2 * (parcel_yaw - yaw)), 1.0, abs_tol=1e-6)
+    np.testing.assert_allclose(tcp[at_place] - turned(parcel_yaw), PLACE, atol=1e-4)
+
+
 def test_trajectory_within_limits_and_ends_at_rest(plan):
     report = check_limits(plan.trajectory, LIMITS)
     assert report.ok, report.violations
@@ -127,6 +152,8 @@ def test_unreachable_place_fails_before_motion():
     ({'box_height': -0.1}, 'box_height'),
     ({'q_start': np.zeros(5)}, 'q_start'),
     ({'q_start': np.array([0, 0, 4.0, 0, 0, 0])}, 'q_start is outside'),
+    ({'grasp_offset': (0.1, math.nan)}, 'grasp_offset'),
+    ({'grasp_offset': (0.1,)}, 'grasp_offset'),
 ])
 def test_bad_input_is_named(kwargs, match):
     args = {'pick_tcp': PICK, 'place_tcp': PLACE, 'yaw': 0.0}

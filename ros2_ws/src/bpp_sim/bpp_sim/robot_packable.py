@@ -36,6 +36,15 @@ RELEASE_HEIGHT = 0.01
 # At most this many reachable extreme points are offered (the lowest kept): the policy scores
 # them like any candidate set.
 MAX_REACHABLE_EXTREMES = 256
+# Where the suction cup may hold a parcel on its top face, as fractions of the room it has
+# there along the container's x and y (grasp_room): the centre first, then the middles of the
+# sides, then the corners. Off its centre, the cup keeps the wrist and the tool clear of a
+# wall or a taller neighbour that a narrow parcel's centre is too close to.
+GRASPS = ((0.0, 0.0), (1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0),
+          (1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0))
+# The farthest (m, per axis) the cup holds a parcel off its top-face centre: the grip's lever
+# on the parcel's weight stays short.
+MAX_GRASP_OFFSET = 0.10
 # How many of the policy's choices are planned in full before the box counts as unplaceable.
 REFINE_TRIES = 5
 # How many choices a quick look (select's `quick`) may refuse before the rest go to the full
@@ -57,22 +66,58 @@ def candidate_tcp(cands: Candidates, cell: float, box_height: float, release: fl
     return x, y, top, yaw
 
 
+def grasp_room(cands: Candidates, box_lw: tuple[float, float], yaw: np.ndarray,
+               cup_radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """How far (m, container x and y) the cup's centre may move off each candidate's
+    top-face centre with the whole cup on the face: half the parcel's extent there less the
+    cup's radius, at most MAX_GRASP_OFFSET."""
+    length, width = (float(v) for v in box_lw)
+    ext_x = np.where(yaw == 1, width, length)
+    ext_y = np.where(yaw == 1, length, width)
+    room = [np.clip(e / 2.0 - cup_radius, 0.0, MAX_GRASP_OFFSET) for e in (ext_x, ext_y)]
+    return room[0], room[1]
+
+
 def reach_mask(checker, cands: Candidates, mask: np.ndarray, cell: float,
                box_height: float, release: float, orientations: str,
-               heightmaps_m=None) -> np.ndarray:
+               heightmaps_m=None, box_lw: tuple[float, float] | None = None) -> np.ndarray:
     """mask AND the reachability map AND (heightmaps_m given: every container's observed
     heights, m) the suction tool's descend clear of the grown stacks (checker:
-    bpp_arm.reachability.PlaceChecker). A few array look-ups for all candidates."""
+    bpp_arm.reachability.PlaceChecker). A few array look-ups for all candidates.
+
+    box_lw (the parcel's length and width as it arrives, m): the cup may also hold the parcel
+    off its centre, at the GRASPS points of its top face, the centre first; a candidate is
+    kept when one of them passes, and that grasp is written to cands.grasp (the cup's point
+    from the top-face centre, container frame, m). Without it, the centre only."""
     out = np.asarray(mask, dtype=bool).copy()
+    cands.grasp = np.zeros((len(cands), 2))
     idx = np.flatnonzero(out)
     if idx.size == 0:
         return out
     x, y, top, yaw = candidate_tcp(cands, cell, box_height, release, orientations)
-    k = cands.container[idx]
-    ok = checker.mask(k, x[idx], y[idx], top[idx], yaw[idx])
-    if heightmaps_m is not None:
-        ok &= checker.tool_clear(checker.tool_columns(heightmaps_m), k, x[idx], y[idx],
-                                 top[idx])
+    k, x, y, top, yaw = cands.container[idx], x[idx], y[idx], top[idx], yaw[idx]
+    columns = None if heightmaps_m is None else checker.tool_columns(heightmaps_m)
+    if box_lw is None:
+        room_x = room_y = np.zeros(idx.size)
+        grasps = GRASPS[:1]
+    else:
+        room_x, room_y = grasp_room(cands, box_lw, yaw, checker.scene.config.tool_radius)
+        grasps = GRASPS
+    ok = np.zeros(idx.size, dtype=bool)
+    for fx, fy in grasps:
+        todo = ~ok
+        if (fx or fy) and not ((room_x[todo] > 0) | (room_y[todo] > 0)).any():
+            break
+        gx, gy = fx * room_x[todo], fy * room_y[todo]
+        k_, x_, y_, top_ = k[todo], x[todo] + gx, y[todo] + gy, top[todo]
+        passed = checker.mask(k_, x_, y_, top_, yaw[todo])
+        if columns is not None:
+            passed &= checker.tool_clear(columns, k_, x_, y_, top_)
+        sel = np.flatnonzero(todo)[passed]
+        cands.grasp[idx[sel]] = np.stack([gx[passed], gy[passed]], axis=1)
+        ok[sel] = True
+        if ok.all():
+            break
     out[idx] = ok
     return out
 
@@ -119,11 +164,7 @@ def reachable_extremes(heightmaps: np.ndarray, box: tuple[int, int, int],
     chosen = np.flatnonzero(keep)
     chosen = chosen[np.argsort(grid.z[chosen], kind='stable')][:limit]
     chosen.sort()
-    out = Candidates.empty(len(chosen))
-    for name in ('container', 'x', 'y', 'z', 'orientation', 'size'):
-        getattr(out, name)[:] = getattr(grid, name)[chosen]
-    out.count = len(chosen)
-    return out, np.ones(len(chosen), dtype=bool)
+    return grid.take(chosen), np.ones(len(chosen), dtype=bool)
 
 
 def packable_candidates(cands: Candidates, mask: np.ndarray, reach: Reach,

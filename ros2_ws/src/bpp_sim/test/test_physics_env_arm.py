@@ -60,7 +60,7 @@ def test_the_mask_leaves_out_what_the_arm_cannot_reach():
             if arm:
                 cands = info['candidates']
                 expected = reach_mask(env.checker, cands, masks[False], env.cell_size, 0.1,
-                                      0.01, 'yaw', list(env.observed_m))
+                                      0.01, 'yaw', list(env.observed_m), box_lw=(0.15, 0.15))
         finally:
             env.close()
     assert masks[True].sum() < masks[False].sum()
@@ -86,7 +86,8 @@ def test_a_choice_that_does_not_plan_is_filed_as_the_arm_failing():
         # Pretend the planner refused it: the cached reason is what step files.
         cand = info['candidates'].at(action)
         env._plans[(0, int(cand['x']), int(cand['y']), int(cand['z']),
-                    int(cand['container']), int(cand['orientation']))] = 'no plan (test)'
+                    int(cand['container']), int(cand['orientation']),
+                    cand['grasp'])] = 'no plan (test)'
         assert env.check_action(action) == 'no plan (test)'
         _, _, done, _, info = env.step(action)
         assert info['outcome']['status'] == ARM_FAILED and not done
@@ -133,3 +134,31 @@ def test_an_arm_that_stops_holding_its_parcel_files_it_and_the_next_box_is_place
     assert [s['id'] for s in rec['physics']['arm_stops']] == ['s']
     assert 'tracking error 0.300 rad (test)' in rec['physics']['arm_stops'][0]['reason']
     assert rec['physics']['touchdowns'] == []
+
+
+def test_the_arm_sets_a_narrow_parcel_against_a_wall_holding_it_off_its_centre():
+    # A 0.30 x 0.10 m parcel against the far wall: held at its centre, the wrist would meet
+    # the wall (the mask refuses it); held off its centre toward the room, the simulated arm
+    # sets it down there with no contact, and it rests where it was planned.
+    seq = Sequence((1.2, 0.8, 0.8), [Box('n', (0.30, 0.10, 0.2))], unit='m')
+    env = _env(seq, candidates='grid')
+    try:
+        _, info = env.reset(seed=0, options={'sequence': seq})
+        cands = info['candidates']
+        wall = np.flatnonzero(info['action_mask'] & (cands.x == 45) & (cands.y == 0)
+                              & (cands.orientation == 0))
+        assert wall.size == 1
+        action = int(wall[0])
+        gx, gy = cands.at(action)['grasp']
+        assert gx == 0.0 and gy > 0.0   # toward the room, away from the wall at y = 0
+        assert env.check_action(action) is None
+        _, _, _, _, info = env.step(action)
+        rec = env.episode_record()
+    finally:
+        env.close()
+    assert info['outcome']['status'] == 'placed', info['outcome']
+    assert rec['physics']['arm_contacts'] == []
+    (box,) = rec['physics']['boxes']
+    # Where it was planned to the millimetre: a cup put down off its centre by a pick at the
+    # centre would leave the parcel 2 cm off.
+    assert box['status'] == 'placed' and box['displacement_m'] < 0.005, box

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from bpp_sim.packing.candidates import Candidates
-from bpp_sim.robot_packable import candidate_tcp, reach_mask, reachable_extremes, select
+from bpp_sim.robot_packable import (candidate_tcp, grasp_room, MAX_GRASP_OFFSET, reach_mask,
+                                    reachable_extremes, select)
 
 reachability = pytest.importorskip('bpp_arm.reachability')
 layout_mod = pytest.importorskip('bpp_arm.layout')
@@ -48,6 +49,28 @@ def test_the_near_arm_side_corner_under_a_tall_stack_is_masked(checker):
     high = [(0, 0, 80 - box[1], 44, 1, *box)]   # top 0.77 m
     assert reach_mask(checker, _cands(high), np.ones(1, dtype=bool), 0.01, 0.32, 0.01,
                       'yaw').tolist() == [True]
+
+
+def test_a_narrow_parcel_by_a_wall_is_held_off_its_centre_away_from_the_wall(checker):
+    # A 0.34 x 0.10 m parcel (0.12 m of cells with the 2 cm margin) flush against the far wall
+    # (y = 0): its centre, 6 cm from the wall, is where the wrist meets the wall. Held 2 cm off
+    # its centre toward the room (the cup, 3 cm in radius, still all on the 5 cm half-width),
+    # the wrist clears it.
+    rows = [(0, 40, 0, 0, 0, 36, 12, 29)]
+    centred = reach_mask(checker, _cands(rows), np.ones(1, dtype=bool), 0.01, 0.29, 0.01,
+                         'yaw')
+    assert centred.tolist() == [False]
+    cands = _cands(rows)
+    held = reach_mask(checker, cands, np.ones(1, dtype=bool), 0.01, 0.29, 0.01, 'yaw',
+                      box_lw=(0.34, 0.10))
+    assert held.tolist() == [True]
+    gx, gy = cands.at(0)['grasp']
+    assert gx == 0.0 and gy == pytest.approx(0.05 - checker.scene.config.tool_radius)
+    # Turned a quarter (yaw index 1), the same parcel's room is along the container's x.
+    assert grasp_room(cands, (0.34, 0.10), np.array([1]), 0.03)[0] == pytest.approx([0.02])
+    # At most MAX_GRASP_OFFSET off the centre, however large the face.
+    assert grasp_room(cands, (0.9, 0.10), np.array([0]), 0.03)[0] == pytest.approx(
+        [MAX_GRASP_OFFSET])
 
 
 def test_a_parcel_by_a_wall_is_looked_up_on_the_wall_band(checker):
@@ -234,7 +257,7 @@ def test_the_structured_env_offers_only_what_the_arm_reaches():
             if packable:
                 heights = [env.heightmaps[0].astype(float) * 0.01]
                 expected = reach_mask(env.checker, info['candidates'], masks[False], 0.01, 0.1,
-                                      0.01, 'yaw', heights)
+                                      0.01, 'yaw', heights, box_lw=(0.15, 0.15))
                 assert env.check_action(int(np.flatnonzero(masks[True])[0])) is None
         finally:
             env.close()

@@ -80,6 +80,9 @@ class Candidates:
     orientation: np.ndarray  # index into ORIENTATIONS[mode]
     size: np.ndarray        # int (N, 3) extents along x, y, z after rotation
     count: int = 0
+    # float (N, 2) or None: where the suction cup holds the box, from its top-face centre in
+    # the container's frame (m); None, the centre (bpp_sim.robot_packable.reach_mask sets it).
+    grasp: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.x)
@@ -95,7 +98,21 @@ class Candidates:
         return {'container': int(self.container[i]), 'x': int(self.x[i]),
                 'y': int(self.y[i]), 'z': int(self.z[i]),
                 'orientation': int(self.orientation[i]),
-                'size': tuple(int(s) for s in self.size[i])}
+                'size': tuple(int(s) for s in self.size[i]),
+                'grasp': (0.0, 0.0) if self.grasp is None else
+                tuple(float(v) for v in self.grasp[i])}
+
+    def take(self, rows: np.ndarray, n: int | None = None) -> 'Candidates':
+        """The candidates at `rows` in that order, padded to n (default len(rows))."""
+        rows = np.asarray(rows, dtype=np.intp)
+        out = Candidates.empty(len(rows) if n is None else n)
+        for name in ('container', 'x', 'y', 'z', 'orientation', 'size'):
+            getattr(out, name)[:len(rows)] = getattr(self, name)[rows]
+        if self.grasp is not None:
+            out.grasp = np.zeros((len(out), 2))
+            out.grasp[:len(rows)] = self.grasp[rows]
+        out.count = len(rows)
+        return out
 
 
 def drop_heights(heightmap: np.ndarray, dx: int, dy: int) -> np.ndarray:

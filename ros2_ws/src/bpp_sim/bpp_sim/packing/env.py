@@ -410,9 +410,10 @@ class StructuredPacking(gym.Env):
         return [h.astype(float) * self.config.resolution
                 for h in self.heightmaps[:len(self._open_containers())]]
 
-    def _box_height_m(self) -> float:
-        """The current box's height as it arrives (m): the cup holds its top, yaw only."""
-        return float(self.sequence.boxes[self.index].size[2])
+    def _box_size_m(self) -> tuple[float, float, float]:
+        """The current box's length, width and height as it arrives (m): the cup holds its
+        top, yaw only."""
+        return tuple(float(v) for v in self.sequence.boxes[self.index].size)
 
     def _keep_robot_packable(self) -> None:
         """Mask what the arm cannot reach; when nothing is left, offer the extreme points of
@@ -420,11 +421,11 @@ class StructuredPacking(gym.Env):
         from bpp_sim.packing.candidates import HEIGHTMAP_RULES
         from bpp_sim.robot_packable import packable_candidates, reach_mask, RELEASE_HEIGHT
         cfg = self.config
-        heights, box_h, cell = self._reach_heights(), self._box_height_m(), self._cell_m()
+        heights, size, cell = self._reach_heights(), self._box_size_m(), self._cell_m()
 
         def reach(cands, mask):
-            return reach_mask(self.checker, cands, mask, cell, box_h, RELEASE_HEIGHT,
-                              cfg.orientations, heights)
+            return reach_mask(self.checker, cands, mask, cell, size[2], RELEASE_HEIGHT,
+                              cfg.orientations, heights, box_lw=size[:2])
         # The region's extreme points are judged on the heightmap alone: not for `stack`.
         cands, mask, _ = packable_candidates(
             self._cands, self._mask, reach, self.heightmaps[:len(self._open_containers())],
@@ -433,9 +434,7 @@ class StructuredPacking(gym.Env):
             orientations=cfg.orientations, rule=cfg.stability, support_ratio=cfg.support_ratio,
             tolerance=self.tolerance, support_margin=cfg.support_margin)
         if len(cands) != self.n_actions:   # the region's extreme points: padded to the space
-            padded = Candidates.empty(self.n_actions)
-            for name in ('container', 'x', 'y', 'z', 'orientation', 'size'):
-                getattr(padded, name)[:len(cands)] = getattr(cands, name)
+            padded = cands.take(np.arange(len(cands)), self.n_actions)
             padded.count = cands.count
             full = np.zeros(self.n_actions, dtype=bool)
             full[:len(mask)] = mask

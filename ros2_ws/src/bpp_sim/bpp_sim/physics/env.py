@@ -320,8 +320,8 @@ class PhysicsPacking(StructuredPacking):
     def _reach_heights(self) -> list[np.ndarray]:
         return list(self.observed_m)   # what the camera sees, as the agent node plans
 
-    def _box_height_m(self) -> float:
-        return float(self.metric_sizes[self.index][2])
+    def _box_size_m(self) -> tuple[float, float, float]:
+        return tuple(float(v) for v in self.metric_sizes[self.index])
 
     def _cell_m(self) -> float:
         return self.cell_size
@@ -345,7 +345,7 @@ class PhysicsPacking(StructuredPacking):
         return self.checker.descend_check(
             int(cand['container']), self._release_centre(self.index, cand),
             tuple(float(v) for v in self.metric_sizes[self.index]), self._yaw_index(cand),
-            list(self.observed_m), RELEASE_HEIGHT)
+            list(self.observed_m), RELEASE_HEIGHT, grasp=cand['grasp'])
 
     def _yaw_index(self, cand: dict) -> int:
         """The cup's turn for a candidate: 1 (a quarter turn about z) when its footprint is
@@ -373,14 +373,15 @@ class PhysicsPacking(StructuredPacking):
         PlanningError's message."""
         from bpp_arm.planning import PlanningError
         key = (index, int(cand['x']), int(cand['y']), int(cand['z']), int(cand['container']),
-               int(cand['orientation']))
+               int(cand['orientation']), cand['grasp'])
         if key not in self._plans:
             _, q, _ = self.cell.joint_states()
             try:
                 self._plans[key] = self.checker.plan(
                     int(cand['container']), self._release_centre(index, cand),
                     tuple(float(v) for v in self.metric_sizes[index]), self._yaw_index(cand),
-                    list(self.observed_m), RELEASE_HEIGHT, q_start=np.asarray(q))
+                    list(self.observed_m), RELEASE_HEIGHT, q_start=np.asarray(q),
+                    grasp=cand['grasp'])
             except PlanningError as exc:
                 self._plans[key] = str(exc)
         return self._plans[key]
