@@ -93,9 +93,11 @@ def test_a_choice_that_does_not_plan_is_filed_as_the_arm_failing():
         assert info['outcome']['status'] == ARM_FAILED and not done
         assert env.cell.on_conveyor == {} and 's' not in env.cell.parcels
         rec_status = env.outcomes[0]['status']
+        failures = env.episode_record()['physics']['arm_failures']
     finally:
         env.close()
     assert rec_status == ARM_FAILED
+    assert failures == [{'id': 's', 'reason': 'no plan (test)'}]
 
 
 def test_an_arm_that_stops_holding_its_parcel_files_it_and_the_next_box_is_placed(monkeypatch):
@@ -133,6 +135,8 @@ def test_an_arm_that_stops_holding_its_parcel_files_it_and_the_next_box_is_place
     assert rec[ARM_FAILED] == ['s'] and [p['id'] for p in rec['placements']] == ['t']
     assert [s['id'] for s in rec['physics']['arm_stops']] == ['s']
     assert 'tracking error 0.300 rad (test)' in rec['physics']['arm_stops'][0]['reason']
+    (failure,) = rec['physics']['arm_failures']
+    assert failure['id'] == 's' and 'tracking error 0.300 rad (test)' in failure['reason']
     assert rec['physics']['touchdowns'] == []
 
 

@@ -217,6 +217,7 @@ class PhysicsPacking(StructuredPacking):
         self.arm_contacts: list[dict] = []
         self.touchdowns: list[str] = []      # arm mode: parcels let go on an early touch-down
         self.arm_stops: list[dict] = []      # arm mode: where the arm stopped, and why
+        self.arm_failures: list[dict] = []   # arm mode: each box the arm could not place, why
         # How far a box the camera sees move may have gone into hidden cells: the release's
         # slack (the lean plus the sideways slide of Cell.place_direct), not a whole box.
         self._reach_cells = release_reach_cells(self.cell_size, self.physics.corner_push,
@@ -388,6 +389,7 @@ class PhysicsPacking(StructuredPacking):
 
     def _arm_failed(self, index: int, container: int, why: str) -> dict:
         self.last_physics = {'status': ARM_FAILED, 'reason': why}
+        self.arm_failures.append({'id': self.sequence.boxes[index].id, 'reason': why})
         self._observe_container(container)
         return self._record(index, ARM_FAILED)
 
@@ -556,6 +558,7 @@ class PhysicsPacking(StructuredPacking):
             out['physics']['arm_contacts'] = list(self.arm_contacts)
             out['physics']['touchdowns'] = list(self.touchdowns)
             out['physics']['arm_stops'] = list(self.arm_stops)
+            out['physics']['arm_failures'] = list(self.arm_failures)
             out['physics']['counts'][ARM_FAILED] = len(out.get(ARM_FAILED, []))
         return out
 
