@@ -35,7 +35,7 @@ from bpp_arm.ros_time import time_msg, to_seconds
 from bpp_msgs.action import ExecutePlacement
 from bpp_msgs.msg import BoxQueue, Placement, PlacementOutcome
 from bpp_msgs.srv import ChangeContainer
-from bpp_sim.robot_packable import RELEASE_HEIGHT
+from bpp_sim.robot_packable import RELEASE_CLEARANCE, RELEASE_HEIGHT
 import numpy as np
 from rclpy.action import ActionClient
 from rclpy.clock import Clock, ClockType
@@ -181,7 +181,7 @@ class AgentNode(Node):
         d('slide_any_side', True, ParameterDescriptor(
             description='also lean toward a +x / +y wall or neighbour where the box touches one '
                         'there and nothing on the opposite side (corner_push > 0)'))
-        d('release_clearance', 0.004, ParameterDescriptor(
+        d('release_clearance', RELEASE_CLEARANCE, ParameterDescriptor(
             description='the release is moved (within corner_push + half the placement margin '
                         '+ this) so the box stands this far (m) from the walls and from every '
                         'observed point above its bottom: the arm lowers it straight down, and '

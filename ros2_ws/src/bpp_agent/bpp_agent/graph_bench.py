@@ -38,7 +38,7 @@ from typing import Sequence
 import numpy as np
 
 from bpp_agent.policy import make_policy
-from bpp_sim.robot_packable import RELEASE_HEIGHT
+from bpp_sim.robot_packable import RELEASE_CLEARANCE, RELEASE_HEIGHT
 
 # The graph's settings that make it the direct env's twin (it has no arm planning).
 TWIN_PARAMS: dict[str, dict] = {'agent_node': {'robot_packable': False},
@@ -241,8 +241,8 @@ def direct_physics(release: str, params: dict[str, dict] | None = None) -> dict:
                                                                   RELEASE_HEIGHT))},
             'corner_push': float(agent.get('corner_push', 0.0)),
             'slide_any_side': bool(agent.get('slide_any_side', True)),
-            # The agent node's cleared release (its defaults: clear_release, 4 mm).
-            'release_clearance': float(agent.get('release_clearance', 0.004))
+            # The agent node's cleared release (its defaults: clear_release, RELEASE_CLEARANCE).
+            'release_clearance': float(agent.get('release_clearance', RELEASE_CLEARANCE))
             if bool(agent.get('clear_release', True)) else None}
 
 

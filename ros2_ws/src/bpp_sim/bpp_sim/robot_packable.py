@@ -33,6 +33,10 @@ from bpp_sim.packing.candidates import Candidates, heightmap_candidates, ORIENTA
 # The parcel's bottom this far above its rest when the cup lets go (m): the agent node's
 # release_height default, which the physics env's arm mode and the masks plan with.
 RELEASE_HEIGHT = 0.01
+# How far (m) the release keeps the box from the walls and from every observed point above its
+# bottom (bpp_sim.physics.placement.clear_release): the agent node's release_clearance default,
+# which the physics env's arm mode releases with too.
+RELEASE_CLEARANCE = 0.004
 # At most this many reachable extreme points are offered (the lowest kept): the policy scores
 # them like any candidate set.
 MAX_REACHABLE_EXTREMES = 256

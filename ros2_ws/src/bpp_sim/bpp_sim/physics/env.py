@@ -37,12 +37,9 @@ from bpp_sim.physics.placement import PlacementErrorModel, release_offset, resti
 from bpp_sim.physics.settling import FALLEN, PLACED, TOPPLED, OutcomeParams, SettleParams
 from bpp_sim.physics.transforms import permutation_rotation, world_extents
 from bpp_sim.physics.world import PhysicsParams
-from bpp_sim.robot_packable import RELEASE_HEIGHT
+from bpp_sim.robot_packable import RELEASE_CLEARANCE, RELEASE_HEIGHT
 
 ARM_FAILED = 'arm_failed'
-# Arm mode: the release clearance when PhysicsOptions.release_clearance is None, the agent
-# node's default (the release height is bpp_sim.robot_packable.RELEASE_HEIGHT).
-ARM_RELEASE_CLEARANCE = 0.004
 
 
 @dataclass(frozen=True)
@@ -365,7 +362,7 @@ class PhysicsPacking(StructuredPacking):
                                 cand['z'], self.cell_size)
         clearance = self.physics.release_clearance
         bx, by = self._release_bias(c, x, y, dx, dy, bottom, (ext[0] / 2, ext[1] / 2),
-                                    ARM_RELEASE_CLEARANCE if clearance is None else clearance)
+                                    RELEASE_CLEARANCE if clearance is None else clearance)
         return np.array([(x + dx / 2) * self.cell_size + bx, (y + dy / 2) * self.cell_size + by,
                          bottom + ext[2] / 2])
 

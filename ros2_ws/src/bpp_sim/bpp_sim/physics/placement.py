@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bpp_sim.robot_packable import RELEASE_CLEARANCE
+
 
 @dataclass(frozen=True)
 class PlacementErrorModel:
@@ -86,7 +88,8 @@ def release_lean(observed_m: np.ndarray, x: int, y: int, dx: int, dy: int, botto
 
 def clear_release(points: np.ndarray | None, centre: tuple[float, float],
                   half: tuple[float, float], bottom: float, lean: tuple[float, float],
-                  inner: tuple[float, float], reach: float, clearance: float = 0.004,
+                  inner: tuple[float, float], reach: float,
+                  clearance: float = RELEASE_CLEARANCE,
                   above: float = 0.005, step: float = 0.001) -> tuple[float, float, bool]:
     """(bx, by, clear): the release offset (m) nearest `lean` that keeps the box's footprint
     (centre + offset +- half, container frame) `clearance` away from the walls (0..inner) and
