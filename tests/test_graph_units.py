@@ -315,6 +315,43 @@ def test_the_agent_leans_the_release_into_the_corner_it_plans_against(params, ga
     assert pos.z == pytest.approx(0.1 + 0.01)   # its top plus the release height
 
 
+def test_the_agent_holds_a_narrow_parcel_off_its_centre_by_the_far_wall_and_says_so():
+    """A 0.30 x 0.10 m parcel into the empty container: DBL's corner puts its centre 6 cm from
+    the far wall, where the wrist meets the wall; the mask keeps it with the cup 2 cm toward
+    the room, and the goal carries that grasp (the parcel's own frame) to the arm."""
+    import math
+    import os
+
+    import rclpy
+
+    from bpp_msgs.msg import BoxQueue
+    from bpp_sim.ros_conversions import depth_to_image_msg
+
+    os.environ['ROS_DOMAIN_ID'] = str(domain(1))
+    rclpy.init(args=['--ros-args', '-p', 'policy:=dbl'])
+    try:
+        from bpp_agent.agent_node import AgentNode
+
+        node = AgentNode()
+        node.depth = [(0.0, depth_to_image_msg(np.zeros((4, 4), np.float32)))]
+        node.observe = lambda: node.observer.cells   # the empty container, as observed
+        queue = BoxQueue(boxes=[box_msg({'id': 'n', 'mass': 1.0, 'size': [0.3, 0.1, 0.2]})],
+                         at_pick_station=True)
+        node._decide(queue)
+        goal = node.pending_goal[0]
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+    q = goal.place_pose.pose.orientation
+    yaw = 2.0 * math.atan2(q.z, q.w)
+    g = goal.grasp_offset
+    # Back in the container's frame: 2 cm toward the room (+y), none along the wall.
+    gx = math.cos(yaw) * g.x - math.sin(yaw) * g.y
+    gy = math.sin(yaw) * g.x + math.cos(yaw) * g.y
+    assert goal.place_pose.pose.position.y == pytest.approx(0.06, abs=0.005)
+    assert (gx, gy) == pytest.approx((0.0, 0.02), abs=1e-6)
+
+
 def _limits():
     from bpp_arm.timing import MotionLimits
     return MotionLimits.for_robot()
