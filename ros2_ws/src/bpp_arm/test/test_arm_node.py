@@ -149,6 +149,26 @@ def test_a_placement_in_container_1_is_planned_into_container_1(graph):
     assert np.linalg.norm(tcp - target, axis=1).min() < 2e-3
 
 
+def test_a_goal_with_a_grasp_offset_is_planned_with_the_cup_off_the_centre(arm):
+    # The cup 5 cm along the parcel's x off its top-face centre: the node's plan picks there
+    # and sets the cup down 5 cm off the place along the parcel's x at the place yaw.
+    goal = make_goal()
+    goal.grasp_offset.x = 0.05
+    plan = arm.plan_goal(goal, arm.home, arm.home)
+    centred = arm.plan_goal(make_goal(), arm.home, arm.home)
+
+    def tcp(p, key):
+        pose = forward(p.waypoints[key])
+        return pose[:3, 3] + CellLayout().tcp_offset * pose[:3, 2], pose
+    (pick, _), (pick0, _) = tcp(plan, 'pick'), tcp(centred, 'pick')
+    np.testing.assert_allclose(pick - pick0, [0.05, 0.0, 0.0], atol=1e-4)   # pick yaw 0
+    (place, pose), (place0, _) = tcp(plan, 'place'), tcp(centred, 'place')
+    turn = math.atan2(pose[1, 0], pose[0, 0])    # the tool's yaw there: the parcel's x
+    assert np.linalg.norm((place - place0)[:2]) == pytest.approx(0.05, abs=1e-4)
+    np.testing.assert_allclose(np.abs((place - place0)[:2] @ [math.cos(turn), math.sin(turn)]),
+                               0.05, atol=1e-4)
+
+
 def test_explicit_frames_replace_the_layout_and_must_match_n_containers(running):
     with pytest.raises(ValueError, match='1 container frame.*n_containers is 2'):
         ArmNode(n_containers=2, frame_ids=['container_0', 'world'],
