@@ -137,30 +137,6 @@ def test_the_release_slides_against_the_side_the_plan_touches():
     off.close()
 
 
-def test_a_leaned_box_is_planned_where_the_release_aims_and_lands_there():
-    # A 0.30 x 0.20 m box (0.32 x 0.22 m of cells with the 2 cm margin) in the corner: the
-    # release leans it into both walls, past its cells' centre by the push. Its planned rest
-    # is where the release aims, as the arm mode's and the agent node's, so a box that lands
-    # there is not counted as moved however far the lean takes it from its cells' centre.
-    seq = Sequence((1.2, 0.8, 0.8), [Box('a', (0.30, 0.20, 0.2))], unit='m')
-    env = PhysicsPacking(PackingConfig(stability='com', candidates='extreme',
-                                       placement_margin=0.02).for_sequence(seq))
-    try:
-        _, info = env.reset(seed=0, options={'sequence': seq})
-        cands = info['candidates']
-        action = int(np.flatnonzero(info['action_mask'] & (cands.x == 0) & (cands.y == 0)
-                                    & (cands.orientation == 0))[0])
-        env.step(action)
-        (box,) = env.episode_record()['physics']['boxes']
-    finally:
-        env.close()
-    push = env.physics.corner_push
-    planned, settled = np.array(box['planned']['position']), np.array(box['settled']['position'])
-    np.testing.assert_allclose(planned[:2], [0.16 - push, 0.11 - push], atol=1e-6)
-    assert np.linalg.norm(settled[:2] - planned[:2]) < 0.01
-    assert box['status'] == 'placed' and not box['displaced']
-
-
 def test_the_cleared_release_keeps_the_clearance_from_the_walls_as_the_agent_node_does():
     env = PhysicsPacking(PackingConfig(stability='none'),
                          physics=PhysicsOptions(release_clearance=0.004))

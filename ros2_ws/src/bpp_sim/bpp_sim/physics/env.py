@@ -280,12 +280,9 @@ class PhysicsPacking(StructuredPacking):
         else:
             # Where the camera may see the new box's top: the plan grown by the release slack.
             self.observer.expect(c, x, y, dx, dy, bottom + float(ext[2]))
-            error = self._leaning_error(c, x, y, dx, dy, bottom, (ext[0] / 2, ext[1] / 2))
-            # The lean is planned: the box's planned rest is where the release aims, as in arm
-            # mode and in the agent node's Placement; the error model adds only the noise.
-            target = centre + np.array([error.bias[0], error.bias[1], 0.0])
-            self.cell.place_direct(spec, c, target, rotation, self.np_random,
-                                   error=replace(error, bias=(0.0, 0.0)))
+            self.cell.place_direct(spec, c, centre, rotation, self.np_random,
+                                   error=self._leaning_error(c, x, y, dx, dy, bottom,
+                                                             (ext[0] / 2, ext[1] / 2)))
             report = self.cell.settle()
         self.box_ids[spec.id] = index
         changed = self._refresh_outcomes()
