@@ -41,6 +41,27 @@ def test_box_on_the_container_floor_is_placed_where_planned(cell):
     np.testing.assert_allclose(out['centre'], planned, atol=3e-3)
 
 
+def test_a_box_leaned_into_its_slide_is_not_displaced_and_one_moved_the_other_way_is(cell):
+    # Released 3 cm along -x of its planned centre on open floor (a planned lean, the error
+    # model's bias): it rests there, 3 cm from the centre, and that is as planned; the same
+    # box released 3 cm the other way, with no lean planned, has moved 3 cm.
+    spec = ParcelSpec.from_size('a', (0.3, 0.2, 0.2))
+    planned = np.array([0.5, 0.4, 0.1])
+    cell.place_direct(spec, 0, planned, 0.0, np.random.default_rng(0),
+                      error=PlacementErrorModel(0.0, 0.0, bias=(-0.03, 0.0)))
+    other = ParcelSpec.from_size('b', (0.3, 0.2, 0.2))
+    planned_b = np.array([0.5, 0.1, 0.1])
+    cell.place_direct(other, 0, planned_b, 0.0, np.random.default_rng(0),
+                      error=PlacementErrorModel(0.0, 0.0, bias=(-0.03, 0.0)))
+    cell.parcels['b'].lean = np.zeros(2)   # as if the 3 cm were not planned
+    assert cell.settle().settled
+    out = cell.outcomes()
+    assert out['a']['status'] == 'placed' and not out['a']['displaced']
+    assert out['a']['displacement'] < 3e-3
+    np.testing.assert_allclose(out['a']['centre'][:2], [0.47, 0.4], atol=3e-3)
+    assert out['b']['displaced'] and out['b']['displacement'] == pytest.approx(0.03, abs=3e-3)
+
+
 def test_overhanging_stack_topples_and_is_reported(cell):
     rng = np.random.default_rng(0)
     base = ParcelSpec.from_size('base', (0.2, 0.2, 0.2))

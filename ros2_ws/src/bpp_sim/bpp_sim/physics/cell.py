@@ -98,6 +98,9 @@ class ParcelRecord:
     planned_quat: np.ndarray
     released_centre: np.ndarray
     released_quat: np.ndarray
+    # The planned slide (m, x and y) from planned_centre toward a wall or neighbour: the
+    # release's lean (PlacementErrorModel.bias), which the face it meets may stop short.
+    lean: np.ndarray = field(default_factory=lambda: np.zeros(2))
 
 
 class Cell:
@@ -185,7 +188,7 @@ class Cell:
         geom = self.containers[container]
         body = spawn_parcel(self.world, spec, geom.to_world(release), geom.quat_to_world(quat))
         rec = ParcelRecord(spec, body, container, centre.copy(), quat_from_matrix(planned),
-                           release, quat)
+                           release, quat, np.array(error.bias, dtype=float))
         self.parcels[spec.id] = rec
         return rec
 
@@ -308,8 +311,9 @@ class Cell:
             quats = geom.quat_to_container(quat[sel])
             planned = np.array([self.parcels[ids[n]].planned_centre for n in sel])
             planned_q = np.array([self.parcels[ids[n]].planned_quat for n in sel])
+            leans = np.array([self.parcels[ids[n]].lean for n in sel])
             status, displaced, tilt, disp = classify(geom, centres, quats, planned,
-                                                     planned_q, self.config.outcome)
+                                                     planned_q, self.config.outcome, leans)
             for m, n in enumerate(sel):
                 out[ids[n]] = {'status': str(status[m]), 'displaced': bool(displaced[m]),
                                'tilt': float(tilt[m]), 'displacement': float(disp[m]),

@@ -70,12 +70,15 @@ class OutcomeParams:
 
 def classify(geom: ContainerGeometry, centres_container: np.ndarray, quats: np.ndarray,
              planned_centres: np.ndarray, planned_quats: np.ndarray | None = None,
-             params: OutcomeParams | None = None
+             params: OutcomeParams | None = None, leans: np.ndarray | None = None
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Status per box (`placed`/`toppled`/`fallen`), displaced flag, tilt (rad), displacement (m).
 
     Centres are box centres in the container frame, shape (N, 3). Tilt is measured from the
-    planned orientation (upright when planned_quats is None).
+    planned orientation (upright when planned_quats is None). leans (N, 2): the planned slide
+    (m, x and y) of each box from its planned centre toward a wall or neighbour; a box may end
+    anywhere between no slide and the whole of it (the face stops it where it is), so only
+    what it moved beyond that counts as its displacement.
     """
     params = params or OutcomeParams()
     centres = np.atleast_2d(centres_container)
@@ -85,7 +88,13 @@ def classify(geom: ContainerGeometry, centres_container: np.ndarray, quats: np.n
         tilt = tilt_angles(quats)
     else:
         tilt = relative_tilts(quats, planned_quats)
-    displacement = np.linalg.norm(centres - np.atleast_2d(planned_centres), axis=1)
+    offset = centres - np.atleast_2d(planned_centres)
+    if leans is not None and len(centres):
+        lean = np.atleast_2d(np.asarray(leans, dtype=float))
+        lo, hi = np.minimum(lean, 0.0), np.maximum(lean, 0.0)
+        offset = offset.copy()
+        offset[:, :2] -= np.clip(offset[:, :2], lo, hi)   # what lies beyond the planned slide
+    displacement = np.linalg.norm(offset, axis=1)
     inside = geom.inside(centres, margin=0.0) if len(centres) else np.zeros(0, bool)
     status = np.where(~inside, FALLEN, np.where(tilt > params.tilt_threshold, TOPPLED, PLACED))
     displaced = (status == PLACED) & (displacement > params.displacement_threshold)
