@@ -271,14 +271,9 @@ def test_agent_reads_both_rep118_encodings_alike():
     assert np.median(maps['32FC1'][70:, 50:]) == pytest.approx(0.0, abs=0.01)
 
 
-@pytest.mark.parametrize('params, gap', [
-    ({'corner_push': 0.01}, 0.004), ({'corner_push': 0.01, 'clear_release': False}, 0.0),
-    ({'corner_push': 0.0}, 0.01), ({}, 0.01)])
-def test_the_agent_leans_the_release_into_the_corner_it_plans_against(params, gap):
-    """With a 1 cm lean a box planned in the empty container's -x / -y corner is sent toward
-    both walls, as the direct-mode env releases it, and stops release_clearance (4 mm) short
-    of them (flush without clear_release); with corner_push 0 (the default) it is sent to the
-    centre of its cells, half the placement margin off each wall."""
+def _first_goal(params: dict, box: dict):
+    """The ExecutePlacement goal an agent node with these parameters sends for one box into
+    the empty container (as its camera sees it), no arm needed."""
     import os
 
     import rclpy
@@ -287,25 +282,36 @@ def test_the_agent_leans_the_release_into_the_corner_it_plans_against(params, ga
     from bpp_sim.ros_conversions import depth_to_image_msg
 
     os.environ['ROS_DOMAIN_ID'] = str(domain(1))
-    # The lean alone: without the arm's mask (a 0.1 m box in the far floor corner is below
-    # what the arm reaches there, 0.15 m, and would go to the reject lane).
-    params = {'robot_packable': False, 'policy': 'dbl', **params}
     args = ['--ros-args'] + [a for k, v in params.items()
                              for a in ('-p', f'{k}:={str(v).lower()}')]
     rclpy.init(args=args)
     try:
         from bpp_agent.agent_node import AgentNode
 
-        node = AgentNode()   # DBL: the empty container's (0, 0) corner
+        node = AgentNode()
         node.depth = [(0.0, depth_to_image_msg(np.zeros((4, 4), np.float32)))]
         node.observe = lambda: node.observer.cells   # the empty container, as observed
-        queue = BoxQueue(boxes=[box_msg({'id': 'a', 'mass': 1.0, 'size': [0.3, 0.2, 0.1]})],
-                         at_pick_station=True)
-        node._decide(queue)
+        node._decide(BoxQueue(boxes=[box_msg(box)], at_pick_station=True))
         goal = node.pending_goal[0]
         node.destroy_node()
     finally:
         rclpy.try_shutdown()
+    return goal
+
+
+@pytest.mark.parametrize('params, gap', [
+    ({'corner_push': 0.01}, 0.004), ({'corner_push': 0.01, 'clear_release': False}, 0.0),
+    ({'corner_push': 0.0}, 0.01), ({}, 0.01)])
+def test_the_agent_leans_the_release_into_the_corner_it_plans_against(params, gap):
+    """With a 1 cm lean a box planned in the empty container's -x / -y corner is sent toward
+    both walls, as the direct-mode env releases it, and stops release_clearance (4 mm) short
+    of them (flush without clear_release); with corner_push 0 (the default) it is sent to the
+    centre of its cells, half the placement margin off each wall."""
+    # The lean alone: without the arm's mask (a 0.1 m box in the far floor corner is below
+    # what the arm reaches there, 0.15 m, and would go to the reject lane). DBL: the empty
+    # container's (0, 0) corner.
+    goal = _first_goal({'robot_packable': False, 'policy': 'dbl', **params},
+                       {'id': 'a', 'mass': 1.0, 'size': [0.3, 0.2, 0.1]})
     q = goal.place_pose.pose.orientation
     turned = abs(q.z) > 0.5
     ext = (0.2, 0.3) if turned else (0.3, 0.2)
@@ -320,28 +326,8 @@ def test_the_agent_holds_a_narrow_parcel_off_its_centre_by_the_far_wall_and_says
     the far wall, where the wrist meets the wall; the mask keeps it with the cup 2 cm toward
     the room, and the goal carries that grasp (the parcel's own frame) to the arm."""
     import math
-    import os
 
-    import rclpy
-
-    from bpp_msgs.msg import BoxQueue
-    from bpp_sim.ros_conversions import depth_to_image_msg
-
-    os.environ['ROS_DOMAIN_ID'] = str(domain(1))
-    rclpy.init(args=['--ros-args', '-p', 'policy:=dbl'])
-    try:
-        from bpp_agent.agent_node import AgentNode
-
-        node = AgentNode()
-        node.depth = [(0.0, depth_to_image_msg(np.zeros((4, 4), np.float32)))]
-        node.observe = lambda: node.observer.cells   # the empty container, as observed
-        queue = BoxQueue(boxes=[box_msg({'id': 'n', 'mass': 1.0, 'size': [0.3, 0.1, 0.2]})],
-                         at_pick_station=True)
-        node._decide(queue)
-        goal = node.pending_goal[0]
-        node.destroy_node()
-    finally:
-        rclpy.try_shutdown()
+    goal = _first_goal({'policy': 'dbl'}, {'id': 'n', 'mass': 1.0, 'size': [0.3, 0.1, 0.2]})
     q = goal.place_pose.pose.orientation
     yaw = 2.0 * math.atan2(q.z, q.w)
     g = goal.grasp_offset
