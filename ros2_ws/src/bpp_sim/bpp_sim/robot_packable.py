@@ -70,10 +70,10 @@ def candidate_tcp(cands: Candidates, cell: float, box_height: float, release: fl
     return x, y, top, yaw
 
 
-def grasp_room(cands: Candidates, box_lw: tuple[float, float], yaw: np.ndarray,
+def grasp_room(box_lw: tuple[float, float], yaw: np.ndarray,
                cup_radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """How far (m, container x and y) the cup's centre may move off each candidate's
-    top-face centre with the whole cup on the face: half the parcel's extent there less the
+    """How far (m, container x and y) the cup's centre may move off the top-face centre of
+    each candidate (yaw: its yaw index) with the whole cup on the face: half the parcel's extent there less the
     cup's radius, at most MAX_GRASP_OFFSET."""
     length, width = (float(v) for v in box_lw)
     ext_x = np.where(yaw == 1, width, length)
@@ -101,14 +101,11 @@ def reach_mask(checker, cands: Candidates, mask: np.ndarray, cell: float,
     x, y, top, yaw = candidate_tcp(cands, cell, box_height, release, orientations)
     k, x, y, top, yaw = cands.container[idx], x[idx], y[idx], top[idx], yaw[idx]
     columns = None if heightmaps_m is None else checker.tool_columns(heightmaps_m)
-    if box_lw is None:
-        room_x = room_y = np.zeros(idx.size)
-        grasps = GRASPS[:1]
-    else:
-        room_x, room_y = grasp_room(cands, box_lw, yaw, checker.scene.config.tool_radius)
-        grasps = GRASPS
+    # Without the parcel's footprint the cup has no room off the centre: the centre only.
+    room_x, room_y = (np.zeros(idx.size), np.zeros(idx.size)) if box_lw is None else \
+        grasp_room(box_lw, yaw, checker.scene.config.tool_radius)
     ok = np.zeros(idx.size, dtype=bool)
-    for fx, fy in grasps:
+    for fx, fy in GRASPS:
         todo = ~ok
         if (fx or fy) and not ((room_x[todo] > 0) | (room_y[todo] > 0)).any():
             break

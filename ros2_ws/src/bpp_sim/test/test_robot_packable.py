@@ -67,9 +67,9 @@ def test_a_narrow_parcel_by_a_wall_is_held_off_its_centre_away_from_the_wall(che
     gx, gy = cands.at(0)['grasp']
     assert gx == 0.0 and gy == pytest.approx(0.05 - checker.scene.config.tool_radius)
     # Turned a quarter (yaw index 1), the same parcel's room is along the container's x.
-    assert grasp_room(cands, (0.34, 0.10), np.array([1]), 0.03)[0] == pytest.approx([0.02])
+    assert grasp_room((0.34, 0.10), np.array([1]), 0.03)[0] == pytest.approx([0.02])
     # At most MAX_GRASP_OFFSET off the centre, however large the face.
-    assert grasp_room(cands, (0.9, 0.10), np.array([0]), 0.03)[0] == pytest.approx(
+    assert grasp_room((0.9, 0.10), np.array([0]), 0.03)[0] == pytest.approx(
         [MAX_GRASP_OFFSET])
 
 
