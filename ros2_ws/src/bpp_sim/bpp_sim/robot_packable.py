@@ -73,8 +73,8 @@ def candidate_tcp(cands: Candidates, cell: float, box_height: float, release: fl
 def grasp_room(box_lw: tuple[float, float], yaw: np.ndarray,
                cup_radius: float) -> tuple[np.ndarray, np.ndarray]:
     """How far (m, container x and y) the cup's centre may move off the top-face centre of
-    each candidate (yaw: its yaw index) with the whole cup on the face: half the parcel's extent there less the
-    cup's radius, at most MAX_GRASP_OFFSET."""
+    each candidate (yaw: its yaw index) with the whole cup on the face: half the parcel's
+    extent there less the cup's radius, at most MAX_GRASP_OFFSET."""
     length, width = (float(v) for v in box_lw)
     ext_x = np.where(yaw == 1, width, length)
     ext_y = np.where(yaw == 1, length, width)
