@@ -19,6 +19,7 @@ env:
   - 0.0
   - 0.0
   - 0.0
+  robot_packable: false
 network:
   channels:
   - 16
@@ -35,7 +36,7 @@ network:
   context_cells: 16
 train:
   seed: 1
-  total_steps: 3000000
+  total_steps: 1000000
   num_envs: 16
   async_envs: false
   num_steps: 64
@@ -55,6 +56,7 @@ train:
   snapshots: true
   rolling_window: 500
   torch_threads: 1
+  init_from: ''
 ray:
   workers: 2
   envs_per_worker: 8

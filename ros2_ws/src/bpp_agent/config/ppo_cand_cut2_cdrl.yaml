@@ -33,7 +33,9 @@ network:
   context_cells: 16
 train:
   seed: 1
-  total_steps: 3000000
+  # 3M at the start; 1M at the resume from 534k steps (the learning rate 0.82 of its start
+  # there, 0.47 after the resume), so the anneal to 0 ends within the session that runs it.
+  total_steps: 1000000
   num_envs: 16
   async_envs: false
   num_steps: 64

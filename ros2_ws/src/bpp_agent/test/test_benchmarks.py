@@ -157,15 +157,18 @@ def test_checkpoint_is_chosen_by_what_it_was_trained_for(tmp_path, capsys):
     assert name('dqn', None, (120, 80), 'com', 'yaw', 'extreme') == 'dqn_metric_cut.pt'
     assert name('ppo', None, (120, 80), 'com', 'yaw', 'extreme') == 'ppo_cand_metric_cut.pt'
     assert name('ppo', None, (10, 10)) == 'ppo_cand_rs125_setting1.pt'  # unconstrained
+    assert name('ppo', None, (10, 10), 'cdrl', 'none', 'grid') == 'ppo_cand_cut2_cdrl.pt'
     with pytest.raises(CheckpointError) as exc:
-        resolve_checkpoint('ppo', None, (10, 10), 'cdrl', 'none', 'grid')
+        resolve_checkpoint('ppo', None, (10, 10), 'flat', 'none', 'grid')
     msg = str(exc.value)
-    assert 'no shipped PPO checkpoint was trained for grid 10x10, rule cdrl' in msg
+    assert 'no shipped PPO checkpoint was trained for grid 10x10, rule flat' in msg
     assert 'ppo_map_cut2.pt (grid 10x10, rule stack, orientations none, candidates grid' in msg
     assert '--stability stack --orientations none --candidates grid' in msg
-    assert '--benchmark pct-setting1' in msg and '--allow-mismatch' in msg
-    # Allowed to differ: the shipped one that differs least (here only by the rule).
-    assert name('ppo', None, (10, 10), 'cdrl', 'none', 'grid',
+    assert '--benchmark pct-setting1' in msg and '--benchmark cdrl-cut2' in msg
+    assert '--allow-mismatch' in msg
+    # Allowed to differ: the shipped one that differs least (here only by the rule), the
+    # first listed of those.
+    assert name('ppo', None, (10, 10), 'flat', 'none', 'grid',
                 allow_mismatch=True) == 'ppo_map_cut2.pt'
     # An explicit checkpoint trained otherwise: an error unless allowed.
     cut2 = resolve_checkpoint('ppo', None, (10, 10), 'stack', 'none', 'grid')
@@ -235,19 +238,23 @@ def test_pack_and_eval_say_which_checkpoint_runs(tmp_path, capsys):
     assert main(['pack', '--sequence', *files, '--policy', 'ppo', '--stability', 'stack',
                  '--orientations', 'none', '--candidates', 'grid', '--out', out]) == 0
     assert re.search(r'ppo: checkpoint \S+/ppo_map_cut2\.pt\n', capsys.readouterr().out)
+    # CDRL's own setting has an agent trained under its rule.
     assert main(['pack', '--benchmark', 'cdrl-cut2', '--sequence', *files, '--policy', 'ppo',
-                 '--out', out]) == 2
+                 '--out', out]) == 0
+    assert re.search(r'ppo: checkpoint \S+/ppo_cand_cut2_cdrl\.pt\n', capsys.readouterr().out)
+    flat = ['--stability', 'flat', '--orientations', 'none', '--candidates', 'grid']
+    assert main(['pack', *flat, '--sequence', *files, '--policy', 'ppo', '--out', out]) == 2
     assert 'no shipped PPO checkpoint was trained for' in capsys.readouterr().err
-    assert main(['eval', '--benchmark', 'cdrl-cut2', '--sequence', str(seq), '--policy', 'dbl',
-                 'ppo', '--allow-mismatch', '--out', str(tmp_path / 'e')]) == 0
-    assert 'not trained for this setting: rule: trained stack, asked cdrl' in \
+    assert main(['eval', *flat, '--sequence', str(seq), '--policy', 'dbl', 'ppo',
+                 '--allow-mismatch', '--out', str(tmp_path / 'e')]) == 0
+    assert 'not trained for this setting: rule: trained stack, asked flat' in \
         capsys.readouterr().out
     table = (tmp_path / 'e' / 'eval.md').read_text()
-    assert '| ppo (ppo_map_cut2.pt) | cdrl (checkpoint trained otherwise: rule: trained ' \
-           'stack, asked cdrl) |' in table
+    assert '| ppo (ppo_map_cut2.pt) | flat (checkpoint trained otherwise: rule: trained ' \
+           'stack, asked flat) |' in table
     # Without --allow-mismatch the learnt row says why it did not run, the rest runs.
-    assert main(['eval', '--benchmark', 'cdrl-cut2', '--sequence', str(seq), '--policy', 'dbl',
-                 'ppo', '--out', str(tmp_path / 'e2')]) == 0
+    assert main(['eval', *flat, '--sequence', str(seq), '--policy', 'dbl', 'ppo', '--out',
+                 str(tmp_path / 'e2')]) == 0
     table = (tmp_path / 'e2' / 'eval.md').read_text()
     assert '| ppo | | n/a (no shipped PPO checkpoint was trained for' in table
-    assert '| dbl | cdrl |' in table
+    assert '| dbl | flat |' in table

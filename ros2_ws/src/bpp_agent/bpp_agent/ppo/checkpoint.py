@@ -29,6 +29,9 @@ SHIPPED_DATASETS: dict[str, str] = {
     'ppo_cand_rs125_setting1.pt': 'rs125',
     'ppo_map_rs125_setting1.pt': 'rs125',
     'ppo_map_cut2.pt': 'cut-2',                # config/ppo_map_cut2.yaml
+    # CUT-2 under CDRL's rule (`cdrl`), no rotation: the candidate-set actor
+    # (config/ppo_cand_cut2_cdrl.yaml, 998,144 steps).
+    'ppo_cand_cut2_cdrl.pt': 'cut-2',
     'ppo_cand_metric_cut.pt': 'metric-cut',
 }
 # The files bpp_agent.policy.resolve_checkpoint chooses among, first preferred.
