@@ -8,9 +8,11 @@ protocol). When the arm reaches none of the extreme points, the extreme points o
 it reaches are offered (`reachable_extremes`; `--no-extremes`: the reject lane). Prints per
 sequence and min / median / max over them: utilization with and
 without, the difference, the decision time (candidates, mask, policy and every swept check,
-process CPU and wall) and the swept checks per decision.
+process CPU and wall), the swept checks per decision, and why the parcels that had a feasible
+place were not placed (the part of the arm and the obstacle the first refusal names).
 
     source env.sh && python3 tests/bench_packable.py [--policy dqn|dbl|...] [--seeds A-B]
+        [--arm-to-container M] [--base-raise M] [--tcp-offset M]
 
 Not a test (no assertions): a measurement. No rclpy, no DDS. The structured env has no
 physics: the figures are the mask's cost in placements, not the cell's (toppling, placement
@@ -20,11 +22,14 @@ error and the camera come on top in the demo).
 from __future__ import annotations
 
 import argparse
+from collections import Counter
+import re
 import time
 
 import numpy as np
 
 from bpp_agent.policy import make_policy, resolve_checkpoint, LEARNT
+from bpp_arm import layout
 from bpp_arm.layout import CellLayout
 from bpp_arm.planning import PlanningError
 from bpp_arm.reachability import PlaceChecker
@@ -46,6 +51,7 @@ def run(seed: int, policy, checker: PlaceChecker | None, quick_check: bool = Tru
     cells = np.zeros((1,) + spec.shape, dtype=np.int32)
     policy.reset()
     volume, cpu, wall, checks, looks, fallback = 0.0, [], [], [], [], [0]
+    lost: list[str] = []   # why each parcel with a feasible place was not placed
     sizes = [spec.box_cells(b.size, MARGIN) for b in seq.boxes]
     for n, b in enumerate(seq.boxes):
         t0, c0 = time.perf_counter(), time.process_time()
@@ -98,8 +104,12 @@ def run(seed: int, policy, checker: PlaceChecker | None, quick_check: bool = Tru
                 obs = {'heightmaps': cells.astype(np.float32),
                        'box': np.asarray(box, dtype=np.float32), 'next_boxes': nxt}
                 info = {'action_mask': mask, 'candidates': cands, 'container_ids': [0]}
-                action, _, _ = select(policy, obs, info, check if checker else None,
-                                      REFINE_TRIES, quick=quick if quick_check else None)
+                action, _, reasons = select(policy, obs, info, check if checker else None,
+                                            REFINE_TRIES, quick=quick if quick_check else None)
+                if action is None:
+                    lost.append(refusal_kind(reasons[0]) if reasons else 'no choice planned')
+            else:
+                lost.append('the mask left no placement')
         cpu.append(time.process_time() - c0)
         wall.append(time.perf_counter() - t0)
         checks.append(tried[0])
@@ -107,9 +117,18 @@ def run(seed: int, policy, checker: PlaceChecker | None, quick_check: bool = Tru
         if action is not None:
             cells = heightmaps_after(cells, cands)[action].astype(np.int32).reshape(cells.shape)
             volume += float(np.prod(b.size))
-    return {'utilization': volume / float(np.prod(SIZE)), 'cpu_ms': 1e3 * np.array(cpu),
+    return {'utilization': volume / float(np.prod(SIZE)), 'lost': lost,
+            'cpu_ms': 1e3 * np.array(cpu),
             'wall_ms': 1e3 * np.array(wall), 'checks': np.array(checks),
             'looks': np.array(looks), 'extremes': fallback[0]}
+
+
+def refusal_kind(reason: str) -> str:
+    """What a refusal (a PlanningError's or the quick look's text) names: the part of the arm
+    and the kind of obstacle, e.g. 'forearm_link / stack'."""
+    m = re.search(r'(\w+_link|suction tool|held parcel)\W.*?(stack|wall|pedestal|conveyor|'
+                  r'floor|arm\'s)', reason)
+    return f'{m.group(1)} / {m.group(2)}' if m else reason[:60]
 
 
 def mmm(values) -> str:
@@ -130,6 +149,12 @@ def main() -> None:
     ap.add_argument('--tcp-offset', type=float, default=None,
                     help='the suction tool\'s length, tool0 to the cup face (m; default '
                          'bpp_arm.layout.DEFAULT_TCP_OFFSET)')
+    ap.add_argument('--arm-to-container', type=float, default=None, metavar='M',
+                    help='the arm-side wall this far from the base axis (m; default '
+                         'bpp_arm.layout.ARM_TO_CONTAINER, the cell\'s)')
+    ap.add_argument('--base-raise', type=float, default=0.0, metavar='M',
+                    help='the UR10\'s base this much higher above the containers\' floors (m; '
+                         'the pick station moves with it)')
     ap.add_argument('--profile', action='store_true',
                     help='run the masked episodes under cProfile and print where their time '
                          'went (the functions by cumulative time)')
@@ -144,9 +169,16 @@ def main() -> None:
         kwargs['checkpoint'] = resolve_checkpoint(args.policy, None, (120, 80), rule='com',
                                                   orientations='yaw', candidates='extreme')
     policy = make_policy(args.policy, **kwargs)
+    # Another layout: bpp_arm.layout's module state, read when the layout is built.
+    if args.arm_to_container is not None:
+        layout.ARM_TO_CONTAINER = args.arm_to_container
+    if args.base_raise:
+        x, y, z, yaw = layout.BASE_IN_WORLD
+        layout.BASE_IN_WORLD = (x, y, z + args.base_raise, yaw)
+    layout._frames.cache_clear()
     fields = {} if args.tcp_offset is None else {'tcp_offset': args.tcp_offset}
     checker = PlaceChecker(CellLayout.for_cell(1, SIZE, **fields))
-    rows, cpu, wall, checks, looks, extremes = [], [], [], [], [], 0
+    rows, cpu, wall, checks, looks, extremes, lost = [], [], [], [], [], 0, Counter()
     agreement = {} if args.agreement else None
     profiler = None
     if args.profile:
@@ -167,6 +199,7 @@ def main() -> None:
             checks.append(packable['checks'])
             looks.append(packable['looks'])
             extremes += packable['extremes']
+            lost.update(packable['lost'])
             chose = (packable['checks'] + packable['looks']) > 0
             print(f'{s}: utilization {free["utilization"]:.3f} without the mask, '
                   f'{packable["utilization"]:.3f} with it; {int(chose.sum())} of '
@@ -180,6 +213,8 @@ def main() -> None:
     print(f'utilization with the mask:    {mmm(u[:, 1])}')
     print(f'with - without (points):      {mmm(100 * (u[:, 1] - u[:, 0]))}; mean '
           f'{100 * (u[:, 1] - u[:, 0]).mean():+.2f}')
+    print(f'parcels with a feasible place the arm did not place: {sum(lost.values())} ('
+          + ', '.join(f'{n} {kind}' for kind, n in lost.most_common()) + ')')
     cpu, wall, checks = np.concatenate(cpu), np.concatenate(wall), np.concatenate(checks)
     looks = np.concatenate(looks)
     print(f'decision with the mask, {len(cpu)} decisions: process CPU median {np.median(cpu):.1f}'
