@@ -32,14 +32,12 @@ EVAL = ['--policy', 'dbl', '--dataset', 'metric-cut', '--stability', 'com', '--c
         'extreme', '--placement-margin', '0.02']
 
 CHILD = r'''
-import dataclasses, sys
+import sys
 import bpp_arm.layout as layout
 import bpp_sim.robot_packable as rp
+from bench_packable import move_layout
 dist, dz, tcp, pick_x, centred = (float(v) for v in sys.argv[1:6])
-base = layout.BASE_IN_WORLD
-layout.ARM_TO_CONTAINER = dist
-layout.BASE_IN_WORLD = (base[0], base[1], base[2] + dz, base[3])
-layout._frames.cache_clear()
+move_layout(dist, dz)
 for_cell = layout.CellLayout.for_cell.__func__
 def patched(cls, *args, **fields):
     fields.setdefault('tcp_offset', tcp)
@@ -60,8 +58,11 @@ def mean_utilization(out: str) -> float:
 
 
 def run(args: list[str], out: str) -> float:
+    # The child imports bench_packable from this directory.
+    env = {**os.environ, 'PYTHONPATH': os.pathsep.join(
+        [os.path.dirname(os.path.abspath(__file__)), os.environ.get('PYTHONPATH', '')])}
     subprocess.run([sys.executable, '-c', CHILD, *args, *EVAL, '--out', out], check=True,
-                   stdout=subprocess.DEVNULL)
+                   stdout=subprocess.DEVNULL, env=env)
     return mean_utilization(out)
 
 
