@@ -36,7 +36,7 @@ import math
 import numpy as np
 import pybullet as pb
 
-from bpp_arm.kinematics import forward, JOINT_NAMES
+from bpp_arm.kinematics import JOINT_NAMES, link_frames
 from bpp_arm.layout import CellLayout, TOOL_RADIUS
 
 # The arm links that move (base_link stands on the pedestal).
@@ -216,16 +216,62 @@ class PlanningScene:
         self._checked_links = {links[n] for n in MOVING_LINKS}
         # Links the held parcel may hit (wrist 3 holds it, 0.1 m of tool between them).
         self._self_links = {links[n] for n in MOVING_LINKS if n != 'wrist_3_link'}
+        self._self_rows = [b for b, n in enumerate(MOVING_LINKS) if n != 'wrist_3_link']
         tcp = self.layout.tcp_offset
         shape = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=self.config.tool_radius,
                                         height=max(tcp, 1e-3), physicsClientId=c)
         self.tool = pb.createMultiBody(0.0, shape, physicsClientId=c)
+        self._link_spheres(links)
         self._parcels: dict[tuple[float, float, float], int] = {}
         self.obstacles: dict[int, str] = {}
         self._stack_bodies: dict[int, list[int]] = {}   # container -> its stack's bodies
         self._stack_boxes: dict[int, list] = {}
         self._stack_cell: dict[int, float] = {}
         self._build_static()
+
+    def _link_spheres(self, links: dict[str, int]) -> None:
+        """Spheres rigid with each moving link's DH frame that together hold the link's
+        collision AABB (taken with the arm stretched out, where the links lie along the axes;
+        a long link is cut into near-cubic pieces along its length): the cheap bound check()
+        uses to skip the held parcel's query against the arm where it cannot touch."""
+        c = self.client
+        self.set_joints(np.zeros(6))
+        frames = link_frames(np.zeros(6), self.robot)
+        centres, radii, owner = [], [], []
+        for b, name in enumerate(MOVING_LINKS):
+            aabb = pb.getAABB(self.arm, links[name], physicsClientId=c)
+            lo, hi = np.asarray(aabb[0]), np.asarray(aabb[1])
+            extent = hi - lo
+            axis = int(np.argmax(extent))
+            pieces = max(1, math.ceil(extent[axis] / max(np.delete(extent, axis).max(), 0.05)))
+            step = np.zeros(3)
+            step[axis] = extent[axis] / pieces
+            piece = extent.copy()
+            piece[axis] = step[axis]
+            inverse = np.linalg.inv(frames[b])
+            for i in range(pieces):
+                mid = lo + piece / 2 + i * step
+                centres.append((inverse @ np.append(mid, 1.0))[:3])
+                radii.append(float(np.linalg.norm(piece)) / 2)
+                owner.append(b)
+        # The spheres of the links the held parcel may touch (all but wrist 3, which holds
+        # it): their frame, centre in it, radius.
+        own = np.isin(owner, self._self_rows)
+        self._own_links = np.array(owner)[own]
+        self._own_centres = np.array(centres)[own]
+        self._own_radii = np.array(radii)[own]
+
+    def _may_touch_own_links(self, frames: np.ndarray, centres: np.ndarray,
+                             half: np.ndarray) -> np.ndarray:
+        """Per sample (frames (n, 6, 4, 4) from link_frames; the held parcel's box: centres
+        (n, 3), half sizes (3,), tool0's orientation): False where the parcel's box clears
+        the spheres of every link it may touch, so its query against them would come back
+        empty."""
+        link = frames[:, self._own_links]
+        links = (link[..., :3, :3] @ self._own_centres[..., None])[..., 0] + link[..., :3, 3]
+        local = (links - centres[:, None]) @ frames[:, 5, :3, :3]
+        gap = np.maximum(np.abs(local) - half, 0.0)
+        return (np.sqrt((gap ** 2).sum(axis=-1)) - self._own_radii <= 1e-6).any(axis=1)
 
     # -- the scene ---------------------------------------------------------------------------
 
@@ -448,57 +494,66 @@ class PlanningScene:
         if parcel is None:
             mode = np.zeros(n, dtype=np.int8)
         picked = _subsample(q, 0.0 if every else cfg.max_joint_step, mode)
-        poses = forward(q[picked], self.robot)
+        frames = link_frames(q[picked], self.robot)
+        poses = frames[:, 5]
+        # Everything placed at each checked sample, computed for all of them at once.
+        tcp = self.layout.tcp_offset
+        quats = _quats_from_matrices(poses[:, :3, :3]).tolist()
+        tools = (poses[:, :3, 3] + poses[:, :3, 2] * (tcp / 2)).tolist()
+        joints = [[[v] for v in row] for row in q[picked].tolist()]
+        modes = mode[picked].tolist()
         held = {}
         if parcel is not None:
             held[1] = self._parcel(parcel)
             held[2] = self._parcel(tuple(max(s - 2 * cfg.place_slack, 1e-3) for s in parcel))
+            # The parcel's frame is tool0's with y turned over (tool0 points down): its
+            # centre lies -ox along tool0 x and +oy along tool0 y from the cup.
+            centres = poses[:, :3, 3] + poses[:, :3, 2] * (tcp + parcel[2] / 2) \
+                - grasp_offset[0] * poses[:, :3, 0] + grasp_offset[1] * poses[:, :3, 1]
+            # Where the parcel's box may touch the arm's own links (spheres around them):
+            # elsewhere that query would come back empty.
+            own = self._may_touch_own_links(frames, centres, np.asarray(parcel) / 2).tolist()
+            centres = centres.tolist()
         obstacles = list(self.obstacles)
         stacks = {b for bodies in self._stack_bodies.values() for b in bodies}
-        tcp = self.layout.tcp_offset
+        checked, names = self._checked_links, self.link_names
         c = self.client
+        hit = None
         for k, i in enumerate(picked.tolist()):
-            self.set_joints(q[i])
-            pose = poses[k]
-            quat = _quat_from_matrix(pose[:3, :3])
-            pb.resetBasePositionAndOrientation(
-                self.tool, (pose[:3, 3] + pose[:3, 2] * (tcp / 2)).tolist(), quat,
-                physicsClientId=c)
+            pb.resetJointStatesMultiDof(self.arm, self.joints, joints[k], physicsClientId=c)
+            pb.resetBasePositionAndOrientation(self.tool, tools[k], quats[k],
+                                               physicsClientId=c)
             bodies = [(self.arm, None, cfg.clearance), (self.tool, TOOL, cfg.clearance)]
-            m = int(mode[i])
+            m = modes[k]
             if m:
-                # The parcel's frame is tool0's with y turned over (tool0 points down): its
-                # centre lies -ox along tool0 x and +oy along tool0 y from the cup.
-                centre = pose[:3, 3] + pose[:3, 2] * (tcp + parcel[2] / 2) \
-                    - grasp_offset[0] * pose[:3, 0] + grasp_offset[1] * pose[:3, 1]
-                pb.resetBasePositionAndOrientation(held[m], centre.tolist(), quat,
+                pb.resetBasePositionAndOrientation(held[m], centres[k], quats[k],
                                                    physicsClientId=c)
                 bodies.append((held[m], PARCEL, cfg.clearance if m == 1 else 0.0))
-            hit = None
             for body, label, need in bodies:
                 for obstacle in obstacles:
                     if m == 2 and body == held[2] and obstacle in stacks:
                         continue   # set down beside its neighbours: the packing rules' call
                     for pt in pb.getClosestPoints(body, obstacle, need, physicsClientId=c):
-                        if label is None and pt[3] not in self._checked_links:
+                        if label is None and pt[3] not in checked:
                             continue
                         if pt[8] < need and (hit is None or pt[8] < hit[1][8]):
-                            hit = (self.link_names[pt[3]] if label is None else label, pt)
+                            hit = (names[pt[3]] if label is None else label, pt)
                 if hit is not None:
                     break
-            if hit is None and m:
+            if hit is None and m and own[k]:
                 # The held parcel against the arm's own links (a wrist swung down beside a
                 # wide parcel): touching, no clearance (the cup holds it against wrist 3).
                 for pt in pb.getClosestPoints(held[m], self.arm, 0.0, physicsClientId=c):
                     if pt[4] in self._self_links and pt[8] < 0.0 and \
                             (hit is None or pt[8] < hit[1][8]):
                         hit = (PARCEL, pt)
-            for body in held.values():
-                pb.resetBasePositionAndOrientation(body, [0, 0, -50], [0, 0, 0, 1],
-                                                   physicsClientId=c)
             if hit is not None:
-                return self._collision(hit[0], hit[1], i)
-        return None
+                hit = self._collision(hit[0], hit[1], i)
+                break
+        for body in held.values():   # out of the way of every other query
+            pb.resetBasePositionAndOrientation(body, [0, 0, -50], [0, 0, 0, 1],
+                                               physicsClientId=c)
+        return hit
 
     def _collision(self, label: str, pt, sample: int) -> Collision:
         point = np.asarray(pt[6], dtype=float)
@@ -528,22 +583,27 @@ def _subsample(q: np.ndarray, step: float, mode: np.ndarray) -> np.ndarray:
 
 def _quat_from_matrix(r: np.ndarray) -> list[float]:
     """Quaternion (x, y, z, w) of a rotation matrix."""
-    m = np.asarray(r, dtype=float)
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
-    if tr > 0:
-        s = math.sqrt(tr + 1.0) * 2
-        w, x = 0.25 * s, (m[2, 1] - m[1, 2]) / s
-        y, z = (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
-        w, x = (m[2, 1] - m[1, 2]) / s, 0.25 * s
-        y, z = (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s
-    elif m[1, 1] > m[2, 2]:
-        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
-        w, x = (m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s
-        y, z = 0.25 * s, (m[1, 2] + m[2, 1]) / s
-    else:
-        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
-        w, x = (m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s
-        y, z = (m[1, 2] + m[2, 1]) / s, 0.25 * s
-    return [x, y, z, w]
+    return _quats_from_matrices(np.asarray(r, dtype=float)[None])[0].tolist()
+
+
+def _quats_from_matrices(m: np.ndarray) -> np.ndarray:
+    """Quaternions (x, y, z, w) of rotation matrices (n, 3, 3) -> (n, 4): per matrix from its
+    largest of the trace and the diagonal, the well-conditioned one of the four formulas."""
+    d0, d1, d2 = m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]
+    tr = d0 + d1 + d2
+    case = np.where(tr > 0, 0, np.where((d0 > d1) & (d0 > d2), 1, np.where(d1 > d2, 2, 3)))
+    big = np.choose(case, [tr + 1.0, 1.0 + d0 - d1 - d2, 1.0 + d1 - d0 - d2,
+                           1.0 + d2 - d0 - d1])
+    s = np.sqrt(np.maximum(big, 1e-300)) * 2
+    a = m[:, 2, 1] - m[:, 1, 2]   # 4 w x
+    b = m[:, 0, 2] - m[:, 2, 0]   # 4 w y
+    c = m[:, 1, 0] - m[:, 0, 1]   # 4 w z
+    e = m[:, 0, 1] + m[:, 1, 0]   # 4 x y
+    f = m[:, 0, 2] + m[:, 2, 0]   # 4 x z
+    g = m[:, 1, 2] + m[:, 2, 1]   # 4 y z
+    q = np.empty((len(m), 4))
+    q[:, 0] = np.choose(case, [a, s * s / 4, e, f]) / s
+    q[:, 1] = np.choose(case, [b, e, s * s / 4, g]) / s
+    q[:, 2] = np.choose(case, [c, f, g, s * s / 4]) / s
+    q[:, 3] = np.choose(case, [s * s / 4, a, b, c]) / s
+    return q

@@ -127,15 +127,21 @@ def _dh_table(p: URParams) -> tuple[tuple[float, ...], tuple[float, ...]]:
 
 def forward(q: np.ndarray, robot: str | URParams = 'ur10') -> np.ndarray:
     """tool0 in `base` for joint vectors q (..., 6) -> (..., 4, 4)."""
+    return link_frames(q, robot)[..., 5, :, :]
+
+
+def link_frames(q: np.ndarray, robot: str | URParams = 'ur10') -> np.ndarray:
+    """The DH frame each joint moves, in `base`, for joint vectors q (..., 6) -> (..., 6, 4,
+    4): frame i is rigid with the link after joint i (the last is tool0)."""
     p = robot_params(robot)
     q = np.asarray(q, dtype=float)
     if q.shape[-1:] != (6,):
         raise ValueError(f'joint vector must have 6 entries, got shape {q.shape}')
     d, a = _dh_table(p)
-    t = _dh(q[..., 0], d[0], a[0], _ALPHA[0])
+    frames = [_dh(q[..., 0], d[0], a[0], _ALPHA[0])]
     for i in range(1, 6):
-        t = t @ _dh(q[..., i], d[i], a[i], _ALPHA[i])
-    return t
+        frames.append(frames[-1] @ _dh(q[..., i], d[i], a[i], _ALPHA[i]))
+    return np.stack(frames, axis=-3)
 
 
 def tool_down_pose(position: np.ndarray, yaw: float) -> np.ndarray:

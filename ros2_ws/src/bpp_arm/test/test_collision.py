@@ -7,7 +7,9 @@ import pytest
 
 import pybullet as pb
 
-from bpp_arm.collision import MOVING_LINKS, PARCEL, PlanningScene, stack_boxes, TOOL
+from bpp_arm.collision import (_quats_from_matrices, MOVING_LINKS, PARCEL, PlanningScene,
+                               stack_boxes, TOOL)
+from bpp_arm.kinematics import link_frames
 from bpp_arm.layout import CellLayout
 from bpp_arm.planning import (CollisionError, parcel_modes, PHASES, PickPlaceConfig,
                               plan_pick_and_place, PlanningError)
@@ -241,3 +243,43 @@ def test_plans_without_a_scene_are_unchanged(scene):
     b = _plan((0.6, 0.4, 0.1), size, scene=scene)
     assert b.alternatives_tried == 0
     np.testing.assert_array_equal(a.trajectory.positions, b.trajectory.positions)
+
+
+def test_quaternions_of_many_rotations_are_pybullet_s():
+    rng = np.random.default_rng(3)
+    q, _ = np.linalg.qr(rng.normal(size=(200, 3, 3)))
+    q *= np.sign(np.linalg.det(q))[:, None, None]
+    # The four branches of the formula: trace > 0 and each diagonal entry largest.
+    rots = np.concatenate([q, [np.eye(3), np.diag([1.0, -1, -1]), np.diag([-1.0, 1, -1]),
+                               np.diag([-1.0, -1, 1])]])
+    for r, quat in zip(rots, _quats_from_matrices(rots)):
+        back = np.array(pb.getMatrixFromQuaternion(quat.tolist())).reshape(3, 3)
+        np.testing.assert_allclose(back, r, atol=1e-9)
+        assert abs(np.linalg.norm(quat) - 1) < 1e-12
+
+
+def test_the_bound_on_the_parcel_against_the_arm_never_hides_a_touch(scene):
+    # check() queries the held parcel against the arm's own links only where the spheres
+    # around the links say it may touch: wherever PyBullet finds a touch, they must too.
+    rng = np.random.default_rng(5)
+    c = scene.client
+    touching = 0
+    for _ in range(400):
+        q = rng.uniform(-np.pi, np.pi, 6)
+        size = tuple(rng.uniform(0.05, 0.6, 3))
+        offset = tuple(rng.uniform(-0.1, 0.1, 2))
+        frames = link_frames(q[None])
+        pose = frames[0, 5]
+        centre = pose[:3, 3] + pose[:3, 2] * (LAYOUT.tcp_offset + size[2] / 2) \
+            - offset[0] * pose[:3, 0] + offset[1] * pose[:3, 1]
+        may = scene._may_touch_own_links(frames, centre[None], np.asarray(size) / 2)[0]
+        scene.set_joints(q)
+        body = scene._parcel(size)
+        pb.resetBasePositionAndOrientation(body, centre.tolist(), _quats_from_matrices(
+            pose[None, :3, :3])[0].tolist(), physicsClientId=c)
+        touch = any(pt[4] in scene._self_links and pt[8] < 0.0
+                    for pt in pb.getClosestPoints(body, scene.arm, 0.0, physicsClientId=c))
+        pb.resetBasePositionAndOrientation(body, [0, 0, -50], [0, 0, 0, 1], physicsClientId=c)
+        touching += touch
+        assert may or not touch, (q, size, offset)
+    assert touching > 20   # the draw reaches the touching poses the bound must keep
