@@ -35,9 +35,8 @@ CHILD = r'''
 import sys
 import bpp_arm.layout as layout
 import bpp_sim.robot_packable as rp
-from bench_packable import move_layout
 dist, dz, tcp, pick_x, centred = (float(v) for v in sys.argv[1:6])
-move_layout(dist, dz)
+layout.move_cell(dist, dz)
 for_cell = layout.CellLayout.for_cell.__func__
 def patched(cls, *args, **fields):
     fields.setdefault('tcp_offset', tcp)

@@ -123,17 +123,6 @@ def run(seed: int, policy, checker: PlaceChecker | None, quick_check: bool = Tru
             'looks': np.array(looks), 'extremes': fallback[0]}
 
 
-def move_layout(arm_to_container: float | None = None, base_raise: float = 0.0) -> None:
-    """Another cell layout for the benches: bpp_arm.layout's module state, read when a layout
-    is built (the arm-side wall this far from the base axis, m; the base this much higher)."""
-    if arm_to_container is not None:
-        layout.ARM_TO_CONTAINER = arm_to_container
-    if base_raise:
-        x, y, z, yaw = layout.BASE_IN_WORLD
-        layout.BASE_IN_WORLD = (x, y, z + base_raise, yaw)
-    layout._frames.cache_clear()
-
-
 def refusal_kind(reason: str) -> str:
     """What a refusal (a PlanningError's or the quick look's text) names: the part of the arm
     and the kind of obstacle, e.g. 'forearm_link / stack'."""
@@ -180,7 +169,7 @@ def main() -> None:
         kwargs['checkpoint'] = resolve_checkpoint(args.policy, None, (120, 80), rule='com',
                                                   orientations='yaw', candidates='extreme')
     policy = make_policy(args.policy, **kwargs)
-    move_layout(args.arm_to_container, args.base_raise)
+    layout.move_cell(args.arm_to_container, args.base_raise)
     fields = {} if args.tcp_offset is None else {'tcp_offset': args.tcp_offset}
     checker = PlaceChecker(CellLayout.for_cell(1, SIZE, **fields))
     rows, cpu, wall, checks, looks, extremes, lost = [], [], [], [], [], 0, Counter()

@@ -178,6 +178,25 @@ def _frames(n: int, size: tuple[float, float, float], wall_thickness: float
     return origins
 
 
+def move_cell(arm_to_container: float | None = None, base_raise: float = 0.0) -> None:
+    """Another cell layout for an experiment (what a layout costs; tests/bench_packable.py's
+    --arm-to-container and --base-raise): the arm-side wall of each container
+    `arm_to_container` from the base axis (m; ARM_TO_CONTAINER), the base `base_raise` higher
+    (m; BASE_IN_WORLD, the pick station with it). Every layout built after it in this process
+    uses it."""
+    global ARM_TO_CONTAINER, BASE_IN_WORLD
+    if arm_to_container is not None:
+        if not math.isfinite(arm_to_container) or arm_to_container <= 0:
+            raise ValueError(f'arm_to_container must be a distance > 0 m, got '
+                             f'{arm_to_container}')
+        ARM_TO_CONTAINER = float(arm_to_container)
+    if not math.isfinite(base_raise):
+        raise ValueError(f'base_raise must be a finite height (m), got {base_raise}')
+    x, y, z, yaw = BASE_IN_WORLD
+    BASE_IN_WORLD = (x, y, z + float(base_raise), yaw)
+    _frames.cache_clear()
+
+
 def container_frames_world(n_containers: int = 1,
                            container_size: Sequence[float] = DEFAULT_CONTAINER_SIZE,
                            wall_thickness: float = DEFAULT_WALL_THICKNESS

@@ -151,3 +151,20 @@ def test_bad_poses_are_named():
         CellLayout(container_poses=[])
     with pytest.raises(ValueError, match='container_size'):
         CellLayout(container_size=(1.0, 0.0, 1.0))
+
+
+def test_a_moved_cell_moves_every_layout_built_after_it():
+    from bpp_arm import layout
+    before = CellLayout.for_cell(1).container_poses[0]
+    try:
+        layout.move_cell(ARM_TO_CONTAINER - 0.1, 0.2)
+        after = CellLayout.for_cell(1).container_poses[0]
+        # Container 0 stands on +y: its frame (the far corner) 0.1 m nearer the base axis,
+        # and 0.2 m lower in base, the base standing higher.
+        assert after[1] == pytest.approx(before[1] - 0.1)
+        assert after[2] == pytest.approx(before[2] - 0.2)
+        with pytest.raises(ValueError, match='arm_to_container'):
+            layout.move_cell(-1.0)
+    finally:
+        layout.move_cell(ARM_TO_CONTAINER, -(layout.BASE_IN_WORLD[2] - BASE_IN_WORLD[2]))
+    assert CellLayout.for_cell(1).container_poses[0] == pytest.approx(before)
