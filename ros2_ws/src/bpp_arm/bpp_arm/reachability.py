@@ -367,15 +367,19 @@ class PlaceChecker:
                                               np.full_like(tops, centre[1] + gy), tops], 1),
                                     container)
         yaw = lay.place_yaw(YAWS[yaw_index], container)
+        # Every branch of both ways round in one IK call (the same branches, one by one).
+        turns = (0.0, math.pi)
+        poses = np.stack([_tool0_pose(p, yaw + turn, lay.tcp_offset)
+                          for turn in turns for p in pts])
+        every, reached = inverse_batch(poses, self.robot)
+        every = every.reshape(len(turns), len(pts), 8, 6)
+        reached = reached.reshape(len(turns), len(pts), 8).all(axis=1)
         first = None
         for b in DESCEND_BRANCHES:
-            for turn in (0.0, math.pi):
-                y = yaw + turn
-                poses = np.stack([_tool0_pose(p, y, lay.tcp_offset) for p in pts])
-                sols, valid = inverse_batch(poses, self.robot, branch=int(b))
-                if not valid.all():
+            for t, turn in enumerate(turns):
+                if not reached[t, b]:
                     continue
-                q = np.unwrap(sols[:, 0], axis=0)
+                q = np.unwrap(every[t, :, b], axis=0)
                 hit = self.scene.check(q, tuple(float(v) for v in size),
                                        np.full(len(q), 2, np.int8), every=True,
                                        grasp_offset=grasp_in_parcel(
