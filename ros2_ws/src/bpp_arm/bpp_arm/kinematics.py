@@ -137,11 +137,21 @@ def link_frames(q: np.ndarray, robot: str | URParams = 'ur10') -> np.ndarray:
     q = np.asarray(q, dtype=float)
     if q.shape[-1:] != (6,):
         raise ValueError(f'joint vector must have 6 entries, got shape {q.shape}')
-    d, a = _dh_table(p)
-    frames = [_dh(q[..., 0], d[0], a[0], _ALPHA[0])]
+    d, a = (np.array(v) for v in _dh_table(p))
+    # Every joint's DH transform in one go (_dh's entries, the joints along the last axis).
+    ca = np.array([math.cos(v) for v in _ALPHA])
+    sa = np.array([math.sin(v) for v in _ALPHA])
+    ct, st = np.cos(q), np.sin(q)
+    t = np.zeros(q.shape + (4, 4))
+    t[..., 0, 0], t[..., 0, 1], t[..., 0, 2], t[..., 0, 3] = ct, -st * ca, st * sa, a * ct
+    t[..., 1, 0], t[..., 1, 1], t[..., 1, 2], t[..., 1, 3] = st, ct * ca, -ct * sa, a * st
+    t[..., 2, 1], t[..., 2, 2], t[..., 2, 3] = sa, ca, d
+    t[..., 3, 3] = 1.0
+    frames = np.empty_like(t)
+    frames[..., 0, :, :] = t[..., 0, :, :]
     for i in range(1, 6):
-        frames.append(frames[-1] @ _dh(q[..., i], d[i], a[i], _ALPHA[i]))
-    return np.stack(frames, axis=-3)
+        frames[..., i, :, :] = frames[..., i - 1, :, :] @ t[..., i, :, :]
+    return frames
 
 
 def tool_down_pose(position: np.ndarray, yaw: float) -> np.ndarray:
