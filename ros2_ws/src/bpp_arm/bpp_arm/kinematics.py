@@ -99,10 +99,15 @@ def robot_params(variant: str | URParams = 'ur10') -> URParams:
                          f'{", ".join(ROBOTS)}') from None
 
 
-def _dh(theta: np.ndarray, d: float, a: float, alpha: float) -> np.ndarray:
-    """DH transforms Rz(theta) Tz(d) Tx(a) Rx(alpha) for an array of angles -> (..., 4, 4)."""
+def _dh(theta: np.ndarray, d, a, alpha) -> np.ndarray:
+    """DH transforms Rz(theta) Tz(d) Tx(a) Rx(alpha) for an array of angles -> (..., 4, 4).
+    d, a, alpha: one joint's (scalars), or every joint's (arrays along theta's last axis)."""
     ct, st = np.cos(theta), np.sin(theta)
-    ca, sa = math.cos(alpha), math.sin(alpha)
+    if np.ndim(alpha):
+        ca = np.array([math.cos(v) for v in alpha])
+        sa = np.array([math.sin(v) for v in alpha])
+    else:
+        ca, sa = math.cos(alpha), math.sin(alpha)
     t = np.zeros(theta.shape + (4, 4))
     t[..., 0, 0], t[..., 0, 1], t[..., 0, 2], t[..., 0, 3] = ct, -st * ca, st * sa, a * ct
     t[..., 1, 0], t[..., 1, 1], t[..., 1, 2], t[..., 1, 3] = st, ct * ca, -ct * sa, a * st
@@ -138,15 +143,7 @@ def link_frames(q: np.ndarray, robot: str | URParams = 'ur10') -> np.ndarray:
     if q.shape[-1:] != (6,):
         raise ValueError(f'joint vector must have 6 entries, got shape {q.shape}')
     d, a = (np.array(v) for v in _dh_table(p))
-    # Every joint's DH transform in one go (_dh's entries, the joints along the last axis).
-    ca = np.array([math.cos(v) for v in _ALPHA])
-    sa = np.array([math.sin(v) for v in _ALPHA])
-    ct, st = np.cos(q), np.sin(q)
-    t = np.zeros(q.shape + (4, 4))
-    t[..., 0, 0], t[..., 0, 1], t[..., 0, 2], t[..., 0, 3] = ct, -st * ca, st * sa, a * ct
-    t[..., 1, 0], t[..., 1, 1], t[..., 1, 2], t[..., 1, 3] = st, ct * ca, -ct * sa, a * st
-    t[..., 2, 1], t[..., 2, 2], t[..., 2, 3] = sa, ca, d
-    t[..., 3, 3] = 1.0
+    t = _dh(q, d, a, _ALPHA)   # every joint's transform in one go
     frames = np.empty_like(t)
     frames[..., 0, :, :] = t[..., 0, :, :]
     for i in range(1, 6):
