@@ -57,11 +57,8 @@ def mean_utilization(out: str) -> float:
 
 
 def run(args: list[str], out: str) -> float:
-    # The child imports bench_packable from this directory.
-    env = {**os.environ, 'PYTHONPATH': os.pathsep.join(
-        [os.path.dirname(os.path.abspath(__file__)), os.environ.get('PYTHONPATH', '')])}
     subprocess.run([sys.executable, '-c', CHILD, *args, *EVAL, '--out', out], check=True,
-                   stdout=subprocess.DEVNULL, env=env)
+                   stdout=subprocess.DEVNULL)
     return mean_utilization(out)
 
 

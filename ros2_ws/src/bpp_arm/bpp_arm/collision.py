@@ -216,7 +216,6 @@ class PlanningScene:
         self._checked_links = {links[n] for n in MOVING_LINKS}
         # Links the held parcel may hit (wrist 3 holds it, 0.1 m of tool between them).
         self._self_links = {links[n] for n in MOVING_LINKS if n != 'wrist_3_link'}
-        self._self_rows = [b for b, n in enumerate(MOVING_LINKS) if n != 'wrist_3_link']
         tcp = self.layout.tcp_offset
         shape = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=self.config.tool_radius,
                                         height=max(tcp, 1e-3), physicsClientId=c)
@@ -230,7 +229,8 @@ class PlanningScene:
         self._build_static()
 
     def _link_spheres(self, links: dict[str, int]) -> None:
-        """Spheres rigid with each moving link's DH frame that together hold the link's
+        """Spheres rigid with the DH frame of each link the held parcel may touch that together
+        hold the link's
         collision AABB (taken with the arm stretched out, where the links lie along the axes;
         a long link is cut into near-cubic pieces along its length): the cheap bound check()
         uses to skip the held parcel's query against the arm where it cannot touch."""
@@ -239,6 +239,8 @@ class PlanningScene:
         frames = link_frames(np.zeros(6), self.robot)
         centres, radii, owner = [], [], []
         for b, name in enumerate(MOVING_LINKS):
+            if links[name] not in self._self_links:
+                continue   # wrist 3 holds the parcel
             aabb = pb.getAABB(self.arm, links[name], physicsClientId=c)
             lo, hi = np.asarray(aabb[0]), np.asarray(aabb[1])
             extent = hi - lo
@@ -254,12 +256,20 @@ class PlanningScene:
                 centres.append((inverse @ np.append(mid, 1.0))[:3])
                 radii.append(float(np.linalg.norm(piece)) / 2)
                 owner.append(b)
-        # The spheres of the links the held parcel may touch (all but wrist 3, which holds
-        # it): their frame, centre in it, radius.
-        own = np.isin(owner, self._self_rows)
-        self._own_links = np.array(owner)[own]
-        self._own_centres = np.array(centres)[own]
-        self._own_radii = np.array(radii)[own]
+        # The spheres of the links the held parcel may touch: their frame, centre in it,
+        # radius.
+        self._own_links = np.array(owner)
+        self._own_centres = np.array(centres)
+        self._own_radii = np.array(radii)
+
+    def parcel_centres(self, poses: np.ndarray, height: float,
+                       grasp_offset: tuple[float, float]) -> np.ndarray:
+        """The held parcel's centre (n, 3) for tool0 poses (n, 4, 4), hanging `height` (m)
+        under the cup, held `grasp_offset` off its top-face centre. The parcel's frame is
+        tool0's with y turned over (tool0 points down): its centre lies -ox along tool0 x and
+        +oy along tool0 y from the cup."""
+        return poses[:, :3, 3] + poses[:, :3, 2] * (self.layout.tcp_offset + height / 2) \
+            - grasp_offset[0] * poses[:, :3, 0] + grasp_offset[1] * poses[:, :3, 1]
 
     def _may_touch_own_links(self, frames: np.ndarray, centres: np.ndarray,
                              half: np.ndarray) -> np.ndarray:
@@ -506,10 +516,7 @@ class PlanningScene:
         if parcel is not None:
             held[1] = self._parcel(parcel)
             held[2] = self._parcel(tuple(max(s - 2 * cfg.place_slack, 1e-3) for s in parcel))
-            # The parcel's frame is tool0's with y turned over (tool0 points down): its
-            # centre lies -ox along tool0 x and +oy along tool0 y from the cup.
-            centres = poses[:, :3, 3] + poses[:, :3, 2] * (tcp + parcel[2] / 2) \
-                - grasp_offset[0] * poses[:, :3, 0] + grasp_offset[1] * poses[:, :3, 1]
+            centres = self.parcel_centres(poses, parcel[2], grasp_offset)
             # Where the parcel's box may touch the arm's own links (spheres around them):
             # elsewhere that query would come back empty.
             own = self._may_touch_own_links(frames, centres, np.asarray(parcel) / 2).tolist()

@@ -270,8 +270,7 @@ def test_the_bound_on_the_parcel_against_the_arm_never_hides_a_touch(scene):
         offset = tuple(rng.uniform(-0.1, 0.1, 2))
         frames = link_frames(q[None])
         pose = frames[0, 5]
-        centre = pose[:3, 3] + pose[:3, 2] * (LAYOUT.tcp_offset + size[2] / 2) \
-            - offset[0] * pose[:3, 0] + offset[1] * pose[:3, 1]
+        centre = scene.parcel_centres(frames[:, 5], size[2], offset)[0]
         may = scene._may_touch_own_links(frames, centre[None], np.asarray(size) / 2)[0]
         scene.set_joints(q)
         body = scene._parcel(size)
